@@ -1,0 +1,21 @@
+"""Dataset writers, one module per format, in one explicit registry (:data:`EXPORTERS`)."""
+
+from __future__ import annotations
+
+from robcompose.errors import RecipeError
+from robcompose.export.base import DatasetInfo, Exporter
+
+EXPORTERS: dict[str, type[Exporter]] = {}
+"""Format name -> exporter class. Filled explicitly below, never by import side effects."""
+
+
+def get_exporter(name: str, *, where: str = "exports") -> type[Exporter]:
+    """The exporter class for ``name``; unknown names list the valid ones."""
+    try:
+        return EXPORTERS[name]
+    except KeyError:
+        valid = ", ".join(sorted(EXPORTERS))
+        raise RecipeError(f"unknown export format {name!r} (valid: {valid})", where=where) from None
+
+
+__all__ = ["EXPORTERS", "DatasetInfo", "Exporter", "get_exporter"]

@@ -1,0 +1,106 @@
+"""Heading and box maths against independent derivations (pixels, trigonometry by hand)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from robcompose import geometry as g
+
+headings = st.floats(min_value=-720, max_value=720, allow_nan=False)
+
+
+def test_cardinal_directions_match_the_screen() -> None:
+    # 90 points to the top of the image (y decreasing), 270 to the bottom.
+    np.testing.assert_allclose(g.heading_to_vector(0), [1, 0], atol=1e-12)
+    np.testing.assert_allclose(g.heading_to_vector(90), [0, -1], atol=1e-12)
+    np.testing.assert_allclose(g.heading_to_vector(180), [-1, 0], atol=1e-12)
+    np.testing.assert_allclose(g.heading_to_vector(270), [0, 1], atol=1e-12)
+    assert g.vector_to_heading(0, -1) == pytest.approx(90)
+    assert g.vector_to_heading(-1, 1) == pytest.approx(225)
+
+
+@given(headings)
+def test_vector_round_trip(h: float) -> None:
+    v = g.heading_to_vector(h)
+    assert g.heading_difference(g.vector_to_heading(v[0], v[1]), h) < 1e-9
+    assert 0 <= g.normalize_heading(h) < 360
+
+
+@given(headings, headings, headings)
+def test_rotations_compose_and_flips_are_involutions(h: float, a: float, b: float) -> None:
+    assert g.heading_difference(g.rotate_heading(g.rotate_heading(h, a), b), h + a + b) < 1e-9
+    assert g.heading_difference(g.flip_heading_horizontal(g.flip_heading_horizontal(h)), h) < 1e-9
+    assert g.heading_difference(g.flip_heading_vertical(g.flip_heading_vertical(h)), h) < 1e-9
+    # Both flips together are a rotation by 180.
+    both = g.flip_heading_vertical(g.flip_heading_horizontal(h))
+    assert g.heading_difference(both, h + 180) < 1e-9
+
+
+@given(headings)
+def test_flips_match_mirrored_vectors(h: float) -> None:
+    dx, dy = g.heading_to_vector(h)
+    assert g.heading_difference(g.flip_heading_horizontal(h), g.vector_to_heading(-dx, dy)) < 1e-9
+    assert g.heading_difference(g.flip_heading_vertical(h), g.vector_to_heading(dx, -dy)) < 1e-9
+
+
+@given(headings, headings)
+def test_heading_difference_is_a_symmetric_metric_in_range(a: float, b: float) -> None:
+    d = g.heading_difference(a, b)
+    assert 0 <= d <= 180
+    assert d == pytest.approx(g.heading_difference(b, a))
+
+
+def test_heading_bins_are_centred() -> None:
+    assert g.heading_to_bin(0.0) == 0
+    assert g.heading_to_bin(359.6) == 0
+    assert g.heading_to_bin(0.49) == 0
+    assert g.heading_to_bin(0.5) == 1
+    assert g.heading_to_bin(359.4) == 359
+    assert g.circular_mean_deg([359, 1]) == pytest.approx(0, abs=1e-9) or g.circular_mean_deg(
+        [359, 1]
+    ) == pytest.approx(360, abs=1e-9)
+
+
+@given(st.floats(0, 360), st.floats(0.5, 2.0))
+def test_rotation_matrix_moves_a_marked_spot_where_the_heading_says(r: float, s: float) -> None:
+    # A bright spot 20 px to the right of the centre (heading 0), rotated with OpenCV via our
+    # matrix, must land at heading r from the centre: measured from the output pixels.
+    size = 161
+    cx = cy = size / 2.0  # corner frame: the middle pixel's centre
+    yy, xx = np.mgrid[0:size, 0:size] + 0.5
+    img = np.exp(-((xx - (cx + 20)) ** 2 + (yy - cy) ** 2) / (2 * 2.0**2)).astype(np.float32)
+    m = g.to_opencv_affine(g.rotation_matrix((cx, cy), r, s))
+    out = cv2.warpAffine(img, m, (size, size), flags=cv2.INTER_LINEAR).astype(np.float64)
+    mx, my = (out * xx).sum() / out.sum(), (out * yy).sum() / out.sum()
+    assert g.heading_difference(g.vector_to_heading(mx - cx, my - cy), r) < 0.2
+    assert np.hypot(mx - cx, my - cy) == pytest.approx(20 * s, abs=0.05)
+
+
+@given(
+    st.lists(st.floats(-1e4, 1e4), min_size=2, max_size=2),
+    st.lists(st.floats(0, 1e4), min_size=2, max_size=2),
+)
+def test_box_formats_round_trip(xy: list[float], wh: list[float]) -> None:
+    box = np.array(xy + wh)
+    for fmt in g.BoxFormat:
+        there = g.convert_boxes(box, g.BoxFormat.XYWH, fmt)
+        np.testing.assert_allclose(g.convert_boxes(there, fmt, g.BoxFormat.XYWH), box, atol=1e-6)
+
+
+def test_mask_to_box_covers_whole_pixels() -> None:
+    mask = np.zeros((10, 12), bool)
+    assert g.mask_to_box(mask) is None
+    mask[2, 3] = True
+    assert g.mask_to_box(mask) == (3.0, 2.0, 1.0, 1.0)
+    mask[7, 9] = True
+    assert g.mask_to_box(mask) == (3.0, 2.0, 7.0, 6.0)
+
+
+def test_box_iou() -> None:
+    assert g.box_iou([0, 0, 10, 10], [0, 0, 10, 10]) == pytest.approx(1)
+    assert g.box_iou([0, 0, 10, 10], [5, 0, 10, 10]) == pytest.approx(50 / 150)
+    assert g.box_iou([0, 0, 1, 1], [5, 5, 1, 1]) == 0
