@@ -20,7 +20,7 @@ class Stream(IntEnum):
     BACKGROUND = 1  # which background, crop window within it
     DECOY = 2  # decoy objects
     PHOTOMETRIC = 3  # blending, blur, colour jitter
-    SPLIT = 4  # reserved: split assignment is by schedule, not by draw
+    EXPORT = 4  # exporters that draw (stage-2 box jitter)
 
 
 # Spawn-key namespaces: image streams and run-level schedules never collide.

@@ -10,12 +10,20 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, ClassVar
 
+from pydantic import BaseModel, ConfigDict
+
 from robcompose.records import Sample
+
+
+class NoOptions(BaseModel):
+    """Options model of an exporter that takes none (unknown keys are errors)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 @dataclass(frozen=True)
@@ -24,7 +32,10 @@ class DatasetInfo:
 
     ``categories`` are robot type names; their COCO / TFRecord / label-map ids are their
     position + 1 (YOLO class ids: position). ``identities`` lists each type's identities in
-    a fixed order (stage-2 identity index = position). ``splits`` in recipe order.
+    a fixed order (stage-2 identity index = position). ``splits`` in recipe order. ``seed``
+    is the recipe seed: an exporter that draws (stage-2 jitter) uses
+    ``rng.image_rng(seed, sample.index, Stream.EXPORT)``. Stored in ``manifest.json`` under
+    ``"dataset_info"`` (:meth:`to_json`), so ``robcompose export`` can rebuild it.
     """
 
     categories: tuple[str, ...]
@@ -32,11 +43,35 @@ class DatasetInfo:
     splits: tuple[str, ...]
     image_width: int
     image_height: int
-    options: Mapping[str, Any] = field(default_factory=dict)
+    seed: int
+    image_format: str = "jpg"
 
     def category_id(self, robot_type: str) -> int:
         """1-based category id of a robot type (COCO, TFRecord, label map)."""
         return self.categories.index(robot_type) + 1
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "categories": list(self.categories),
+            "identities": {k: list(v) for k, v in sorted(self.identities.items())},
+            "splits": list(self.splits),
+            "image_width": self.image_width,
+            "image_height": self.image_height,
+            "seed": self.seed,
+            "image_format": self.image_format,
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> DatasetInfo:
+        return cls(
+            categories=tuple(data["categories"]),
+            identities={k: tuple(v) for k, v in data["identities"].items()},
+            splits=tuple(data["splits"]),
+            image_width=int(data["image_width"]),
+            image_height=int(data["image_height"]),
+            seed=int(data["seed"]),
+            image_format=str(data.get("image_format", "jpg")),
+        )
 
 
 class Exporter(ABC):
@@ -46,10 +81,15 @@ class Exporter(ABC):
     """Registry name, as in the recipe's ``exports:`` list."""
     folder: ClassVar[str]
     """Folder under the dataset root (``annotations`` for COCO)."""
+    Options: ClassVar[type[BaseModel]] = NoOptions
+    """Pydantic model (``extra="forbid"``) of the recipe's ``export_options.<name>``."""
 
-    def __init__(self, dataset_root: Path, info: DatasetInfo) -> None:
+    def __init__(
+        self, dataset_root: Path, info: DatasetInfo, options: BaseModel | None = None
+    ) -> None:
         self.dataset_root = dataset_root
         self.info = info
+        self.options = options if options is not None else self.Options()
         self.out_dir = dataset_root / self.folder
 
     def image_path(self, sample: Sample) -> Path:
