@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from robcompose.errors import RecipeError
 from robcompose.export.base import DatasetInfo, Exporter
+from robcompose.export.coco import COCOExporter
 
-EXPORTERS: dict[str, type[Exporter]] = {}
+EXPORTERS: dict[str, type[Exporter]] = {
+    COCOExporter.name: COCOExporter,
+}
 """Format name -> exporter class. Filled explicitly below, never by import side effects."""
 
 

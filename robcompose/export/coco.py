@@ -1,0 +1,310 @@
+"""COCO detection export (always written) and the reader of a robcompose dataset.
+
+Writes ``DATASET/annotations/instances_<split>.json``, one file per split of
+:attr:`DatasetInfo.splits` (empty splits give a valid file with no images):
+
+- ``images``: ``id`` = image index + 1 (unique over all splits), ``file_name`` relative to
+  ``DATASET/images/`` (``train/000007.jpg``), ``width``, ``height``, plus
+  ``background_source`` and ``background_file``.
+- ``categories``: ``id`` = position of the robot type in :attr:`DatasetInfo.categories` + 1,
+  ``name`` = robot type, ``supercategory`` = ``"robot"``.
+- ``annotations``: ``id`` in image order (1-based, unique over all splits), ``bbox``
+  ``[x, y, w, h]`` tight around the visible pixels, ``area`` = visible mask pixels,
+  ``iscrowd`` 0, ``segmentation`` = the visible mask as compressed RLE (``counts`` a str),
+  ``attributes`` = ``{identity, heading_deg, visible_fraction}``, and two robcompose keys:
+  ``amodal_bbox`` (the whole pasted crop, clipped to the frame) and ``crop_id``.
+
+Files are streamed: annotations and images go to temporary JSON-lines files while samples
+arrive, and are assembled in :meth:`COCOExporter.close`, so memory stays flat in the image
+count. Keys are sorted and nothing depends on the clock, so equal input gives equal bytes.
+
+:func:`read_dataset` reads such a dataset back (``manifest.json`` + these files) as
+:class:`~robcompose.records.Sample` objects, for ``robcompose export`` and the app.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import IO, Any
+
+from robcompose import __version__
+from robcompose.errors import InputError
+from robcompose.export.base import DatasetInfo, Exporter
+from robcompose.records import Instance, Sample
+
+MANIFEST_NAME = "manifest.json"
+"""The dataset manifest at the dataset root; holds ``dataset_info`` (see pipeline.py)."""
+MANIFEST_FORMAT = "robcompose-dataset/1"
+"""Value of ``manifest["format"]``: marks a folder as a robcompose dataset."""
+ANNOTATIONS_DIR = "annotations"
+
+
+def annotation_file(dataset_root: Path, split: str) -> Path:
+    """``DATASET/annotations/instances_<split>.json``."""
+    return dataset_root / ANNOTATIONS_DIR / f"instances_{split}.json"
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, ensure_ascii=False)
+
+
+def _box(box: tuple[float, float, float, float]) -> list[float]:
+    return [float(v) for v in box]
+
+
+class COCOExporter(Exporter):
+    """COCO detection JSON per split, with RLE masks and robcompose attributes."""
+
+    name = "coco"
+    folder = ANNOTATIONS_DIR
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._images: dict[str, IO[str]] = {}
+        self._annotations: dict[str, IO[str]] = {}
+        self._next_annotation_id = 1
+        self._last_index = -1
+
+    def _part(self, split: str, kind: str) -> Path:
+        return self.out_dir / f".instances_{split}.{kind}.jsonl.part"
+
+    def _open(self, split: str) -> None:
+        if split not in self.info.splits:
+            raise ValueError(f"sample split {split!r} is not one of {self.info.splits}")
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._images[split] = self._part(split, "images").open("w", encoding="utf-8")
+        self._annotations[split] = self._part(split, "annotations").open("w", encoding="utf-8")
+
+    def add(self, sample: Sample) -> None:
+        if sample.index <= self._last_index:
+            # Ids are assigned in image order; out-of-order input would break determinism.
+            raise ValueError(
+                f"samples must arrive in increasing index order, got {sample.index} "
+                f"after {self._last_index}"
+            )
+        self._last_index = sample.index
+        if sample.split not in self._images:
+            self._open(sample.split)
+        image_id = sample.index + 1
+        image = {
+            "id": image_id,
+            "file_name": sample.file_name,
+            "width": sample.width,
+            "height": sample.height,
+            "background_source": sample.background_source,
+            "background_file": sample.background_file,
+        }
+        self._images[sample.split].write(_dumps(image) + "\n")
+        out = self._annotations[sample.split]
+        for inst in sample.instances:
+            ann = {
+                "id": self._next_annotation_id,
+                "image_id": image_id,
+                "category_id": self.info.category_id(inst.robot_type),
+                "bbox": _box(inst.bbox),
+                "area": int(inst.area),
+                "iscrowd": 0,
+                "segmentation": {
+                    "size": [int(v) for v in inst.segmentation["size"]],
+                    "counts": _counts_str(inst.segmentation["counts"]),
+                },
+                "attributes": {
+                    "identity": inst.identity,
+                    "heading_deg": float(inst.heading_deg),
+                    "visible_fraction": float(inst.visible_fraction),
+                },
+                "amodal_bbox": _box(inst.amodal_bbox),
+                "crop_id": inst.crop_id,
+            }
+            out.write(_dumps(ann) + "\n")
+            self._next_annotation_id += 1
+
+    def close(self) -> None:
+        for split in self.info.splits:
+            if split not in self._images:
+                self._open(split)
+            self._images[split].close()
+            self._annotations[split].close()
+            self._assemble(split)
+        self._images.clear()
+        self._annotations.clear()
+
+    def _assemble(self, split: str) -> None:
+        """Write the final JSON from the parts: keys sorted, one record per line."""
+        categories = [
+            {"id": i + 1, "name": name, "supercategory": "robot"}
+            for i, name in enumerate(self.info.categories)
+        ]
+        info = {
+            "description": f"robcompose synthetic dataset, split {split}",
+            "version": __version__,
+        }
+        target = annotation_file(self.dataset_root, split)
+        tmp = target.with_name(target.name + ".tmp")
+        with tmp.open("w", encoding="utf-8") as f:
+            f.write('{"annotations": [')
+            _copy_lines(self._part(split, "annotations"), f)
+            f.write('], "categories": ' + _dumps(categories) + ', "images": [')
+            _copy_lines(self._part(split, "images"), f)
+            f.write('], "info": ' + _dumps(info) + ', "licenses": []}\n')
+        tmp.replace(target)
+        self._part(split, "images").unlink()
+        self._part(split, "annotations").unlink()
+
+
+def _copy_lines(part: Path, out: IO[str]) -> None:
+    """Copy a JSON-lines file into a JSON array body, comma-separated, one record a line."""
+    first = True
+    with part.open("r", encoding="utf-8") as f:
+        for line in f:
+            out.write(("\n" if first else ",\n") + line.rstrip("\n"))
+            first = False
+    if not first:
+        out.write("\n")
+
+
+def _counts_str(counts: str | bytes | Any) -> str:
+    if isinstance(counts, bytes):
+        return counts.decode("ascii")
+    if isinstance(counts, str):
+        return counts
+    raise ValueError("segmentation counts must be compressed RLE (str or bytes)")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading a dataset back
+# --------------------------------------------------------------------------------------------
+
+
+class SplitSamples:
+    """The samples of one split in image order; iterable more than once, parsed lazily."""
+
+    def __init__(self, path: Path, split: str, info: DatasetInfo) -> None:
+        self.path = path
+        self.split = split
+        self.info = info
+
+    def __iter__(self) -> Iterator[Sample]:
+        data = _load_json(self.path)
+        try:
+            categories = {int(c["id"]): str(c["name"]) for c in data["categories"]}
+            by_image: dict[int, list[dict[str, Any]]] = {}
+            for ann in data["annotations"]:
+                by_image.setdefault(int(ann["image_id"]), []).append(ann)
+            images = sorted(data["images"], key=lambda im: int(im["id"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"not a COCO detection file: {exc!r}", where=self.path) from exc
+        for image in images:
+            anns = sorted(by_image.get(int(image["id"]), []), key=lambda a: int(a["id"]))
+            try:
+                yield _sample_from_coco(image, anns, categories, self.split)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise InputError(
+                    f"bad COCO record of image id {image.get('id')}: {exc!r}", where=self.path
+                ) from exc
+
+    def __len__(self) -> int:
+        return len(_load_json(self.path).get("images", []))
+
+
+def _sample_from_coco(
+    image: Mapping[str, Any],
+    anns: list[dict[str, Any]],
+    categories: Mapping[int, str],
+    split: str,
+) -> Sample:
+    instances = []
+    for ann in anns:
+        attrs = ann["attributes"]
+        seg = ann["segmentation"]
+        instances.append(
+            Instance(
+                robot_type=categories[int(ann["category_id"])],
+                identity=str(attrs["identity"]),
+                heading_deg=float(attrs["heading_deg"]),
+                bbox=tuple(float(v) for v in ann["bbox"]),  # type: ignore[arg-type]
+                amodal_bbox=tuple(  # type: ignore[arg-type]
+                    float(v) for v in ann.get("amodal_bbox", ann["bbox"])
+                ),
+                area=int(ann["area"]),
+                segmentation={"size": [int(v) for v in seg["size"]], "counts": seg["counts"]},
+                visible_fraction=float(attrs["visible_fraction"]),
+                crop_id=str(ann.get("crop_id", "")),
+            )
+        )
+    return Sample(
+        index=int(image["id"]) - 1,
+        split=split,
+        file_name=str(image["file_name"]),
+        width=int(image["width"]),
+        height=int(image["height"]),
+        background_source=str(image.get("background_source", "")),
+        background_file=str(image.get("background_file", "")),
+        instances=tuple(instances),
+    )
+
+
+def _load_json(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise InputError("file not found", where=path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read JSON: {exc}", where=path) from exc
+    if not isinstance(data, dict):
+        raise InputError("expected a JSON object", where=path)
+    return data
+
+
+def read_manifest(root: str | Path) -> dict[str, Any]:
+    """The parsed ``manifest.json`` of a robcompose dataset; :class:`InputError` if ``root``
+    is not one (no folder, no manifest, or a manifest of another kind)."""
+    path = Path(root)
+    if not path.is_dir():
+        raise InputError("dataset folder not found", where=path)
+    manifest_path = path / MANIFEST_NAME
+    if not manifest_path.is_file():
+        raise InputError(
+            f"not a robcompose dataset (no {MANIFEST_NAME}; make one with robcompose generate)",
+            where=path,
+        )
+    manifest = _load_json(manifest_path)
+    if manifest.get("format") != MANIFEST_FORMAT or "dataset_info" not in manifest:
+        raise InputError(
+            f"not a robcompose dataset manifest (format {manifest.get('format')!r})",
+            where=manifest_path,
+        )
+    return manifest
+
+
+def read_dataset(root: str | Path) -> tuple[DatasetInfo, dict[str, SplitSamples]]:
+    """Read a dataset written by ``robcompose generate``.
+
+    Returns its :class:`DatasetInfo` (from ``manifest.json``) and, per split in recipe
+    order, the split's samples in image order (re-iterable, parsed from
+    ``annotations/instances_<split>.json`` when iterated). Raises :class:`InputError` naming
+    the folder or file when ``root`` is not a robcompose dataset or a file is missing/bad.
+    """
+    path = Path(root)
+    manifest = read_manifest(path)
+    try:
+        info = DatasetInfo.from_json(manifest["dataset_info"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"bad dataset_info: {exc!r}", where=path / MANIFEST_NAME) from exc
+    splits = {}
+    for split in info.splits:
+        file = annotation_file(path, split)
+        if not file.is_file():
+            raise InputError("annotation file of the dataset is missing", where=file)
+        splits[split] = SplitSamples(file, split, info)
+    return info, splits
+
+
+def iter_samples(root: str | Path) -> Iterator[Sample]:
+    """Every sample of the dataset in image order (splits interleaved by index), as the
+    pipeline fed them to the exporters. Holds one split's annotation file per split open."""
+    _, splits = read_dataset(root)
+    yield from heapq.merge(*splits.values(), key=lambda s: s.index)
