@@ -1,0 +1,145 @@
+"""Metrics against hand-worked examples (no torch needed)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from robcompose.train.metrics import (
+    evaluate_detections,
+    evaluate_two_stage,
+    heading_mae,
+    identity_accuracy,
+    voc_all_point_ap,
+)
+
+
+def _gt(annotations: list[dict[str, Any]], categories: list[str]) -> dict[str, Any]:
+    return {
+        "images": [{"id": 1, "width": 100, "height": 100}, {"id": 2, "width": 100, "height": 100}],
+        "annotations": [{"id": i + 1, "iscrowd": 0, **a} for i, a in enumerate(annotations)],
+        "categories": [{"id": i + 1, "name": n} for i, n in enumerate(categories)],
+    }
+
+
+def _det(image_id: int, bbox: list[float], score: float, cat: int = 1) -> dict[str, Any]:
+    return {"image_id": image_id, "category_id": cat, "bbox": bbox, "score": score}
+
+
+def test_voc_ap_hand_worked_curve() -> None:
+    # TP FP FP TP TP with 3 ground-truth boxes: precision 1, 1/2, 1/3, 1/2, 3/5 at recall
+    # 1/3, 1/3, 1/3, 2/3, 1. Interpolated: 1 on (0, 1/3], 3/5 on (1/3, 1] -> 2.2/3.
+    ap = voc_all_point_ap([1 / 3, 1 / 3, 1 / 3, 2 / 3, 1.0], [1.0, 0.5, 1 / 3, 0.5, 0.6])
+    assert ap == pytest.approx(2.2 / 3, abs=1e-12)
+
+
+def test_detection_map_hand_worked_with_cocoeval_matching() -> None:
+    gt = _gt(
+        [
+            {"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "area": 100},
+            {"image_id": 1, "category_id": 1, "bbox": [20, 20, 10, 10], "area": 100},
+            {"image_id": 2, "category_id": 1, "bbox": [0, 0, 10, 10], "area": 100},
+            {"image_id": 2, "category_id": 2, "bbox": [40, 40, 10, 10], "area": 100},
+        ],
+        ["copter", "sphero", "youbot"],
+    )
+    dets = [
+        _det(1, [0, 0, 10, 10], 0.9),  # TP
+        _det(1, [1, 0, 10, 10], 0.8),  # IoU 0.82 with a box already taken -> FP
+        _det(2, [50, 50, 10, 10], 0.7),  # FP
+        _det(2, [0, 0, 10, 10], 0.6),  # TP
+        _det(1, [20, 20, 10, 10], 0.5),  # TP
+        _det(2, [45, 40, 10, 10], 0.9, cat=2),  # IoU 50/150 = 1/3 -> FP, sphero AP 0
+    ]
+    result = evaluate_detections(gt, dets)
+    assert result.per_class_ap["copter"] == pytest.approx(2.2 / 3, abs=1e-12)
+    assert result.per_class_ap["sphero"] == 0.0
+    assert result.per_class_ap["youbot"] is None  # no ground truth: left out of the mean
+    assert result.mean_ap == pytest.approx(1.1 / 3, abs=1e-12)
+
+
+def test_iou_exactly_half_is_a_match() -> None:
+    # [0,0,10,10] vs [0,0,10,5]... IoU = 50/100 = 0.5 exactly.
+    gt = _gt([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "area": 100}], ["a"])
+    assert evaluate_detections(gt, [_det(1, [0, 0, 10, 5], 0.3)]).mean_ap == 1.0
+    assert evaluate_detections(gt, [_det(1, [0, 0, 10, 4.9], 0.3)]).mean_ap == 0.0
+
+
+def test_no_detections_gives_zero_and_perfect_gives_one() -> None:
+    gt = _gt(
+        [
+            {"image_id": 1, "category_id": 1, "bbox": [5, 5, 10, 20], "area": 200},
+            {"image_id": 2, "category_id": 2, "bbox": [30, 5, 8, 8], "area": 64},
+        ],
+        ["a", "b"],
+    )
+    assert evaluate_detections(gt, []).mean_ap == 0.0
+    perfect = [_det(a["image_id"], a["bbox"], 1.0, a["category_id"]) for a in gt["annotations"]]
+    assert evaluate_detections(gt, perfect).mean_ap == 1.0
+
+
+def test_identity_accuracy_and_heading_mae_use_smallest_angle() -> None:
+    assert identity_accuracy([0, 1, 1, 0], [0, 1, 0, 0]) == 0.75
+    # 359 vs 1 is 2 degrees apart, 90 vs 270 is 180, 10 vs 10 is 0.
+    assert heading_mae([359.0, 90.0, 10.0], [1.0, 270.0, 10.0]) == pytest.approx(182 / 3)
+    assert math.isnan(heading_mae([], []))
+    with pytest.raises(ValueError, match="shape"):
+        identity_accuracy([0, 1], [0])
+
+
+def test_two_stage_map_over_type_identity_and_heading_of_true_positives() -> None:
+    def ann(image_id: int, cat: int, bbox: list[float], identity: str, heading: float) -> Any:
+        attrs = {"identity": identity, "heading_deg": heading, "visible_fraction": 1.0}
+        return {
+            "image_id": image_id,
+            "category_id": cat,
+            "bbox": bbox,
+            "area": 1,
+            "attributes": attrs,
+        }
+
+    gt = _gt(
+        [
+            ann(1, 1, [0, 0, 10, 10], "red", 10.0),
+            ann(1, 1, [50, 50, 10, 10], "blue", 350.0),
+            ann(2, 2, [0, 0, 10, 10], "A", 90.0),
+        ],
+        ["copter", "youbot"],
+    )
+
+    def rec(image_id: int, t: str, ident: str, bbox: list[float], h: float, s: float) -> Any:
+        return {
+            "image_id": image_id,
+            "type": t,
+            "identity": ident,
+            "bbox": bbox,
+            "heading_deg": h,
+            "score": s,
+        }
+
+    perfect = [
+        rec(1, "copter", "red", [0, 0, 10, 10], 10.0, 0.9),
+        rec(1, "copter", "blue", [50, 50, 10, 10], 350.0, 0.8),
+        rec(2, "youbot", "A", [0, 0, 10, 10], 90.0, 0.7),
+    ]
+    out = evaluate_two_stage(gt, perfect)
+    assert out["map"] == 1.0
+    assert out["heading_mae_deg"] == 0.0
+    assert out["true_positives"] == 3
+
+    # Red found with heading 14 (error 4), blue's box called "red" (an FP of red, and blue
+    # missed), youbot found with heading 80 (error 10), an unknown identity dropped.
+    noisy = [
+        rec(1, "copter", "red", [0, 0, 10, 10], 14.0, 0.9),
+        rec(1, "copter", "red", [50, 50, 10, 10], 350.0, 0.8),
+        rec(2, "youbot", "A", [0, 0, 10, 10], 80.0, 0.7),
+        rec(2, "youbot", "Z", [0, 0, 10, 10], 80.0, 0.7),
+    ]
+    out = evaluate_two_stage(gt, noisy)
+    assert out["ap"] == {"copter/blue": 0.0, "copter/red": 1.0, "youbot/A": 1.0}
+    assert out["map"] == pytest.approx(2 / 3)
+    assert out["per_type"]["copter"]["heading_mae_deg"] == pytest.approx(4.0)
+    assert out["per_type"]["youbot"]["heading_mae_deg"] == pytest.approx(10.0)
+    assert out["heading_mae_deg"] == pytest.approx(7.0)
