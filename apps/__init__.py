@@ -1,0 +1,1 @@
+"""Applications built on robcompose's public API (not imported by the package itself)."""

@@ -1,0 +1,110 @@
+"""The workbench project folder: layout, safe names, upload checks (no gradio needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from apps.workbench.project import SUBFOLDERS, Project, clean_upload_name, safe_name
+from robcompose.errors import InputError
+
+
+def _png(path: Path, value: int = 100, size: tuple[int, int] = (32, 24)) -> Path:
+    cv2.imwrite(str(path), np.full((size[1], size[0], 3), value, np.uint8))
+    return path
+
+
+def test_open_creates_the_layout(tmp_path: Path) -> None:
+    project = Project.open(tmp_path / "p")
+    assert sorted(p.name for p in project.root.iterdir()) == sorted(SUBFOLDERS)
+    assert project.root.is_absolute()
+    assert len(project.library()) == 0
+
+
+def test_open_refuses_a_file(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputError, match="must be a folder"):
+        Project.open(tmp_path / "f")
+
+
+@pytest.mark.parametrize(
+    "name", ["..", "../x", "a/b", "/etc", ".hidden", "a\\b", "", "x" * 200, "a..b"]
+)
+def test_safe_name_rejects_traversal_and_odd_names(name: str) -> None:
+    with pytest.raises(InputError, match="plain name"):
+        safe_name(name)
+
+
+def test_safe_name_keeps_plain_names() -> None:
+    assert safe_name("sphero-red_1.v2") == "sphero-red_1.v2"
+
+
+def test_upload_names_lose_their_folders() -> None:
+    assert clean_upload_name("../../etc/passwd.PNG") == "passwd.png"
+    assert clean_upload_name("C:\\Users\\me\\a b(1).JPG") == "a_b_1.jpg"
+    assert clean_upload_name("...png") == "frame.png"
+
+
+def test_resolve_stays_inside(tmp_path: Path) -> None:
+    project = Project.open(tmp_path / "p")
+    assert project.resolve("uploads/x.png") == project.root / "uploads" / "x.png"
+    for bad in ("../outside.png", "/etc/passwd", "uploads/../../x"):
+        with pytest.raises(InputError, match="outside the project"):
+            project.resolve(bad)
+    (project.uploads / "link").symlink_to(tmp_path)
+    with pytest.raises(InputError, match="outside the project"):
+        project.resolve("uploads/link/x.png")
+
+
+def test_import_copies_checked_images_in_order(tmp_path: Path) -> None:
+    project = Project.open(tmp_path / "p")
+    a = _png(tmp_path / "f_001.png", 10)
+    b = _png(tmp_path / "f_000.png", 20)
+    added = project.import_frames("seq", [a, b])
+    assert [p.name for p in added] == ["f_001.png", "f_000.png"]
+    assert [p.name for p in project.frames("seq")] == ["f_000.png", "f_001.png"]
+    assert (project.uploads / "seq" / "f_001.png").read_bytes() == a.read_bytes()
+    assert project.frame_sets() == ["seq"]
+
+
+def test_import_rejects_non_images_and_changes_nothing(tmp_path: Path) -> None:
+    project = Project.open(tmp_path / "p")
+    good = _png(tmp_path / "good.png")
+    fake = tmp_path / "fake.png"
+    fake.write_bytes(b"not a png at all")
+    text = tmp_path / "notes.txt"
+    text.write_text("hello")
+    with pytest.raises(InputError, match=r"fake\.png: cannot decode"):
+        project.import_frames("seq", [good, fake])
+    with pytest.raises(InputError, match=r"notes\.txt: not an image file"):
+        project.import_frames("seq", [good, text])
+    assert not (project.uploads / "seq").exists()
+
+
+def test_import_rejects_truncated_and_oversized(tmp_path: Path) -> None:
+    project = Project.open(tmp_path / "p", max_upload_bytes=2000)
+    full = _png(tmp_path / "full.png", size=(64, 48))
+    cut = tmp_path / "cut.png"
+    cut.write_bytes(full.read_bytes()[:-20])
+    with pytest.raises(InputError, match="truncated"):
+        project.import_frames("seq", [cut])
+    noisy = tmp_path / "noisy.png"
+    cv2.imwrite(str(noisy), np.random.default_rng(0).integers(0, 255, (64, 64, 3), np.uint8))
+    with pytest.raises(InputError, match="over the upload limit"):
+        project.import_frames("seq", [noisy])
+
+
+def test_import_never_overwrites_and_checks_the_set_name(tmp_path: Path) -> None:
+    project = Project.open(tmp_path / "p")
+    a = _png(tmp_path / "a.png", 1)
+    project.import_frames("seq", [a])
+    _png(tmp_path / "a.png", 2)
+    with pytest.raises(InputError, match="already in the set"):
+        project.import_frames("seq", [a])
+    assert cv2.imread(str(project.uploads / "seq" / "a.png"))[0, 0, 0] == 1
+    with pytest.raises(InputError, match="plain name"):
+        project.import_frames("../escape", [a])
+    assert not (tmp_path / "escape").exists()
