@@ -1,0 +1,192 @@
+"""The compositor's inputs, opened once per process: crop library, background lists and the
+decoded-pixel caches (crops premultiplied; backgrounds decoded at output size, in an LRU
+within a byte budget)."""
+
+from __future__ import annotations
+
+import struct
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from robcompose.compose.functional import premultiply, resize_cover
+from robcompose.crops.library import CropLibrary, load_library
+from robcompose.errors import InputError
+from robcompose.images import IMAGE_SUFFIXES, Image, read_image
+from robcompose.recipe import BUILTIN_PREFIX, Recipe
+from robcompose.records import CropRecord
+
+DEFAULT_MASK_THRESHOLD = 0.5
+"""Alpha (0..1) above which a crop pixel belongs to the robot when its record has none."""
+BACKGROUND_CACHE_BYTES = 256 * 2**20
+"""Per-process budget of decoded backgrounds kept for reuse."""
+
+
+def resolve_asset(value: str) -> Path:
+    """A recipe path: ``builtin:demo/...`` -> the demo cache (rendered on first use)."""
+    if value.startswith(BUILTIN_PREFIX):
+        from robcompose.demo import builtin_path
+
+        return builtin_path(value[len(BUILTIN_PREFIX) :])
+    return Path(value)
+
+
+def open_recipe_library(recipe: Recipe) -> CropLibrary:
+    return load_library(resolve_asset(recipe.library))
+
+
+def list_backgrounds(path: str, *, check: bool = False) -> tuple[Path, ...]:
+    """Image files of a background source (a folder, non-recursive, sorted by name; or one
+    file). With ``check``, each file's header and end marker are verified (cheap, no full
+    decode), so a broken file fails before any work starts. Raises InputError naming it."""
+    p = resolve_asset(path)
+    if p.is_file():
+        files: tuple[Path, ...] = (p,)
+    elif p.is_dir():
+        try:
+            files = tuple(
+                sorted(
+                    f
+                    for f in p.iterdir()
+                    if f.suffix.lower() in IMAGE_SUFFIXES
+                    and not f.name.startswith(".")
+                    and f.is_file()
+                )
+            )
+        except OSError as exc:
+            raise InputError(f"cannot list background folder: {exc.strerror}", where=p) from exc
+        if not files:
+            raise InputError("background folder holds no image files", where=p)
+    else:
+        raise InputError("background folder or file not found", where=p)
+    if check:
+        for f in files:
+            probe_image_size(f)
+    return files
+
+
+def probe_image_size(path: Path) -> tuple[int, int]:
+    """``(width, height)`` of an image from its header, checking a JPEG/PNG is complete.
+    Other formats are decoded in full. Raises InputError naming the file."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(1 << 16)
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(max(0, size - 64))
+            tail = f.read()
+    except OSError as exc:
+        raise InputError(f"cannot read image: {exc.strerror}", where=path) from exc
+    wh: tuple[int, int] | None = None
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24:
+        wh = struct.unpack(">II", head[16:24])
+        if b"IEND" not in tail:
+            raise InputError("image file is truncated", where=path)
+    elif head[:2] == b"\xff\xd8":
+        wh = _jpeg_size(head)
+        if b"\xff\xd9" not in tail:
+            raise InputError("image file is truncated", where=path)
+    if wh is None or wh[0] <= 0 or wh[1] <= 0:
+        image = read_image(path)
+        return image.shape[1], image.shape[0]
+    return wh
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """Width and height from a JPEG's first SOF marker (None if not within ``data``)."""
+    i = 2
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        length = struct.unpack(">H", data[i + 2 : i + 4])[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+            return w, h
+        i += 2 + length
+    return None
+
+
+@dataclass(frozen=True)
+class PreparedCrop:
+    """A library crop ready to paste: premultiplied BGRA and its boolean-mask threshold."""
+
+    record: CropRecord
+    premultiplied: Image
+    alpha_threshold: int  # mask = alpha > alpha_threshold (0..255)
+
+
+class Assets:
+    """Everything rendering reads, opened once per process from a recipe."""
+
+    def __init__(self, recipe: Recipe, *, background_budget: int = BACKGROUND_CACHE_BYTES):
+        self.recipe = recipe
+        self.library = open_recipe_library(recipe)
+        self.backgrounds = {b.name: list_backgrounds(b.path) for b in recipe.backgrounds}
+        self._crops: dict[str, PreparedCrop] = {}
+        self._bg_cache: OrderedDict[tuple[str, str], Image] = OrderedDict()
+        self._bg_bytes = 0
+        self._bg_budget = background_budget
+
+    def crop(self, crop_id: str) -> PreparedCrop:
+        got = self._crops.get(crop_id)
+        if got is None:
+            record = self.library.get(crop_id)
+            bgra = self.library.load_rgba(record)
+            threshold = (
+                DEFAULT_MASK_THRESHOLD if record.mask_threshold is None else record.mask_threshold
+            )
+            got = PreparedCrop(record, premultiply(bgra), round(threshold * 255))
+            self._crops[crop_id] = got
+        return got
+
+    def background_path(self, source: str, file_name: str) -> Path:
+        for f in self.backgrounds[source]:
+            if f.name == file_name:
+                return f
+        raise InputError(f"no background {file_name!r} in source {source!r}")
+
+    def background(self, source: str, file_name: str) -> Image:
+        """The background scaled to cover the output size (BGR uint8), decoded once and
+        kept in an LRU within the byte budget. Treat as read-only."""
+        key = (source, file_name)
+        hit = self._bg_cache.get(key)
+        if hit is not None:
+            self._bg_cache.move_to_end(key)
+            return hit
+        out_w, out_h = self.recipe.image_size
+        image = resize_cover(
+            decode_for_size(self.background_path(source, file_name), out_w, out_h), out_w, out_h
+        )
+        self._bg_cache[key] = image
+        self._bg_bytes += image.nbytes
+        while self._bg_bytes > self._bg_budget and len(self._bg_cache) > 1:
+            _, old = self._bg_cache.popitem(last=False)
+            self._bg_bytes -= old.nbytes
+        return image
+
+
+_REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4))
+_REDUCED_2 = ((2, cv2.IMREAD_REDUCED_COLOR_2),)
+
+
+def decode_for_size(path: Path, out_w: int, out_h: int) -> Image:
+    """Decode an image as BGR, using JPEG DCT-domain downscaling (1/2, 1/4, 1/8) when the
+    source is at least that much larger than needed to cover ``out_w`` x ``out_h``."""
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        w, h = probe_image_size(path)
+        need = max(out_w / w, out_h / h)  # cover scale from the full-size source
+        for factor, flag in (*_REDUCED, *_REDUCED_2):
+            if need * factor <= 1.0:
+                data = np.fromfile(str(path), dtype=np.uint8)
+                image = cv2.imdecode(data, flag)
+                if image is None:
+                    raise InputError("cannot decode image", where=path)
+                return np.ascontiguousarray(image)
+    return read_image(path)

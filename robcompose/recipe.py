@@ -1,0 +1,290 @@
+"""The recipe: a pydantic model tree (unknown keys are errors) and its YAML loader.
+
+:func:`load_recipe` validates the YAML file's fields, resolves relative paths against the
+recipe's folder, then checks the assets (library, backgrounds) before any work starts.
+Every error is a :class:`~robcompose.errors.RecipeError` whose ``where`` is the dotted
+field path (``robot_types.sphero.size_px``) or the file to fix.
+
+Paths may also be ``builtin:demo/...``: the demo assets robcompose renders in code on first
+use into its cache folder (see :mod:`robcompose.demo`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from robcompose.errors import InputError, RecipeError, RobcomposeError
+
+BUILTIN_PREFIX = "builtin:"
+
+
+def _check_range(value: tuple[float, float]) -> tuple[float, float]:
+    if value[0] > value[1]:
+        raise ValueError(f"range [min, max] needs min <= max, got [{value[0]}, {value[1]}]")
+    return value
+
+
+PositiveRange = Annotated[
+    tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]],
+    AfterValidator(_check_range),
+]
+"""Inclusive ``[min, max]`` of positive floats (sampled uniformly)."""
+CountRange = Annotated[
+    tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]],
+    AfterValidator(_check_range),
+]
+"""Inclusive ``[min, max]`` of positive integers (balanced over its values)."""
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9._-]+$")]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BackgroundSource(_Model):
+    """One background source: a folder of images (or one image file), balanced by weight."""
+
+    name: Name
+    path: str = Field(description="Folder of images or one image; relative to the recipe.")
+    weight: float = Field(1.0, gt=0, description="Share of images using this source.")
+
+
+class RobotType(_Model):
+    """Per robot type: pasted size and balancing."""
+
+    size_px: PositiveRange = Field(
+        description="Longest side of the pasted crop in pixels, [min, max], sampled uniformly."
+    )
+    weight: float = Field(1.0, gt=0, description="Share of robot instances of this type.")
+    identities: list[Name] | None = Field(
+        None,
+        description="Identities to use (default: every identity of this type in the library);"
+        " balanced equally.",
+    )
+
+
+class Recipe(_Model):
+    """A dataset recipe. See docs/recipe.md for every key."""
+
+    seed: int = Field(0, ge=0, description="Seed of every random draw of the run.")
+    count: int = Field(100, ge=1, description="Number of images to generate.")
+    image_size: tuple[Annotated[int, Field(ge=16)], Annotated[int, Field(ge=16)]] = Field(
+        (1600, 1200), description="[width, height] of every output frame, pixels."
+    )
+    library: str = Field(description="Crop library folder (relative to the recipe file).")
+    backgrounds: list[BackgroundSource] = Field(min_length=1)
+    robots_per_image: CountRange = Field((1, 4), description="Inclusive [min, max].")
+    robot_types: dict[Name, RobotType] = Field(min_length=1)
+    splits: dict[Name, Annotated[float, Field(gt=0)]] = Field(
+        default_factory=lambda: {"train": 0.9, "val": 0.1},
+        description="Split name -> share of images; shares sum to 1.",
+    )
+    exports: list[Name] = Field(
+        default_factory=lambda: ["coco"], description="Export formats; coco is always written."
+    )
+    export_options: dict[Name, dict[str, Any]] = Field(
+        default_factory=dict, description="Per export format, its options."
+    )
+    image_format: Literal["jpg", "png"] = "jpg"
+    jpeg_quality: int = Field(95, ge=1, le=100)
+    max_occlusion: Fraction = Field(
+        0.5, description="Largest fraction of a robot's pixels other robots may cover."
+    )
+    min_visible_fraction: Fraction = Field(
+        0.3,
+        description="Smallest visible fraction (after occlusion and frame cut) of a robot;"
+        " placements below it are resampled.",
+    )
+    allow_truncation: bool = Field(False, description="Let robots be cut by the frame border.")
+    placement_attempts: int = Field(
+        50, ge=1, description="Positions tried per robot before it is left out of the image."
+    )
+
+    @field_validator("exports")
+    @classmethod
+    def _coco_first(cls, value: list[str]) -> list[str]:
+        # COCO is always written; keep the user's order for the rest, without duplicates.
+        out = ["coco"]
+        for name in value:
+            if name not in out:
+                out.append(name)
+        return out
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Recipe:
+        total = sum(self.splits.values())
+        if not math.isclose(total, 1.0, abs_tol=1e-6):
+            raise _FieldError("splits", f"shares must sum to 1, got {total:g}")
+        names = [b.name for b in self.backgrounds]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise _FieldError(f"backgrounds.{i}.name", f"duplicate source name {name!r}")
+        width, height = self.image_size
+        for type_name, spec in self.robot_types.items():
+            biggest = spec.size_px[1]
+            # Without truncation, every rotation of the crop must fit: its diagonal can be up
+            # to sqrt(2) times its longest side.
+            limit = min(width, height) / (1.0 if self.allow_truncation else math.sqrt(2.0))
+            if biggest > limit:
+                raise _FieldError(
+                    f"robot_types.{type_name}.size_px",
+                    f"max size {biggest:g} px is larger than the {width}x{height} frame allows"
+                    f" ({limit:.0f} px{'' if self.allow_truncation else ' at every rotation'})",
+                )
+        from robcompose.export import get_exporter
+
+        for i, name in enumerate(self.exports):
+            get_exporter(name, where=f"exports.{max(i - 1, 0)}")
+        for name, options in self.export_options.items():
+            exporter = get_exporter(name, where=f"export_options.{name}")
+            try:
+                exporter.Options.model_validate(options)
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                path = ".".join(str(p) for p in ("export_options", name, *err["loc"]))
+                raise _FieldError(path, err["msg"]) from None
+        return self
+
+    def export_options_for(self, name: str) -> BaseModel:
+        """The validated ``Options`` model of export ``name`` (defaults when not given)."""
+        from robcompose.export import get_exporter
+
+        return get_exporter(name).Options.model_validate(self.export_options.get(name, {}))
+
+    @property
+    def image_suffix(self) -> str:
+        return f".{self.image_format}"
+
+
+class _FieldError(ValueError):
+    """A cross-field check failing on a named field (pydantic keeps the message)."""
+
+    def __init__(self, where: str, message: str) -> None:
+        super().__init__(f"@{where}@ {message}")
+
+
+def _recipe_error(exc: ValidationError, source: str | Path | None) -> RecipeError:
+    """One-line RecipeError from the first pydantic error, naming the dotted field path."""
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"])
+    msg = str(err["msg"])
+    if "@" in msg and "@ " in msg:
+        # A cross-field check: it names its own field.
+        start = msg.index("@")
+        end = msg.index("@ ", start + 1)
+        loc, msg = msg[start + 1 : end], msg[end + 2 :]
+    elif err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif err["type"] == "missing":
+        msg = "required key is missing"
+    msg = msg.removeprefix("Value error, ")
+    if loc:
+        return RecipeError(msg, where=loc)
+    return RecipeError(msg, where=source)
+
+
+def parse_recipe(data: Any, *, source: str | Path | None = None) -> Recipe:
+    """Validate a recipe mapping (paths are taken as given)."""
+    if not isinstance(data, Mapping):
+        raise RecipeError("a recipe must be a YAML mapping of keys", where=source)
+    try:
+        return Recipe.model_validate(dict(data))
+    except ValidationError as exc:
+        raise _recipe_error(exc, source) from exc
+    except RobcomposeError:
+        raise
+
+
+def _resolve(value: str, base: Path) -> str:
+    if value.startswith(BUILTIN_PREFIX):
+        return value
+    p = Path(value).expanduser()
+    return str(p if p.is_absolute() else (base / p).resolve())
+
+
+def resolve_paths(recipe: Recipe, base_dir: Path) -> Recipe:
+    """The recipe with relative ``library`` and background paths made absolute."""
+    return recipe.model_copy(
+        update={
+            "library": _resolve(recipe.library, base_dir),
+            "backgrounds": [
+                b.model_copy(update={"path": _resolve(b.path, base_dir)})
+                for b in recipe.backgrounds
+            ],
+        }
+    )
+
+
+def load_recipe(path: str | Path, *, check_assets: bool = True) -> Recipe:
+    """Read, validate and resolve a recipe YAML file; with ``check_assets`` also check that
+    the library and backgrounds it names are usable (see :func:`check_recipe_assets`)."""
+    p = Path(path)
+    if not p.is_file():
+        raise RecipeError("recipe file not found", where=p)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise RecipeError(f"cannot read YAML: {first}", where=p) from exc
+    recipe = resolve_paths(parse_recipe(data, source=p), p.resolve().parent)
+    if check_assets:
+        check_recipe_assets(recipe)
+    return recipe
+
+
+def check_recipe_assets(recipe: Recipe) -> None:
+    """Check the library and backgrounds before any work: the library opens and has crops
+    for every recipe type (and listed identity); each background source holds at least one
+    readable image. Raises RecipeError/InputError/LibraryError naming the field or file."""
+    from robcompose.compose.assets import list_backgrounds, open_recipe_library
+
+    library = open_recipe_library(recipe)
+    if len(library) == 0:
+        raise RecipeError(f"crop library {library.root} has no crops", where="library")
+    for type_name, spec in recipe.robot_types.items():
+        crops = library.select(robot_type=type_name)
+        if not crops:
+            known = sorted({r.robot_type for r in library.records})
+            raise RecipeError(
+                f"no crops of this type in the library (it has: {', '.join(known)})",
+                where=f"robot_types.{type_name}",
+            )
+        have = {r.identity for r in crops}
+        for j, identity in enumerate(spec.identities or []):
+            if identity not in have:
+                raise RecipeError(
+                    f"no crops of identity {identity!r} (library has: {', '.join(sorted(have))})",
+                    where=f"robot_types.{type_name}.identities.{j}",
+                )
+    for i, source in enumerate(recipe.backgrounds):
+        try:
+            list_backgrounds(source.path, check=True)
+        except InputError as exc:
+            if exc.where is None:
+                raise RecipeError(exc.message, where=f"backgrounds.{i}.path") from exc
+            raise
+
+
+def recipe_schema() -> dict[str, Any]:
+    """The recipe's JSON Schema (what ``robcompose recipe schema`` prints)."""
+    return Recipe.model_json_schema()
+
+
+def recipe_schema_json() -> str:
+    return json.dumps(recipe_schema(), indent=2, sort_keys=True)
