@@ -202,3 +202,39 @@ def box_iou(a_xywh: ArrayLike, b_xywh: ArrayLike) -> float:
     inter = iw * ih
     union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
     return float(inter / union) if union > 0 else 0.0
+
+
+def mask_to_oriented_box(mask: ArrayLike, heading_deg: float) -> FloatArray | None:
+    """Tightest rectangle around the nonzero pixels of a 2-D mask whose sides are parallel
+    and perpendicular to ``heading_deg``, as 4 corners ``(4, 2)`` (x, y) in the pixel-corner
+    frame, or None if the mask is empty.
+
+    Each pixel counts as its whole unit square, so heading 0 gives exactly the corners of
+    :func:`mask_to_box`. Corner order (DOTA's, clockwise on screen, first edge = the front):
+    front-left, front-right, back-right, back-left, where "left" is the robot's left when it
+    looks along its heading as seen from the camera (heading 0: left = top of the image).
+    """
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise ValueError(f"mask must be 2-D, got shape {m.shape}")
+    rows, cols = np.nonzero(m)
+    if rows.size == 0:
+        return None
+    front = heading_to_vector(heading_deg)
+    left = np.array([front[1], -front[0]])  # front rotated 90 degrees CCW on screen
+    centres = np.stack([cols + 0.5, rows + 0.5], axis=-1).astype(np.float64)
+    along, across = centres @ front, centres @ left
+    # A unit square's projection on a unit axis (a, b) spans |a| + |b|: half each side.
+    half_along = 0.5 * (abs(front[0]) + abs(front[1]))
+    half_across = 0.5 * (abs(left[0]) + abs(left[1]))
+    a0, a1 = along.min() - half_along, along.max() + half_along
+    b0, b1 = across.min() - half_across, across.max() + half_across
+    return np.array(
+        [
+            a1 * front + b1 * left,  # front-left
+            a1 * front + b0 * left,  # front-right
+            a0 * front + b0 * left,  # back-right
+            a0 * front + b1 * left,  # back-left
+        ],
+        dtype=np.float64,
+    )

@@ -5,9 +5,16 @@ from __future__ import annotations
 from robcompose.errors import RecipeError
 from robcompose.export.base import DatasetInfo, Exporter
 from robcompose.export.coco import COCOExporter
+from robcompose.export.stage2 import Stage2Exporter
+from robcompose.export.tfrecord import TFRecordExporter
+from robcompose.export.yolo import YOLOExporter, YOLOOBBExporter
 
 EXPORTERS: dict[str, type[Exporter]] = {
     COCOExporter.name: COCOExporter,
+    TFRecordExporter.name: TFRecordExporter,
+    Stage2Exporter.name: Stage2Exporter,
+    YOLOExporter.name: YOLOExporter,
+    YOLOOBBExporter.name: YOLOOBBExporter,
 }
 """Format name -> exporter class. Filled explicitly below, never by import side effects."""
 
