@@ -1,0 +1,230 @@
+"""Alignment of crops to heading 0, heading suggestions and heading tracking.
+
+Every crop in the library is stored *aligned*: rotated by ``-heading`` about its centre so the
+robot's front points along +x. Rotation resamples premultiplied colour (colour x alpha) with
+bilinear interpolation and divides by the interpolated alpha afterwards, so transparent
+pixels (stored as colour 0) never bleed a dark fringe into the edge. Cardinal headings
+(multiples of 90 degrees) rotate losslessly by transposition.
+
+Crops are BGRA ``uint8`` ``(H, W, 4)``; angles in degrees, counter-clockwise on screen (the
+convention of :mod:`robcompose.geometry`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robcompose.crops.library import CropLibrary
+from robcompose.errors import InputError
+from robcompose.geometry import (
+    mask_to_box,
+    normalize_heading,
+    rotated_bounds,
+    rotation_matrix,
+    to_opencv_affine,
+    vector_to_heading,
+)
+from robcompose.images import Image
+from robcompose.records import CropRecord
+
+F32 = NDArray[np.float32]
+
+
+def rotate_bgra(bgra: Image, rotation_deg: float, *, cut: bool = True) -> Image:
+    """Rotate a BGRA crop by ``rotation_deg`` counter-clockwise on screen about its centre.
+
+    The canvas grows to the rotated bounds (plus one pixel for the soft edge); with ``cut``
+    the result is re-cut to the tight box of its nonzero alpha. Colour is zero where alpha is.
+    """
+    _check_bgra(bgra)
+    r = float(normalize_heading(rotation_deg))
+    quarter = r / 90.0
+    if abs(quarter - round(quarter)) < 1e-9:
+        out = np.ascontiguousarray(np.rot90(bgra, k=round(quarter) % 4))
+    else:
+        h, w = bgra.shape[:2]
+        bw, bh = rotated_bounds(w, h, r)
+        ow, oh = math.ceil(bw) + 2, math.ceil(bh) + 2
+        m = rotation_matrix((w / 2.0, h / 2.0), r)
+        m[:, 2] += (ow / 2.0 - w / 2.0, oh / 2.0 - h / 2.0)
+        out = _warp_premultiplied(bgra, to_opencv_affine(m), (ow, oh))
+    return cut_to_alpha(out) if cut else out
+
+
+def _warp_premultiplied(
+    bgra: Image, cv_matrix: NDArray[np.float64], size: tuple[int, int]
+) -> Image:
+    """``cv2.warpAffine`` of premultiplied colour; ``cv_matrix`` in OpenCV's pixel frame."""
+    alpha = bgra[..., 3:4].astype(np.float32) / 255.0
+    premult = np.concatenate([bgra[..., :3].astype(np.float32) * alpha, alpha * 255.0], axis=2)
+    warped = cv2.warpAffine(
+        premult,
+        cv_matrix,
+        size,
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0.0, 0.0, 0.0, 0.0),
+    )
+    a = warped[..., 3]
+    a8 = np.clip(np.round(a), 0, 255).astype(np.uint8)
+    colour = warped[..., :3] / np.maximum(a / 255.0, 1e-6)[..., None]
+    bgr = np.clip(np.round(colour), 0, 255).astype(np.uint8)
+    bgr[a8 == 0] = 0
+    return np.dstack([bgr, a8])
+
+
+def cut_to_alpha(bgra: Image) -> Image:
+    """Cut a BGRA image to the tight box of its nonzero alpha (unchanged if all zero)."""
+    box = mask_to_box(bgra[..., 3] > 0)
+    if box is None:
+        return bgra
+    x, y, w, h = (int(v) for v in box)
+    return np.ascontiguousarray(bgra[y : y + h, x : x + w])
+
+
+def align_crop(rgba: Image, heading_deg: float) -> Image:
+    """The aligned crop (front along +x) of a robot crop whose robot has ``heading_deg``:
+    rotated by ``-heading_deg``, premultiplied, re-cut to its tight box."""
+    return rotate_bgra(rgba, -float(heading_deg))
+
+
+def realign_crop(library: CropLibrary, crop_id: str, heading_deg: float) -> CropRecord:
+    """Correct the source heading of a library crop to ``heading_deg`` (``crop align``).
+
+    The stored crop was rotated by ``-old``; the source crop is that rotated back by ``+old``
+    and the correct aligned crop is the source rotated by ``-new``. Both are done as ONE
+    relative rotation by ``old - new`` (one extra bilinear resampling, none for multiples of
+    90 degrees). ``source_heading_deg`` becomes ``heading_deg``; ``source_box`` (the crop's box
+    in the source frame) stays as it was; width and height follow the new PNG.
+    """
+    if not math.isfinite(heading_deg):
+        raise InputError(f"heading must be a finite number, got {heading_deg}", where="--heading")
+    record = library.get(crop_id)
+    new = float(normalize_heading(heading_deg))
+    rotated = rotate_bgra(library.load_rgba(record), record.source_heading_deg - new)
+    return library.update(crop_id, rgba=rotated, source_heading_deg=new)
+
+
+def suggest_heading(rgba: Image) -> float:
+    """A guess of the robot's heading in an (unaligned) crop, degrees in [0, 360).
+
+    The axis is the principal axis of the alpha mask (second moments). Its sign, and the whole
+    direction for round robots (axis ratio below 1.15), comes from the most salient colour:
+    the direction from the alpha centroid to the centroid of the 3 % most saturated-and-bright
+    pixels (LEDs and markers usually sit at the front). A guess for the user to confirm: the
+    principal axis may be the side-to-side axis of a wide robot.
+    """
+    _check_bgra(rgba)
+    alpha = rgba[..., 3].astype(np.float64) / 255.0
+    total = alpha.sum()
+    if total <= 0:
+        raise InputError("crop has no opaque pixels", where="suggest_heading")
+    yy, xx = np.mgrid[0 : rgba.shape[0], 0 : rgba.shape[1]] + 0.5
+    cx, cy = (alpha * xx).sum() / total, (alpha * yy).sum() / total
+    dx, dy = xx - cx, yy - cy
+    cov = (
+        np.array(
+            [
+                [(alpha * dx * dx).sum(), (alpha * dx * dy).sum()],
+                [(alpha * dx * dy).sum(), (alpha * dy * dy).sum()],
+            ]
+        )
+        / total
+    )
+    evals, evecs = np.linalg.eigh(cov)
+    axis = evecs[:, 1]  # largest eigenvalue
+    elongated = evals[1] > 1.15**2 * max(evals[0], 1e-12)
+
+    hsv = cv2.cvtColor(np.ascontiguousarray(rgba[..., :3]), cv2.COLOR_BGR2HSV).astype(np.float64)
+    salience = hsv[..., 1] * hsv[..., 2] * (alpha > 0.5)
+    cutoff = np.quantile(salience[alpha > 0.5], 0.97) if (alpha > 0.5).any() else 0.0
+    salient = (salience >= cutoff) & (salience > 0)
+    sx = xx[salient].mean() - cx if salient.any() else 0.0
+    sy = yy[salient].mean() - cy if salient.any() else 0.0
+    if not elongated and (sx, sy) != (0.0, 0.0):
+        return float(vector_to_heading(sx, sy))
+    if axis[0] * sx + axis[1] * sy < 0:
+        axis = -axis
+    return float(vector_to_heading(axis[0], axis[1]))
+
+
+# --------------------------------------------------------------------------------------------
+# Heading tracking: rotation registration of each crop against the first
+# --------------------------------------------------------------------------------------------
+
+
+def _centred(bgra: Image, rotation_deg: float, canvas: int, scale: float) -> F32:
+    """Premultiplied float crop rotated by ``rotation_deg`` about its alpha centroid and
+    scaled, placed with the centroid at the centre of a ``canvas`` x ``canvas`` square."""
+    alpha = bgra[..., 3].astype(np.float32) / 255.0
+    yy, xx = np.mgrid[0 : bgra.shape[0], 0 : bgra.shape[1]] + 0.5
+    total = float(alpha.sum())
+    cx, cy = float((alpha * xx).sum() / total), float((alpha * yy).sum() / total)
+    m = rotation_matrix((cx, cy), rotation_deg, scale)
+    m[:, 2] += (canvas / 2.0 - cx, canvas / 2.0 - cy)
+    premult = np.concatenate(
+        [bgra[..., :3].astype(np.float32) * alpha[..., None], alpha[..., None] * 255.0], axis=2
+    )
+    warped = cv2.warpAffine(premult, to_opencv_affine(m), (canvas, canvas), flags=cv2.INTER_LINEAR)
+    return np.asarray(warped, dtype=np.float32)
+
+
+def _score(ref: F32, moving: F32) -> float:
+    """Normalised cross-correlation of two premultiplied BGRA canvases (1 = identical)."""
+    a, b = ref.ravel() - ref.mean(), moving.ravel() - moving.mean()
+    return float(a @ b / max(math.sqrt(float(a @ a) * float(b @ b)), 1e-9))
+
+
+def rotation_between(reference: Image, moving: Image) -> float:
+    """How far the robot in ``moving`` is turned from the one in ``reference`` (both BGRA
+    crops cut from frames of the same camera), degrees counter-clockwise on screen in [0, 360).
+
+    Brute-force search: ``moving`` is rotated back by each candidate angle about its alpha
+    centroid and compared with ``reference`` by normalised cross-correlation of premultiplied
+    colour and alpha; 3-degree steps on copies downscaled to ~48 px, then 0.5-degree steps at
+    up to 160 px around the best, refined by a parabola through the best three.
+    """
+    _check_bgra(reference)
+    _check_bgra(moving)
+    size = max(*reference.shape[:2], *moving.shape[:2])
+    diag = math.hypot(size, size)
+
+    def search(angles: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
+        canvas = math.ceil(diag * scale) + 4
+        ref = _centred(reference, 0.0, canvas, scale)
+        return np.array([_score(ref, _centred(moving, -a, canvas, scale)) for a in angles])
+
+    coarse = np.arange(0.0, 360.0, 3.0)
+    best = float(coarse[int(np.argmax(search(coarse, min(1.0, 48.0 / size))))])
+    fine = best + np.arange(-3.0, 3.01, 0.5)
+    scores = search(fine, min(1.0, 160.0 / size))
+    i = int(np.argmax(scores))
+    angle = float(fine[i])
+    if 0 < i < len(fine) - 1:
+        s0, s1, s2 = scores[i - 1], scores[i], scores[i + 1]
+        denom = s0 - 2 * s1 + s2
+        if denom < 0:
+            angle += 0.5 * 0.5 * (s0 - s2) / denom
+    return float(normalize_heading(angle))
+
+
+def track_headings(crops: Sequence[Image], first_heading_deg: float) -> list[float]:
+    """Headings of a moving robot: ``crops[0]`` has ``first_heading_deg``; every later crop's
+    heading is the first plus its :func:`rotation_between` the first crop (registration
+    against the first crop, so errors do not accumulate along the sequence)."""
+    if not crops:
+        return []
+    first = float(normalize_heading(first_heading_deg))
+    return [first] + [
+        float(normalize_heading(first + rotation_between(crops[0], c))) for c in crops[1:]
+    ]
+
+
+def _check_bgra(bgra: Image) -> None:
+    if bgra.ndim != 3 or bgra.shape[2] != 4 or bgra.dtype != np.uint8:
+        raise ValueError(f"expected a BGRA uint8 crop (H, W, 4), got {bgra.dtype} {bgra.shape}")

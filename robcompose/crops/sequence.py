@@ -1,0 +1,180 @@
+"""Inputs of the croppers: frame sequences (image files or one video), per-frame headings
+from CSV, and ``--tag key=value`` options, each checked with a one-line error naming the file
+or option.
+
+Frames of a video ``clip.avi`` are named ``clip_000000.png``, ``clip_000001.png``, ... (0-based
+frame index; the name ``--save-masks`` uses) and cite ``clip.avi#000012`` as their source.
+Image files keep their file name and cite their path.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from robcompose.errors import InputError
+from robcompose.geometry import normalize_heading
+from robcompose.images import VIDEO_SUFFIXES, Image, read_image, read_video_frames
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame: ``name`` (file name for its mask PNG), ``source`` (what the crop record
+    cites as its source frame) and the BGR ``uint8`` ``(H, W, 3)`` pixels."""
+
+    name: str
+    source: str
+    image: Image
+
+
+class FrameSequence:
+    """An ordered sequence of frames, decoded lazily one at a time (image files) or held
+    decoded (a video). ``names`` and ``sources`` are known without decoding images."""
+
+    def __init__(
+        self, names: Sequence[str], sources: Sequence[str], load: Callable[[int], Image]
+    ) -> None:
+        self.names = tuple(names)
+        self.sources = tuple(sources)
+        self._load = load
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i, (name, source) in enumerate(zip(self.names, self.sources, strict=True)):
+            yield Frame(name, source, self._load(i))
+
+
+def open_frames(paths: Sequence[str | Path], *, option: str = "--frames") -> FrameSequence:
+    """Frames from image files (decoded when iterated) or from exactly one video file.
+
+    Raises :class:`InputError` naming the file for a missing one, or naming ``option`` when
+    the list is empty, mixes a video with other files, or two frames share a file name (their
+    masks would overwrite each other).
+    """
+    files = [Path(p) for p in paths]
+    if not files:
+        raise InputError("no frames given", where=option)
+    for f in files:
+        if not f.exists():
+            raise InputError("file not found", where=f)
+        if not f.is_file():
+            raise InputError("not a file", where=f)
+    videos = [f for f in files if f.suffix.lower() in VIDEO_SUFFIXES]
+    if videos:
+        if len(files) > 1:
+            raise InputError("give either one video file or image files, not both", where=option)
+        video = files[0]
+        decoded = read_video_frames(video)
+        names = [f"{video.stem}_{i:06d}.png" for i in range(len(decoded))]
+        sources = [f"{video}#{i:06d}" for i in range(len(decoded))]
+        return FrameSequence(names, sources, decoded.__getitem__)
+    names = [f.name for f in files]
+    seen: dict[str, Path] = {}
+    for f in files:
+        if f.name in seen:
+            raise InputError(
+                f"two frames share the file name {f.name!r} ({seen[f.name]} and {f}); "
+                "their masks would collide",
+                where=option,
+            )
+        seen[f.name] = f
+    return FrameSequence(names, [str(f) for f in files], lambda i: read_image(files[i]))
+
+
+def frames_from_images(
+    images: Sequence[Image], names: Sequence[str] | None = None
+) -> FrameSequence:
+    """Frames already in memory (the app's uploads); default names ``frame_000000.png``..."""
+    labels = (
+        list(names) if names is not None else [f"frame_{i:06d}.png" for i in range(len(images))]
+    )
+    if len(labels) != len(images):
+        raise ValueError(f"{len(images)} images but {len(labels)} names")
+    return FrameSequence(labels, labels, lambda i: images[i])
+
+
+def load_backgrounds(paths: Sequence[str | Path], *, option: str = "--background") -> list[Image]:
+    """Decode the empty-scene frames (image files or one video); all must share one size."""
+    frames = list(open_frames(paths, option=option))
+    first = frames[0]
+    for f in frames[1:]:
+        if f.image.shape != first.image.shape:
+            raise InputError(
+                f"background is {f.image.shape[1]}x{f.image.shape[0]} but {first.source} is "
+                f"{first.image.shape[1]}x{first.image.shape[0]}",
+                where=f.source,
+            )
+    return [f.image for f in frames]
+
+
+def read_headings_csv(path: str | Path, names: Sequence[str]) -> dict[str, float]:
+    """Per-frame headings from a CSV with the header ``frame,heading_deg``.
+
+    ``frame`` is the frame's file name (``frame_003.png``), its stem (``frame_003``) or its
+    0-based index in the sequence; ``heading_deg`` a number of degrees (wrapped to [0, 360)).
+    Every frame needs exactly one row. Returns ``{frame name: heading}``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("file not found", where=p)
+    lookup: dict[str, str] = {}
+    for i, name in enumerate(names):
+        for key in (name, Path(name).stem, str(i)):
+            lookup.setdefault(key, name)
+    headings: dict[str, float] = {}
+    with p.open(newline="", encoding="utf-8") as handle:
+        reader = csv.reader(handle)
+        header = next(reader, None)
+        if header is None or [h.strip() for h in header] != ["frame", "heading_deg"]:
+            raise InputError(
+                "the first line must be the header 'frame,heading_deg'", where=f"{p}:1"
+            )
+        for lineno, row in enumerate(reader, start=2):
+            if not row or not "".join(row).strip():
+                continue
+            where = f"{p}:{lineno}"
+            if len(row) != 2:
+                raise InputError(f"expected 2 columns, got {len(row)}", where=where)
+            key, value = row[0].strip(), row[1].strip()
+            if key not in lookup:
+                raise InputError(f"no frame named {key!r} in the sequence", where=where)
+            try:
+                heading = float(value)
+            except ValueError:
+                raise InputError(f"heading {value!r} is not a number", where=where) from None
+            if not math.isfinite(heading):
+                raise InputError(f"heading {value!r} is not finite", where=where)
+            name = lookup[key]
+            if name in headings:
+                raise InputError(f"a second heading for frame {name!r}", where=where)
+            headings[name] = float(normalize_heading(heading))
+    missing = [n for n in names if n not in headings]
+    if missing:
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        raise InputError(f"no heading for frame(s) {', '.join(missing[:3])}{more}", where=p)
+    return headings
+
+
+def parse_tags(items: Sequence[str], *, option: str = "--tag") -> dict[str, str]:
+    """``["lighting=lamp", "floor=green"]`` -> ``{"floor": "green", "lighting": "lamp"}``."""
+    tags: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise InputError(f"expected key=value, got {item!r}", where=option)
+        if key.strip() in tags:
+            raise InputError(f"tag {key.strip()!r} given twice", where=option)
+        tags[key.strip()] = value.strip()
+    return dict(sorted(tags.items()))
+
+
+def check_heading(value: float, *, option: str = "--heading") -> float:
+    """A finite heading wrapped to [0, 360)."""
+    if not math.isfinite(value):
+        raise InputError(f"heading must be a finite number, got {value}", where=option)
+    return float(normalize_heading(value))
