@@ -1,0 +1,216 @@
+"""torch Datasets over robcompose's exports on disk (needs the ``[train]`` extra).
+
+- :class:`CocoDetection`: ``DATASET/annotations/instances_<split>.json`` + ``DATASET/images/``,
+  in torchvision's detection format.
+- :class:`Stage2Crops`: ``DATASET/stage2/<type>/<split>/index.jsonl`` square crops with
+  identity index and heading.
+
+Images come out as float32 tensors ``(3, H, W)`` in [0, 1], RGB; boxes as XYXY pixels of the
+tensor (after the resize to the model's input size).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch.utils.data import Dataset
+
+from robcompose.errors import InputError
+from robcompose.geometry import BoxFormat, convert_boxes, heading_to_bin
+from robcompose.images import read_image
+
+Stage1Transform = Callable[..., dict[str, Any]]
+Stage2Transform = Callable[[NDArray[np.uint8], float], tuple[NDArray[np.uint8], float]]
+
+
+def _load_json(path: Path) -> Any:
+    if not path.is_file():
+        raise InputError("file not found", where=path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not valid JSON: {exc}", where=path) from exc
+
+
+def read_rgb(path: Path) -> NDArray[np.uint8]:
+    """RGB ``(H, W, 3)`` uint8 (robcompose's readers give BGR)."""
+    return np.ascontiguousarray(read_image(path)[..., ::-1])
+
+
+def to_tensor(image_rgb: NDArray[np.uint8]) -> torch.Tensor:
+    """``(H, W, 3)`` uint8 -> ``(3, H, W)`` float32 in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(image_rgb.transpose(2, 0, 1))).float() / 255.0
+
+
+def load_coco(dataset_root: str | Path, split: str) -> dict[str, Any]:
+    """The COCO dict of one split; InputError naming the file when missing or malformed."""
+    path = Path(dataset_root) / "annotations" / f"instances_{split}.json"
+    data = _load_json(path)
+    if not isinstance(data, dict) or not {"images", "annotations", "categories"} <= set(data):
+        raise InputError("not a COCO detection file (images/annotations/categories)", where=path)
+    return data
+
+
+class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
+    """Stage-1 frames and targets from a COCO export.
+
+    Item ``i``: ``(image, target)`` with ``image`` ``(3, H, W)`` float32 resized to
+    ``size = (width, height)`` and ``target`` = ``{"boxes": (N, 4) float32 XYXY pixels of the
+    resized image, "labels": (N,) int64 COCO category ids (robot type position + 1),
+    "image_id": int64 scalar, "annotation_ids": (N,) int64}``. The annotation ids lead back
+    to ``identity`` / ``heading_deg`` in :attr:`coco` for evaluation. ``transform`` (from
+    :func:`robcompose.train.augment.stage1_transform`) runs on the resized image.
+    """
+
+    def __init__(
+        self,
+        dataset_root: str | Path,
+        split: str,
+        *,
+        size: tuple[int, int] = (400, 300),
+        transform: Stage1Transform | None = None,
+    ) -> None:
+        self.root = Path(dataset_root)
+        self.split = split
+        self.size = size
+        self.transform = transform
+        self.coco = load_coco(self.root, split)
+        self.images = sorted(self.coco["images"], key=lambda im: im["id"])
+        self.categories = [
+            str(c["name"]) for c in sorted(self.coco["categories"], key=lambda c: c["id"])
+        ]
+        self._anns: dict[Any, list[Mapping[str, Any]]] = {im["id"]: [] for im in self.images}
+        for ann in self.coco["annotations"]:
+            self._anns.setdefault(ann["image_id"], []).append(ann)
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def image_path(self, index: int) -> Path:
+        return self.root / "images" / str(self.images[index]["file_name"])
+
+    def load_resized(self, index: int) -> tuple[NDArray[np.uint8], tuple[float, float]]:
+        """Resized RGB frame and the (x, y) scale from original to resized pixels."""
+        image = read_rgb(self.image_path(index))
+        h, w = image.shape[:2]
+        resized = np.asarray(cv2.resize(image, self.size, interpolation=cv2.INTER_AREA), np.uint8)
+        return resized, (self.size[0] / w, self.size[1] / h)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        info = self.images[index]
+        image, (sx, sy) = self.load_resized(index)
+        anns = [a for a in self._anns.get(info["id"], []) if not a.get("iscrowd", 0)]
+        boxes = convert_boxes(
+            np.array([a["bbox"] for a in anns], np.float64).reshape(-1, 4),
+            BoxFormat.XYWH,
+            BoxFormat.XYXY,
+        ) * np.array([sx, sy, sx, sy])
+        labels = [int(a["category_id"]) for a in anns]
+        ids = [int(a["id"]) for a in anns]
+        if self.transform is not None:
+            out = self.transform(
+                image=image, bboxes=boxes, labels=labels, indices=list(range(len(anns)))
+            )
+            image = out["image"]
+            boxes = np.asarray(out["bboxes"], np.float64).reshape(-1, 4)
+            kept = [int(i) for i in out["indices"]]
+            labels = [labels[i] for i in kept]
+            ids = [ids[i] for i in kept]
+        # torchvision's SSD rejects degenerate boxes; a box under a pixel is no target.
+        valid = ((boxes[:, 2] - boxes[:, 0]) >= 1.0) & ((boxes[:, 3] - boxes[:, 1]) >= 1.0)
+        target = {
+            "boxes": torch.as_tensor(boxes[valid], dtype=torch.float32).reshape(-1, 4),
+            "labels": torch.as_tensor(np.array(labels, np.int64)[valid], dtype=torch.int64),
+            "image_id": torch.tensor(int(info["id"]), dtype=torch.int64),
+            "annotation_ids": torch.as_tensor(np.array(ids, np.int64)[valid], dtype=torch.int64),
+        }
+        return to_tensor(image), target
+
+
+def detection_collate(
+    batch: list[tuple[torch.Tensor, dict[str, torch.Tensor]]],
+) -> tuple[list[torch.Tensor], list[dict[str, torch.Tensor]]]:
+    """Lists of images and targets, as torchvision's detection models take them."""
+    return [b[0] for b in batch], [b[1] for b in batch]
+
+
+def stage2_folder(dataset_root: str | Path, robot_type: str) -> Path:
+    return Path(dataset_root) / "stage2" / robot_type
+
+
+def read_classes(dataset_root: str | Path, robot_type: str) -> list[str]:
+    """Identities of a type (index = position) from ``stage2/<type>/classes.json``."""
+    path = stage2_folder(dataset_root, robot_type) / "classes.json"
+    classes = _load_json(path)
+    if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
+        raise InputError("must be a non-empty JSON list of identity names", where=path)
+    return classes
+
+
+class Stage2Crops(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
+    """One robot type's stage-2 crops of one split.
+
+    Item ``i``: ``(image, target)`` with ``image`` ``(3, S, S)`` float32 in [0, 1] RGB and
+    ``target`` = ``{"identity": int64, "heading_deg": float32 degrees, "heading_bin": int64}``.
+    ``transform`` (``lambda img, h: apply_stage2(t, img, h)``) runs on the uint8 crop and
+    returns the new heading; the bin is recomputed from it.
+    """
+
+    def __init__(
+        self,
+        dataset_root: str | Path,
+        robot_type: str,
+        split: str,
+        *,
+        transform: Stage2Transform | None = None,
+    ) -> None:
+        self.root = Path(dataset_root)
+        self.robot_type = robot_type
+        self.split = split
+        self.transform = transform
+        self.classes = read_classes(self.root, robot_type)
+        self.folder = stage2_folder(self.root, robot_type) / split
+        index = self.folder / "index.jsonl"
+        if not index.is_file():
+            raise InputError("stage-2 index not found", where=index)
+        self.rows: list[dict[str, Any]] = []
+        for n, line in enumerate(index.read_text(encoding="utf-8").splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+                idx = int(row["identity_index"])
+                float(row["heading_deg"])
+                str(row["file"])
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+                raise InputError(f"line {n}: bad stage-2 record ({exc!r})", where=index) from exc
+            if not 0 <= idx < len(self.classes):
+                raise InputError(
+                    f"line {n}: identity_index {idx} outside classes.json "
+                    f"({len(self.classes)} identities)",
+                    where=index,
+                )
+            self.rows.append(row)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        row = self.rows[index]
+        image = read_rgb(self.folder / str(row["file"]))
+        heading = float(row["heading_deg"])
+        if self.transform is not None:
+            image, heading = self.transform(image, heading)
+        target = {
+            "identity": torch.tensor(int(row["identity_index"]), dtype=torch.int64),
+            "heading_deg": torch.tensor(heading, dtype=torch.float32),
+            "heading_bin": torch.tensor(int(heading_to_bin(heading)), dtype=torch.int64),
+        }
+        return to_tensor(image), target

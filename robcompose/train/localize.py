@@ -1,0 +1,202 @@
+"""The paper's two-stage inference (needs the ``[train]`` extra).
+
+1. Stage 1 detects robots and their type on the frame resized to the detector's input size
+   (400x300 by default); boxes are scaled back to full-resolution pixels.
+2. Each box is cut from the *full-resolution* frame with the stage-2 export's rule: the box,
+   widened by ``margin`` of its side on each side (default 0.025, the middle of the export's
+   [-10 %, +15 %] jitter) and rounded to whole pixels, is centred on a black square of side
+   ``max(w, h)`` (also black where it leaves the frame), resized isotropically to the
+   network's input (INTER_AREA shrinking, INTER_LINEAR enlarging). Never stretched, so the
+   heading of the crop is the heading in the frame.
+3. The type's stage-2 network gives identity and heading; the results merge into one record
+   per robot.
+
+Record: ``{"bbox": [x, y, w, h] full-res pixels, "type", "type_score", "identity",
+"identity_score", "heading_deg", "heading_score", "score"}`` with ``score = type_score *
+identity_score`` (the ranking used for the two-stage mAP). A type without a stage-2 network
+gets ``identity``/``heading_deg`` null.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+
+from robcompose.errors import InputError
+from robcompose.geometry import heading_to_vector
+from robcompose.train.datasets import to_tensor
+from robcompose.train.engine import detect, predict_stage2
+from robcompose.train.models import Stage1Config, Stage2Config, load_checkpoint
+
+DEFAULT_MARGIN = 0.025
+
+
+def crop_window(
+    box_xywh: tuple[float, float, float, float], margin: float
+) -> tuple[int, int, int, int]:
+    """Whole-pixel window ``(x, y, w, h)``: the box widened by ``margin`` per side, edges
+    rounded to the nearest pixel edge (as the stage-2 export rounds its jittered window)."""
+    x, y, w, h = box_xywh
+    x0 = int(np.floor(x - margin * w + 0.5))
+    x1 = int(np.floor(x + w + margin * w + 0.5))
+    y0 = int(np.floor(y - margin * h + 0.5))
+    y1 = int(np.floor(y + h + margin * h + 0.5))
+    return x0, y0, max(1, x1 - x0), max(1, y1 - y0)
+
+
+def square_crop(
+    frame: NDArray[np.uint8], window: tuple[int, int, int, int], size: int
+) -> NDArray[np.uint8]:
+    """``window`` of a ``(H, W, 3)`` frame centred on a black square, resized to ``size``."""
+    x, y, w, h = window
+    side = max(w, h)
+    square = np.zeros((side, side, 3), np.uint8)
+    ox, oy = (side - w) // 2, (side - h) // 2
+    fh, fw = frame.shape[:2]
+    sx0, sy0, sx1, sy1 = max(x, 0), max(y, 0), min(x + w, fw), min(y + h, fh)
+    if sx1 > sx0 and sy1 > sy0:
+        square[oy + sy0 - y : oy + sy1 - y, ox + sx0 - x : ox + sx1 - x] = frame[sy0:sy1, sx0:sx1]
+    if side == size:
+        return square
+    interpolation = cv2.INTER_AREA if side > size else cv2.INTER_LINEAR
+    return np.asarray(cv2.resize(square, (size, size), interpolation=interpolation), np.uint8)
+
+
+@dataclass
+class Localizer:
+    """Stage 1 + one stage-2 network per robot type, on one device."""
+
+    stage1: nn.Module
+    stage1_config: Stage1Config
+    stage2: dict[str, tuple[nn.Module, Stage2Config]] = field(default_factory=dict)
+    device: str = "cpu"
+    score_threshold: float = 0.5
+    margin: float = DEFAULT_MARGIN
+
+    @classmethod
+    def from_runs(
+        cls, stage1_run: str | Path, stage2_runs: Mapping[str, str | Path], **kwargs: Any
+    ) -> Localizer:
+        """Load the detector and each ``type -> run`` stage-2 network (folders or files)."""
+        model, config = load_checkpoint(stage1_run)
+        if not isinstance(config, Stage1Config):
+            raise InputError("not a stage-1 run", where=stage1_run)
+        device = kwargs.get("device", "cpu")
+        nets = {}
+        for robot_type, run in stage2_runs.items():
+            net, cfg = load_checkpoint(run)
+            if not isinstance(cfg, Stage2Config):
+                raise InputError("not a stage-2 run", where=run)
+            if robot_type not in config.categories:
+                known = ", ".join(config.categories)
+                raise InputError(
+                    f"type {robot_type!r} is not a stage-1 category ({known})", where="--stage2"
+                )
+            nets[robot_type] = (net.to(device), cfg)
+        return cls(model.to(device), config, nets, **kwargs)
+
+    @torch.no_grad()
+    def __call__(
+        self, frame_bgr: NDArray[np.uint8]
+    ) -> tuple[list[dict[str, Any]], dict[str, float]]:
+        """Robots of one BGR frame ``(H, W, 3)`` uint8 and the latency per stage (ms)."""
+        rgb = np.ascontiguousarray(frame_bgr[..., ::-1])
+        h, w = rgb.shape[:2]
+        t0 = time.perf_counter()
+        size = self.stage1_config.input_size
+        small = np.asarray(cv2.resize(rgb, size, interpolation=cv2.INTER_AREA), np.uint8)
+        scale = (size[0] / w, size[1] / h)
+        frames = [to_tensor(small).to(self.device)]
+        det = detect(self.stage1, self.stage1_config, frames, [scale])[0]
+        t1 = time.perf_counter()
+        keep = det["scores"] >= self.score_threshold
+        records: list[dict[str, Any]] = []
+        by_type: dict[str, list[int]] = {}
+        for box, label, score in zip(
+            det["boxes"][keep], det["labels"][keep], det["scores"][keep], strict=True
+        ):
+            x0, y0, x1, y1 = (float(v) for v in box)
+            robot_type = self.stage1_config.categories[int(label) - 1]
+            records.append(
+                {
+                    "bbox": [x0, y0, x1 - x0, y1 - y0],
+                    "type": robot_type,
+                    "type_score": float(score),
+                    "identity": None,
+                    "identity_score": None,
+                    "heading_deg": None,
+                    "heading_score": None,
+                    "score": float(score),
+                }
+            )
+            by_type.setdefault(robot_type, []).append(len(records) - 1)
+        for robot_type, idx in by_type.items():
+            if robot_type not in self.stage2:
+                continue
+            net, cfg = self.stage2[robot_type]
+            crops = [
+                to_tensor(
+                    square_crop(
+                        rgb, crop_window(tuple(records[i]["bbox"]), self.margin), cfg.input_size
+                    )
+                )
+                for i in idx
+            ]
+            ident, iscore, heading, hconf = predict_stage2(
+                net, cfg, torch.stack(crops).to(self.device)
+            )
+            for j, i in enumerate(idx):
+                r = records[i]
+                r["identity"] = cfg.identities[int(ident[j])]
+                r["identity_score"] = float(iscore[j])
+                r["heading_deg"] = float(heading[j])
+                r["heading_score"] = float(hconf[j])
+                r["score"] = r["type_score"] * r["identity_score"]
+        t2 = time.perf_counter()
+        latency = {
+            "stage1_ms": 1000 * (t1 - t0),
+            "stage2_ms": 1000 * (t2 - t1),
+            "total_ms": 1000 * (t2 - t0),
+        }
+        return records, latency
+
+
+def draw_records(frame_bgr: NDArray[np.uint8], records: list[dict[str, Any]]) -> NDArray[np.uint8]:
+    """A copy of the frame with boxes, ``type/identity`` and a heading arrow per robot."""
+    out = frame_bgr.copy()
+    for r in records:
+        x, y, w, h = r["bbox"]
+        p0, p1 = (round(x), round(y)), (round(x + w), round(y + h))
+        cv2.rectangle(out, p0, p1, (0, 255, 0), 2)
+        label = r["type"] if r["identity"] is None else f"{r['type']}/{r['identity']}"
+        cv2.putText(
+            out,
+            f"{label} {r['score']:.2f}",
+            (p0[0], max(p0[1] - 4, 10)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (0, 255, 0),
+            1,
+            cv2.LINE_AA,
+        )
+        if r["heading_deg"] is not None:
+            c = np.array([x + w / 2, y + h / 2])
+            tip = c + heading_to_vector(r["heading_deg"]) * max(w, h) * 0.6
+            cv2.arrowedLine(
+                out,
+                (round(c[0]), round(c[1])),
+                (round(tip[0]), round(tip[1])),
+                (0, 0, 255),
+                2,
+                tipLength=0.3,
+            )
+    return out

@@ -1,0 +1,185 @@
+"""Both stages train on tiny generated datasets (CPU), checkpoints reload exactly, and the
+learning test shows stage 2 learns identity and heading from held-out crops."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("torchvision")
+pytest.importorskip("albumentations")
+
+from _train_fixtures import draw_robot, make_coco, make_stage2  # noqa: E402
+
+from robcompose.errors import InputError, OutputError  # noqa: E402
+from robcompose.geometry import heading_difference  # noqa: E402
+from robcompose.train.datasets import CocoDetection, Stage2Crops  # noqa: E402
+from robcompose.train.engine import (  # noqa: E402
+    TrainOptions,
+    evaluate_stage1,
+    evaluate_stage2,
+    train_stage1,
+    train_stage2,
+)
+from robcompose.train.localize import crop_window, square_crop  # noqa: E402
+from robcompose.train.models import (  # noqa: E402
+    Stage1Config,
+    Stage2Config,
+    decode_heading,
+    load_checkpoint,
+    load_weights,
+)
+
+torch.set_num_threads(1)
+
+
+def _falls(losses: list[float]) -> bool:
+    k = max(1, len(losses) // 3)
+    return float(np.mean(losses[-k:])) < float(np.mean(losses[:k]))
+
+
+@pytest.mark.parametrize("heading", ["bins", "regression"])
+def test_stage2_trains_and_checkpoint_reloads(tmp_path: Path, heading: str) -> None:
+    root = make_stage2(tmp_path / "ds", counts={"train": 48, "val": 16}, size=48)
+    opts = TrainOptions(epochs=2, batch_size=8, lr=2e-3, progress=False, augment=False)
+    history = train_stage2(
+        root, "sphero", tmp_path / "run", alpha=0.25, heading=heading, options=opts
+    )  # type: ignore[arg-type]
+    losses = [x for h in history for x in h["step_losses"]]
+    assert len(losses) == 12
+    assert _falls(losses)
+    on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert [h["epoch"] for h in on_disk] == [1, 2]
+    # last.pt is the model that produced epoch 2's validation numbers.
+    model, config = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert isinstance(config, Stage2Config)
+    assert config.heading == heading
+    val, _ = evaluate_stage2(model, config, Stage2Crops(root, "sphero", "val"))
+    assert val == on_disk[-1]["val"]
+    # A second run into the same folder is refused, not mixed in.
+    with pytest.raises(OutputError, match="already holds a run"):
+        train_stage2(root, "sphero", tmp_path / "run", alpha=0.25, options=opts)
+
+
+def test_stage2_dataset_items_and_bad_index(tmp_path: Path) -> None:
+    root = make_stage2(tmp_path, counts={"train": 4}, size=32)
+    ds = Stage2Crops(root, "sphero", "train")
+    image, target = ds[1]
+    assert image.shape == (3, 32, 32)
+    assert image.dtype == torch.float32
+    assert float(image.min()) >= 0.0
+    assert float(image.max()) <= 1.0
+    assert int(target["identity"]) == 1
+    assert ds.classes == ["red", "blue"]
+    index = root / "stage2" / "sphero" / "train" / "index.jsonl"
+    index.write_text(
+        index.read_text() + '{"file": "x.png", "identity_index": 7, "heading_deg": 1}\n'
+    )
+    with pytest.raises(InputError, match=r"line 5: identity_index 7"):
+        Stage2Crops(root, "sphero", "train")
+
+
+def test_bin_decoding_uses_circular_mean_around_argmax() -> None:
+    logits = torch.full((3, 360), -30.0)
+    logits[0, 359], logits[0, 0] = 5.0, 5.0  # equal mass at 359 and 0 -> 359.5, not 0 or 180
+    logits[1, 90], logits[1, 91] = 5.0, 5.0 + np.log(3.0)  # weights 1:3 -> 90.75
+    logits[2, 200] = 5.0
+    logits[2, 20] = 4.0  # far outside the window: ignored
+    out = decode_heading(logits, "bins", window=5)
+    np.testing.assert_allclose(out[:2], [359.5, 90.75], atol=1e-3)
+    assert heading_difference(out[2], 200.0) < 1e-3
+
+
+def test_regression_decoding_follows_conventions() -> None:
+    h = np.array([0.0, 90.0, 225.0])
+    out = torch.tensor(np.stack([np.cos(np.deg2rad(h)), np.sin(np.deg2rad(h))], 1) * 2.0)
+    np.testing.assert_allclose(decode_heading(out, "regression"), h, atol=1e-6)
+
+
+def test_weights_file_loads_by_name_and_shape(tmp_path: Path) -> None:
+    from torchvision.models import mobilenet_v2
+
+    from robcompose.train.models import build_stage2
+
+    imagenet_like = mobilenet_v2(weights=None, width_mult=0.5)
+    torch.save(imagenet_like.state_dict(), tmp_path / "mnv2.pt")
+    model = build_stage2(Stage2Config("t", ("a", "b"), alpha=0.5))
+    loaded = load_weights(model, tmp_path / "mnv2.pt")
+    assert loaded == len([k for k in imagenet_like.state_dict() if k.startswith("features.")])
+    torch.testing.assert_close(model.features[0][0].weight, imagenet_like.features[0][0].weight)
+    torch.save({"nothing": torch.zeros(3)}, tmp_path / "bad.pt")
+    with pytest.raises(InputError, match="no tensor"):
+        load_weights(model, tmp_path / "bad.pt")
+
+
+def test_stage1_trains_and_checkpoint_reloads(tmp_path: Path) -> None:
+    root = make_coco(tmp_path / "ds", counts={"train": 8, "val": 3})
+    opts = TrainOptions(epochs=2, batch_size=4, lr=1e-3, progress=False)
+    history = train_stage1(root, tmp_path / "run", alpha=0.25, input_size=(160, 120), options=opts)
+    losses = [x for h in history for x in h["step_losses"]]
+    assert len(losses) == 4
+    assert all(np.isfinite(losses))
+    assert _falls(losses)
+    model, config = load_checkpoint(tmp_path / "run")
+    assert isinstance(config, Stage1Config)
+    assert config.categories == ("disc", "block")
+    val, _ = evaluate_stage1(model, config, CocoDetection(root, "val", size=(160, 120)))
+    on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    best_epoch = torch.load(tmp_path / "run" / "best.pt", weights_only=True)["epoch"]
+    assert val == on_disk[best_epoch - 1]["val"]
+
+
+def test_coco_dataset_targets_in_torchvision_format(tmp_path: Path) -> None:
+    root = make_coco(tmp_path, counts={"train": 2})
+    ds = CocoDetection(root, "train", size=(80, 60))
+    image, target = ds[0]
+    assert image.shape == (3, 60, 80)
+    coco = json.loads((root / "annotations" / "instances_train.json").read_text())
+    first = [a for a in coco["annotations"] if a["image_id"] == coco["images"][0]["id"]]
+    x, y, w, h = first[0]["bbox"]
+    torch.testing.assert_close(
+        target["boxes"][0], torch.tensor([x / 2, y / 2, (x + w) / 2, (y + h) / 2])
+    )
+    assert target["labels"].tolist() == [a["category_id"] for a in first]
+
+
+def test_localize_crop_matches_the_stage2_export_rule() -> None:
+    frame = np.random.default_rng(0).integers(0, 255, (50, 70, 3), dtype=np.uint8)
+    window = crop_window((60.0, 10.0, 20.0, 8.0), 0.0)  # leaves the frame on the right
+    assert window == (60, 10, 20, 8)
+    crop = square_crop(frame, window, 20)
+    assert crop.shape == (20, 20, 3)
+    np.testing.assert_array_equal(crop[6:14, :10], frame[10:18, 60:70])  # centred vertically
+    assert not crop[:6].any()
+    assert not crop[14:].any()
+    assert not crop[6:14, 10:].any()
+    stage2 = pytest.importorskip("robcompose.export.stage2")
+    for box, size in [((3.2, 4.7, 30.0, 11.0), 16), ((-5.0, 40.0, 12.0, 25.0), 64)]:
+        w = crop_window(box, 0.05)
+        np.testing.assert_array_equal(
+            square_crop(frame, w, size), stage2.cut_square_crop(frame, w, size, (0, 0, 0))
+        )
+
+
+@pytest.mark.slow
+def test_stage2_learns_identity_and_heading_on_held_out_crops(tmp_path: Path) -> None:
+    """Easy set: 2 colours, heading from an arrow. Chance: accuracy 0.5, heading MAE 90."""
+    root = make_stage2(tmp_path / "ds", counts={"train": 768, "val": 64}, size=64, seed=1)
+    opts = TrainOptions(epochs=12, batch_size=32, lr=2e-3, progress=False)
+    history = train_stage2(root, "sphero", tmp_path / "run", alpha=0.5, options=opts)
+    val = history[-1]["val"]
+    assert val["identity_accuracy"] >= 0.9
+    assert val["heading_mae_deg"] < 40.0
+    # And on crops drawn fresh here, through the reloaded network.
+    model, _config = load_checkpoint(tmp_path / "run" / "last.pt")
+    headings = np.linspace(5, 355, 16)
+    crops = np.stack([draw_robot(64, "blue", float(h), 24.0)[..., ::-1] for h in headings])
+    images = torch.from_numpy(crops.transpose(0, 3, 1, 2).copy()).float() / 255
+    with torch.no_grad():
+        out = model(images)
+    assert (out["identity"].argmax(1) == 1).float().mean() >= 0.9
+    assert float(np.mean(heading_difference(decode_heading(out["heading"], "bins"), headings))) < 40
