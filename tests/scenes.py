@@ -148,7 +148,8 @@ class RobotSpec:
 
 @dataclass(frozen=True)
 class SceneFrame:
-    """A rendered frame and its truth: ``silhouette`` is the union of robots (no shadow)."""
+    """A rendered frame and its truth: ``silhouette`` is the union of robots (coverage >= 1/2,
+    no shadow); ``shadow`` the cast shadow away from any robot pixel; ``gain`` the exposure."""
 
     image: NDArray[np.uint8]
     silhouette: NDArray[np.bool_]
@@ -191,13 +192,17 @@ class Scene:
         # Shadow: less light, a little bluer (sky fill), same texture underneath.
         light = 1.0 - (1.0 - self.shadow_factor) * shadow[..., None]
         image = image * light * np.array([1.0, 0.985, 0.97], np.float32) ** shadow[..., None]
+        touched = np.zeros((h, w), np.uint8)
         for cov, col in layers:
             image = col * cov[..., None] + image * (1.0 - cov[..., None])
             silhouette |= cov >= 0.5
+            touched |= cov > 0
         gain = float(rng.uniform(1.0 - self.flicker, 1.0 + self.flicker))
         image = image * gain + rng.normal(0.0, self.noise_sigma, image.shape)
         out = np.clip(np.round(image), 0, 255).astype(np.uint8)
-        return SceneFrame(out, silhouette, (shadow > 0.2) & ~silhouette, gain)
+        # Shadow truth: shadowed pixels that no robot covers at all, nor its neighbour.
+        near_robot = cv2.dilate(touched, np.ones((3, 3), np.uint8)) > 0
+        return SceneFrame(out, silhouette, (shadow > 0.2) & ~near_robot, gain)
 
     def empty(self, count: int, rng: np.random.Generator) -> list[NDArray[np.uint8]]:
         """``count`` frames of the empty scene (noise and flicker differ per frame)."""

@@ -1,0 +1,128 @@
+"""crop auto against rendered scenes: mask IoU vs the exact silhouette, shadows, holes,
+failure statuses, flicker and the ROI pass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+from scenes import KINDS, RobotSpec, Scene, SceneFrame
+
+from robcompose.crops import (
+    AutoCropParams,
+    BackgroundModel,
+    HeadingPlan,
+    auto_crop,
+    frames_from_images,
+    segment_frame,
+)
+from robcompose.errors import InputError
+
+
+def iou(a: NDArray[np.bool_], b: NDArray[np.bool_]) -> float:
+    return float((a & b).sum() / (a | b).sum())
+
+
+@pytest.fixture(scope="module")
+def scene() -> Scene:
+    return Scene(size=(400, 300), seed=11)
+
+
+@pytest.fixture(scope="module")
+def model(scene: Scene) -> BackgroundModel:
+    return BackgroundModel.fit(scene.empty(6, np.random.default_rng(100)))
+
+
+def test_noise_is_measured_not_assumed(scene: Scene, model: BackgroundModel) -> None:
+    # The renderer adds 2.5 DN of Gaussian noise per channel (plus flicker between frames).
+    assert model.noise_sigma == pytest.approx(scene.noise_sigma, rel=0.15)
+    noisier = Scene(size=(400, 300), seed=11, noise_sigma=6.0)
+    m2 = BackgroundModel.fit(noisier.empty(6, np.random.default_rng(1)))
+    assert m2.noise_sigma == pytest.approx(6.0, rel=0.15)
+
+
+def _random_frames(scene: Scene, kind: str, n: int, seed: int) -> list[tuple[SceneFrame, float]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        heading = float(rng.uniform(0, 360))
+        centre = (float(rng.uniform(140, 260)), float(rng.uniform(135, 165)))
+        out.append((scene.render([RobotSpec(kind, heading, centre)], rng), heading))
+    return out
+
+
+def test_mask_iou_against_rendered_silhouette(scene: Scene, model: BackgroundModel) -> None:
+    ious: dict[str, list[float]] = {}
+    for k, kind in enumerate(KINDS):
+        for frame, _ in _random_frames(scene, kind, 5, seed=20 + k):
+            seg = segment_frame(model, frame.image)
+            assert seg.status == "ok", seg.message
+            ious.setdefault(kind, []).append(iou(seg.mask, frame.silhouette))
+            # The cast shadow (outside the robot) stays out of the mask.
+            assert (seg.mask & frame.shadow).sum() <= 0.02 * frame.shadow.sum()
+    everything = [v for vs in ious.values() for v in vs]
+    assert np.median(everything) >= 0.97, ious
+    for kind, values in ious.items():
+        assert min(values) >= 0.93, (kind, values)
+
+
+def test_floor_coloured_parts_are_not_holes(scene: Scene, model: BackgroundModel) -> None:
+    # Medium hub and large panel are painted in the floor's colour: robot, not holes.
+    for kind, radius in (("medium", 6), ("large", 20)):
+        frame = scene.render([RobotSpec(kind, 0.0, (200.0, 150.0))], np.random.default_rng(5))
+        mask = segment_frame(model, frame.image).mask
+        core = mask[150 - radius : 150 + radius, 195 - radius : 195 + radius]
+        assert core.all(), kind
+
+
+def test_no_robot_and_several_blobs_are_reported(scene: Scene, model: BackgroundModel) -> None:
+    rng = np.random.default_rng(7)
+    empty = scene.render([], rng)
+    two = scene.render([RobotSpec("small", 0, (80, 80)), RobotSpec("small", 90, (300, 220))], rng)
+    one = scene.render([RobotSpec("medium", 30, (200, 150))], rng)
+    frames = frames_from_images([empty.image, two.image, one.image], ["e.png", "t.png", "o.png"])
+    run = auto_crop(
+        model, frames, robot_type="copter", identity="A", headings=HeadingPlan(heading_deg=30.0)
+    )
+    assert [r.status for r in run.results] == ["no_robot", "several_blobs", "ok"]
+    assert run.summary() == {
+        "frames": 3,
+        "crops": 1,
+        "skipped": {"no_robot": 1, "several_blobs": 1},
+    }
+    assert run.results[0].crop is None
+    assert run.results[1].crop is None
+    # The several-blobs mask shows both robots, for the user to inspect.
+    assert iou(run.results[1].mask, two.silhouette) > 0.9
+
+
+def test_robot_cut_by_the_frame_edge_is_skipped(scene: Scene, model: BackgroundModel) -> None:
+    frame = scene.render([RobotSpec("large", 0.0, (60.0, 150.0))], np.random.default_rng(3))
+    assert segment_frame(model, frame.image).status == "at_border"
+
+
+def test_flicker_does_not_fool_the_threshold(model: BackgroundModel) -> None:
+    strong = Scene(size=(400, 300), seed=11, flicker=0.12)
+    rng = np.random.default_rng(9)
+    for _ in range(3):
+        frame = strong.render([RobotSpec("medium", 10, (200, 150))], rng)
+        seg = segment_frame(model, frame.image)
+        assert seg.status == "ok"
+        assert iou(seg.mask, frame.silhouette) > 0.96
+
+
+def test_roi_pass_gives_the_full_resolution_answer() -> None:
+    big = Scene(size=(1200, 900), seed=4)
+    model = BackgroundModel.fit(big.empty(3, np.random.default_rng(0)))
+    assert model.coarse_factor == 3
+    frame = big.render([RobotSpec("small", 50, (600, 450))], np.random.default_rng(2))
+    with_roi = segment_frame(model, frame.image)
+    without = segment_frame(model, frame.image, AutoCropParams(use_roi=False))
+    assert with_roi.status == without.status == "ok"
+    assert np.array_equal(with_roi.mask, without.mask)
+    assert iou(with_roi.mask, frame.silhouette) > 0.93
+
+
+def test_frame_of_another_size_is_an_error(model: BackgroundModel) -> None:
+    with pytest.raises(InputError, match="400x300"):
+        segment_frame(model, np.zeros((100, 100, 3), np.uint8))
