@@ -143,3 +143,18 @@ def test_two_stage_map_over_type_identity_and_heading_of_true_positives() -> Non
     assert out["per_type"]["copter"]["heading_mae_deg"] == pytest.approx(4.0)
     assert out["per_type"]["youbot"]["heading_mae_deg"] == pytest.approx(10.0)
     assert out["heading_mae_deg"] == pytest.approx(7.0)
+
+
+def test_train_commands_without_torch_print_an_install_hint(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Any
+) -> None:
+    import sys
+
+    from robcompose.cli import main
+
+    monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
+    code = main(["train", "stage2", str(tmp_path), "--type", "x", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert err.count("\n") == 1
+    assert "pip install 'robcompose[train]'" in err

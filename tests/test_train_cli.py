@@ -1,0 +1,167 @@
+"""The train / evaluate / localize commands, through the real entry point."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from robcompose.cli import main
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("torchvision")
+pytest.importorskip("albumentations")
+pytest.importorskip("matplotlib")
+
+from _train_fixtures import make_coco, make_stage2  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+def _run(capsys: pytest.CaptureFixture[str], *args: Any) -> tuple[int, str, str]:
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def _perfect_results(root: Path, split: str) -> Path:
+    """A results.jsonl giving every ground-truth robot back exactly."""
+    coco = json.loads((root / "annotations" / f"instances_{split}.json").read_text())
+    names = {c["id"]: c["name"] for c in coco["categories"]}
+    lines = []
+    for im in coco["images"]:
+        robots = [
+            {
+                "bbox": a["bbox"],
+                "type": names[a["category_id"]],
+                "identity": a["attributes"]["identity"],
+                "heading_deg": a["attributes"]["heading_deg"],
+                "score": 0.9,
+            }
+            for a in coco["annotations"]
+            if a["image_id"] == im["id"]
+        ]
+        lines.append(
+            json.dumps({"image": str(root / "images" / im["file_name"]), "robots": robots})
+        )
+    path = root / "perfect.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_evaluate_two_stage_on_perfect_results(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = make_coco(tmp_path / "ds", counts={"val": 4})
+    results = _perfect_results(root, "val")
+    code, out, err = _run(capsys, "evaluate", results, root, "--two-stage", "--out", tmp_path / "e")
+    assert code == 0, err
+    report = json.loads((tmp_path / "e" / "eval.json").read_text())
+    assert report["map"] == 1.0
+    assert report["heading_mae_deg"] == 0.0
+    assert "mAP@0.5 1.0" in out
+
+
+def test_train_evaluate_localize_end_to_end(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = make_coco(tmp_path / "ds", counts={"train": 4, "val": 2})
+    make_stage2(root, robot_type="disc", counts={"train": 8, "val": 4}, size=32)
+    common = ["--epochs", "1", "--max-steps", "2", "--no-progress", "--device", "cpu"]
+    code, _, err = _run(
+        capsys,
+        "train",
+        "stage1",
+        root,
+        "--alpha",
+        "0.25",
+        "--batch",
+        "2",
+        "--input-size",
+        "160x120",
+        *common,
+        "--out",
+        tmp_path / "s1",
+    )
+    assert code == 0, err
+    code, _, err = _run(
+        capsys,
+        "train",
+        "stage2",
+        root,
+        "--type",
+        "disc",
+        "--alpha",
+        "0.25",
+        "--batch",
+        "4",
+        *common,
+        "--out",
+        tmp_path / "s2",
+    )
+    assert code == 0, err
+    assert json.loads((tmp_path / "s2" / "metrics.json").read_text())[0]["epoch"] == 1
+
+    code, out, err = _run(capsys, "evaluate", tmp_path / "s2", root)
+    assert code == 0, err
+    report = json.loads((tmp_path / "s2" / "eval.json").read_text())
+    assert report["stage"] == "stage2"
+    assert report["count"] == 4
+    assert (tmp_path / "s2" / "eval.png").stat().st_size > 0
+    code, out, err = _run(capsys, "evaluate", tmp_path / "s1" / "last.pt", root)
+    assert code == 0, err
+    assert "stage 1 val: mAP@0.5" in out
+
+    frames = sorted((root / "images" / "val").glob("*.png"))
+    code, out, err = _run(
+        capsys,
+        "localize",
+        "--stage1",
+        tmp_path / "s1",
+        "--stage2",
+        f"disc={tmp_path / 's2'}",
+        *frames,
+        "--out",
+        tmp_path / "r.jsonl",
+        "--draw",
+        tmp_path / "drawn",
+        "--score-threshold",
+        "0",
+    )
+    assert code == 0, err
+    lines = [json.loads(x) for x in (tmp_path / "r.jsonl").read_text().splitlines()]
+    assert [x["image"] for x in lines] == [str(f) for f in frames]
+    assert set(lines[0]["latency_ms"]) == {"stage1_ms", "stage2_ms", "total_ms"}
+    assert len(list((tmp_path / "drawn").glob("*.png"))) == 2
+    discs = [r for x in lines for r in x["robots"] if r["type"] == "disc"]
+    assert all(r["identity"] in ("red", "blue") and 0 <= r["heading_deg"] < 360 for r in discs)
+    code, out, err = _run(
+        capsys, "evaluate", tmp_path / "r.jsonl", root, "--two-stage", "--out", tmp_path / "e2"
+    )
+    assert code == 0, err
+
+
+def test_bad_inputs_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = _run(
+        capsys, "train", "stage2", tmp_path / "nope", "--type", "x", "--out", tmp_path / "run"
+    )
+    assert code == 1
+    assert err.count("\n") == 1
+    assert "classes.json: file not found" in err
+    code, _, err = _run(
+        capsys,
+        "localize",
+        "--stage1",
+        tmp_path / "nope",
+        "--stage2",
+        "bad",
+        tmp_path / "x.png",
+        "--out",
+        tmp_path / "r.jsonl",
+    )
+    assert code == 1
+    assert err.count("\n") == 1
+    assert "--stage2" in err or "nope" in err
+    assert not (tmp_path / "r.jsonl").exists()
