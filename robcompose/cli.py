@@ -469,6 +469,27 @@ def recipe_schema_command() -> None:
     click.echo(recipe_schema_json())
 
 
+# ---- export: more formats for an existing dataset ----------------------------------------
+
+
+@cli.command("export")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--format",
+    "formats",
+    multiple=True,
+    required=True,
+    help="Export format (repeatable): tfrecord, stage2, yolo, yolo_obb, coco.",
+)
+@click.option("--overwrite", is_flag=True, help="Replace export folders that already exist.")
+def export_command(dataset: Path, formats: tuple[str, ...], overwrite: bool) -> None:
+    """Write more export formats into DATASET (made by robcompose generate)."""
+    from robcompose.export.existing import export_dataset
+
+    for folder in export_dataset(dataset, formats, overwrite=overwrite):
+        click.echo(f"wrote {folder}")
+
+
 # ---- train: adapters for the paper's two networks (robcompose[train]) ---------------------
 
 
