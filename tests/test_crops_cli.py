@@ -1,0 +1,263 @@
+"""The crop commands end to end: library appends, --replace, masks, video input, CSV
+headings, and every bad input of the issue (exit 1, one line naming it, library unchanged)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scenes import RobotSpec, Scene, marker_heading
+
+from robcompose.cli import main
+from robcompose.crops import load_library
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` with its bytes (empty when absent)."""
+    if not folder.exists():
+        return {}
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """bg_0..2.png (empty scene), f_0..3.png (a still medium robot at heading 40), and
+    t_0..3.png (a robot turning: headings 10, 60, 125, 200)."""
+    root = tmp_path_factory.mktemp("recording")
+    scene = Scene(size=(400, 300), seed=8)
+    rng = np.random.default_rng(0)
+    for i, image in enumerate(scene.empty(3, rng)):
+        cv2.imwrite(str(root / f"bg_{i}.png"), image)
+    for i in range(4):
+        frame = scene.render([RobotSpec("medium", 40.0, (200.0, 150.0))], rng)
+        cv2.imwrite(str(root / f"f_{i}.png"), frame.image)
+    for i, h in enumerate((10.0, 60.0, 125.0, 200.0)):
+        frame = scene.render([RobotSpec("large", h, (200.0 + 2 * i, 150.0))], rng)
+        cv2.imwrite(str(root / f"t_{i}.png"), frame.image)
+    mask = scene.render([RobotSpec("medium", 40.0, (200.0, 150.0))], rng).silhouette
+    cv2.imwrite(str(root / "mask.png"), mask.astype(np.uint8) * 255)
+    return root
+
+
+def auto_args(rec: Path, lib: Path, *extra: str, frames: str = "f") -> list[str]:
+    return [
+        "crop", "auto",
+        "--background", *[str(rec / f"bg_{i}.png") for i in range(3)],
+        "--frames", *[str(rec / f"{frames}_{i}.png") for i in range(4)],
+        "--type", "copter", "--identity", "A", "--out", str(lib), *extra,
+    ]  # fmt: skip
+
+
+def test_auto_appends_and_replace_overwrites(recording: Path, tmp_path: Path, capsys) -> None:
+    lib = tmp_path / "lib"
+    masks = tmp_path / "masks"
+    args = auto_args(recording, lib, "--heading", "40", "--tag", "lighting=lamp")
+    assert main([*args, "--save-masks", str(masks)]) == 0
+    out = capsys.readouterr().out
+    assert "added 4 crops" in out
+    first = snapshot(lib / "crops")
+    assert sorted(p.name for p in masks.iterdir()) == [f"f_{i}.png" for i in range(4)]
+    saved = cv2.imread(str(masks / "f_0.png"), cv2.IMREAD_UNCHANGED)
+    assert saved.shape == (300, 400)
+    assert set(np.unique(saved)) == {0, 255}
+
+    records = load_library(lib).records
+    assert len(records) == 4
+    rec = records[0]
+    assert (rec.robot_type, rec.identity, rec.method) == ("copter", "A", "auto")
+    assert rec.source_frame == str(recording / "f_0.png")
+    assert rec.source_heading_deg == 40.0
+    assert rec.tags == {"lighting": "lamp"}
+    assert rec.mask_threshold == 0.5
+    # The source box is the box of the saved mask's pixels (soft edge included).
+    ys, xs = np.nonzero(saved)
+    x, y, w, h = rec.source_box
+    assert x <= xs.min()
+    assert xs.max() < x + w
+    assert y <= ys.min()
+    assert ys.max() < y + h
+    assert w - np.ptp(xs) <= 3
+    assert h - np.ptp(ys) <= 3
+
+    # A second run adds; the first crops are untouched.
+    assert main(args) == 0
+    assert "already had 4 crops" in capsys.readouterr().err
+    assert len(load_library(lib)) == 8
+    after = snapshot(lib / "crops")
+    assert all(after[name] == data for name, data in first.items())
+    # --replace overwrites the crops of these frames instead.
+    assert main([*args, "--replace"]) == 0
+    assert len(load_library(lib)) == 4
+
+    assert main(["crop", "list", str(lib)]) == 0
+    listing = capsys.readouterr().out
+    assert "4 crops" in listing
+    assert "lighting=lamp" in listing
+
+
+def test_align_command(recording: Path, tmp_path: Path, capsys) -> None:
+    lib = tmp_path / "lib"
+    # Recorded with a heading that is 30 degrees off.
+    assert main(auto_args(recording, lib, "--heading", "10")) == 0
+    crop_id = load_library(lib).records[0].id
+    assert main(["crop", "align", str(lib), "--crop", crop_id, "--heading", "40"]) == 0
+    library = load_library(lib)
+    fixed = library.get(crop_id)
+    assert fixed.source_heading_deg == 40.0
+    d = marker_heading(library.load_rgba(fixed), "medium")
+    assert min(d, 360 - d) < 1.5
+    assert main(["crop", "align", str(lib), "--crop", "nope", "--heading", "1"]) == 1
+    assert "nope" in capsys.readouterr().err
+
+
+def test_tracking_and_csv_headings(recording: Path, tmp_path: Path) -> None:
+    truth = [10.0, 60.0, 125.0, 200.0]
+    lib = tmp_path / "tracked"
+    assert main(auto_args(recording, lib, "--heading", "10", "--track", frames="t")) == 0
+    for rec, h in zip(load_library(lib).records, truth, strict=True):
+        assert min(abs(rec.source_heading_deg - h), 360 - abs(rec.source_heading_deg - h)) < 1.0
+    csv = tmp_path / "headings.csv"
+    csv.write_text("frame,heading_deg\nt_0.png,10\nt_1,60\n2,125\nt_3.png,-160\n")
+    lib2 = tmp_path / "csv"
+    assert main(auto_args(recording, lib2, "--headings", str(csv), frames="t")) == 0
+    library = load_library(lib2)
+    assert [r.source_heading_deg for r in library.records] == truth
+    for rec in library.records:
+        d = marker_heading(library.load_rgba(rec), "large")
+        assert min(d, 360 - d) < 1.0
+
+
+def test_manual_command(recording: Path, tmp_path: Path) -> None:
+    lib = tmp_path / "lib"
+    args = ["crop", "manual", "--mask", str(recording / "mask.png"),
+            "--frames", *[str(recording / f"f_{i}.png") for i in range(4)],
+            "--type", "copter", "--identity", "A", "--heading", "40",
+            "--out", str(lib)]  # fmt: skip
+    assert main(args) == 0
+    records = load_library(lib).records
+    assert [r.method for r in records] == ["manual"] * 4
+
+
+def test_video_input(recording: Path, tmp_path: Path) -> None:
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (400, 300))
+    for i in range(4):
+        writer.write(cv2.imread(str(recording / f"f_{i}.png")))
+    writer.release()
+    lib, masks = tmp_path / "lib", tmp_path / "masks"
+    args = ["crop", "auto", "--background", *[str(recording / f"bg_{i}.png") for i in range(3)],
+            "--frames", str(video), "--type", "copter", "--identity", "A", "--heading", "40",
+            "--out", str(lib), "--save-masks", str(masks)]  # fmt: skip
+    assert main(args) == 0
+    assert sorted(p.name for p in masks.iterdir()) == [f"clip_{i:06d}.png" for i in range(4)]
+    records = load_library(lib).records
+    # MJPG adds compression noise the background never had; most frames still crop.
+    assert len(records) >= 3
+    assert records[0].source_frame == f"{video}#000000"
+
+
+def _truncate(src: Path, dst: Path) -> Path:
+    data = src.read_bytes()
+    dst.write_bytes(data[: len(data) // 2])
+    return dst
+
+
+BAD_INPUTS = [
+    "truncated_frame", "corrupt_background", "frame_size", "missing_frame", "heading_text",
+    "empty_mask", "white_mask", "bad_csv", "bad_tag",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("case", BAD_INPUTS)
+def test_bad_input_exits_1_with_one_line_and_leaves_the_library(
+    case: str, recording: Path, tmp_path: Path, capsys
+) -> None:
+    lib, masks = tmp_path / "lib", tmp_path / "masks"
+    assert main(auto_args(recording, lib, "--heading", "40")) == 0
+    before = snapshot(lib)
+    capsys.readouterr()
+
+    args = auto_args(recording, lib, "--heading", "40", "--save-masks", str(masks))
+    frames_at = args.index("--frames") + 1
+    if case == "truncated_frame":  # the LAST frame: earlier ones were already processed
+        bad = _truncate(recording / "f_3.png", tmp_path / "f_3.png")
+        args[frames_at + 3] = str(bad)
+    elif case == "corrupt_background":
+        bad = tmp_path / "bg.png"
+        bad.write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
+        args[args.index("--background") + 1] = str(bad)
+    elif case == "frame_size":
+        bad = tmp_path / "small.png"
+        cv2.imwrite(str(bad), np.zeros((100, 120, 3), np.uint8))
+        args[frames_at + 2] = str(bad)
+    elif case == "missing_frame":
+        bad = tmp_path / "nowhere.png"
+        args[frames_at] = str(bad)
+    elif case == "heading_text":
+        args[args.index("--heading") + 1] = "north"
+        bad = Path("--heading")
+    elif case in ("empty_mask", "white_mask"):
+        bad = tmp_path / f"{case}.png"
+        value = 0 if case == "empty_mask" else 255
+        cv2.imwrite(str(bad), np.full((300, 400), value, np.uint8))
+        args = ["crop", "manual", "--mask", str(bad), "--frames", str(recording / "f_0.png"),
+                "--type", "copter", "--identity", "A", "--heading", "40", "--out", str(lib),
+                "--save-masks", str(masks)]  # fmt: skip
+    elif case == "bad_csv":
+        bad = tmp_path / "h.csv"
+        bad.write_text("frame,heading_deg\nf_0.png,10\nf_1.png,east\n")
+        i = args.index("--heading")
+        args[i : i + 2] = ["--headings", str(bad)]
+    else:
+        args += ["--tag", "lighting"]
+        bad = Path("--tag")
+
+    assert main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("error: ")
+    assert str(bad) in err[0]
+    assert "Traceback" not in err[0]
+    assert snapshot(lib) == before
+    assert not masks.exists()
+
+
+def test_library_index_is_json_lines(recording: Path, tmp_path: Path) -> None:
+    lib = tmp_path / "lib"
+    assert main(auto_args(recording, lib, "--heading", "40")) == 0
+    lines = (lib / "index.jsonl").read_text().splitlines()
+    assert len(lines) == 4
+    record = json.loads(lines[0])
+    for key in ("id", "robot_type", "identity", "method", "source_frame", "source_box",
+                "source_heading_deg", "tags", "mask_threshold"):  # fmt: skip
+        assert key in record
+
+
+@pytest.mark.skipif(not (REALDATA / "overhead-kilobots").is_dir(), reason="no ../shared/realdata")
+def test_real_floor_smoke() -> None:
+    """A rendered robot on a real overhead photo of a Kilobot arena (clutter, cables,
+    robots) used as the floor: the crop still matches the silhouette."""
+    from robcompose.crops import BackgroundModel, segment_frame
+
+    photo = cv2.imread(
+        str(
+            REALDATA / "overhead-kilobots" / "dataset_videa_distributed_boundary_detection_test.png"
+        )
+    )
+    floor = cv2.resize(photo, (480, 270), interpolation=cv2.INTER_AREA).astype(np.float32)
+    scene = Scene(size=(480, 270), seed=0)
+    scene.floor = floor
+    rng = np.random.default_rng(1)
+    model = BackgroundModel.fit(scene.empty(4, rng))
+    ious = []
+    for kind, heading in (("medium", 20.0), ("large", 200.0), ("small", 300.0)):
+        frame = scene.render([RobotSpec(kind, heading, (240.0, 135.0))], rng)
+        seg = segment_frame(model, frame.image)
+        assert seg.status == "ok", seg.message
+        ious.append((seg.mask & frame.silhouette).sum() / (seg.mask | frame.silhouette).sum())
+    assert min(ious) > 0.9, ious
