@@ -165,3 +165,58 @@ def test_bad_inputs_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFi
     assert err.count("\n") == 1
     assert "--stage2" in err or "nope" in err
     assert not (tmp_path / "r.jsonl").exists()
+
+
+def test_on_a_dataset_made_by_generate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The real compositor + COCO + stage-2 exporters feed the adapters unchanged."""
+    from composekit import base_recipe, write_recipe
+
+    recipe = write_recipe(
+        tmp_path,
+        base_recipe(
+            tmp_path, count=8, exports=["coco", "stage2"], export_options={"stage2": {"size": 48}}
+        ),
+    )
+    ds = tmp_path / "ds"
+    code, _, err = _run(capsys, "generate", recipe, "--out", ds, "--no-progress")
+    assert code == 0, err
+    common = ["--epochs", "1", "--max-steps", "1", "--no-progress", "--device", "cpu"]
+    code, _, err = _run(
+        capsys,
+        "train",
+        "stage2",
+        ds,
+        "--type",
+        "arrow",
+        "--alpha",
+        "0.25",
+        "--batch",
+        "2",
+        *common,
+        "--out",
+        tmp_path / "s2",
+    )
+    assert code == 0, err
+    code, _, err = _run(
+        capsys,
+        "train",
+        "stage1",
+        ds,
+        "--alpha",
+        "0.25",
+        "--batch",
+        "2",
+        "--input-size",
+        "160x120",
+        *common,
+        "--out",
+        tmp_path / "s1",
+    )
+    assert code == 0, err
+    code, _out, err = _run(
+        capsys, "evaluate", _perfect_results(ds, "val"), ds, "--two-stage", "--out", tmp_path / "e"
+    )
+    assert code == 0, err
+    report = json.loads((tmp_path / "e" / "eval.json").read_text())
+    assert report["map"] == 1.0
+    assert report["heading_mae_deg"] == 0.0
