@@ -176,3 +176,36 @@ def test_missing_format_option_is_one_line(
     assert err.startswith("error: ")
     assert "--format" in err
     assert json.loads((built.root / "manifest.json").read_text())["format"]
+
+
+@pytest.mark.slow
+def test_generate_with_every_export_then_export_again(tmp_path: Path) -> None:
+    """The demo recipe through the real pipeline with every format: each reads back against
+    the COCO files, and ``robcompose export`` on the dataset later gives the same bytes."""
+    from robcompose.export.coco import iter_samples, read_dataset
+    from robcompose.pipeline import generate
+    from robcompose.recipe import load_recipe
+
+    recipe = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml")
+    names = ["tfrecord", "stage2", "yolo", "yolo_obb"]
+    recipe = recipe.model_copy(
+        update={
+            "count": 8,
+            "exports": ["coco", *names],
+            "export_options": {"stage2": {"crops_per_instance": 2}, "tfrecord": {"num_shards": 2}},
+        }
+    )
+    out = tmp_path / "gen"
+    generate(recipe, out, workers=1, progress=False)
+    info, _ = read_dataset(out)
+    built = Built(out, info, list(iter_samples(out)), [], [])
+    assert sum(len(s.instances) for s in built.samples) > 0
+    for name in names:
+        ROUND_TRIPS[name](built, out / name)
+    again = tmp_path / "again"
+    again.mkdir()
+    for item in ("manifest.json", "images", "annotations"):
+        (again / item).symlink_to(out / item)
+    assert run("export", again, *[a for n in names for a in ("--format", n)]) == 0
+    for name in names:
+        assert all_bytes(again / name) == all_bytes(out / name), name

@@ -126,7 +126,7 @@ def check_example(built: Built, coco: COCO, image_id: int, ex: dict) -> None:
     assert set(ex) == set(EXAMPLE_KINDS)
     assert set(ex) >= DECODER_KEYS
     assert ex["image/encoded"] == [encoded]
-    assert ex["image/format"] == [b"png"]
+    assert ex["image/format"] == [b"png" if image["file_name"].endswith(".png") else b"jpeg"]
     assert ex["image/filename"] == [image["file_name"].encode()]
     assert ex["image/source_id"] == [str(image_id).encode()]
     assert ex["image/key/sha256"] == [hashlib.sha256(encoded).hexdigest().encode()]

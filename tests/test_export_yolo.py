@@ -54,8 +54,8 @@ def coco_by_image(built: Built, split: str) -> tuple[COCO, dict[str, list[dict]]
 def check_layout(built: Built, folder: Path) -> None:
     data = yaml.safe_load((folder / "data.yaml").read_text())
     assert "path" not in data
-    assert data["names"] == {0: "sphero", 1: "copter"}
-    assert data["nc"] == 2
+    assert data["names"] == dict(enumerate(built.info.categories))
+    assert data["nc"] == len(built.info.categories)
     assert data["train"] == "images/train"
     assert data["val"] == "images/val"
     for split in built.info.splits:
@@ -84,6 +84,7 @@ def check_yolo_export(built: Built, folder: Path) -> None:
 
 def test_yolo_round_trip_against_coco(built: Built) -> None:
     folder = export(built)
+    assert yaml.safe_load((folder / "data.yaml").read_text())["names"] == {0: "sphero", 1: "copter"}
     check_yolo_export(built, folder)
     assert (folder / "labels" / "val" / "000002.txt").read_text() == ""  # no robots
 
