@@ -209,3 +209,17 @@ def test_generate_with_every_export_then_export_again(tmp_path: Path) -> None:
     assert run("export", again, *[a for n in names for a in ("--format", n)]) == 0
     for name in names:
         assert all_bytes(again / name) == all_bytes(out / name), name
+
+
+def test_unwritable_dataset_is_one_line(
+    built: Built, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Tests run as root (CI too), where chmod cannot make a folder unwritable: fail the OS call.
+    def refuse(*args: object, **kwargs: object) -> str:
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr("robcompose.export.existing.tempfile.mkdtemp", refuse)
+    assert run("export", built.root, "--format", "yolo") == 1
+    err = capsys.readouterr().err
+    assert f"error: {built.root}: cannot write into the dataset: Permission denied" in err
+    assert err.count("\n") == 1

@@ -62,7 +62,11 @@ def export_dataset(
         if target.exists() and not overwrite:
             raise OutputError("export folder exists (pass --overwrite to replace it)", where=target)
 
-    tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=dataset))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=dataset))
+    except OSError as exc:
+        msg = f"cannot write into the dataset: {exc.strerror or exc}"
+        raise OutputError(msg, where=dataset) from exc
     try:
         # Exporters read frames from <their root>/images: point that at the real frames.
         os.symlink((dataset / "images").resolve(), tmp / "images", target_is_directory=True)
@@ -78,6 +82,9 @@ def export_dataset(
             if target.exists():
                 target.rename(tmp / f".old-{cls.folder}")
             (tmp / cls.folder).rename(target)
+    except OSError as exc:  # disk full, permissions: one line naming the place
+        where = exc.filename or dataset
+        raise OutputError(f"cannot write the export: {exc.strerror or exc}", where=where) from exc
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return targets
