@@ -62,6 +62,7 @@ def test_evaluate_two_stage_on_perfect_results(
     assert report["map"] == 1.0
     assert report["heading_mae_deg"] == 0.0
     assert "mAP@0.5 1.0" in out
+    assert (tmp_path / "e" / "eval.png").stat().st_size > 0
 
 
 def test_train_evaluate_localize_end_to_end(

@@ -1,7 +1,8 @@
 """``robcompose evaluate``: a trained network (or two-stage results) against a dataset split.
 
 Writes ``eval.json`` (sorted keys) and ``eval.png`` (stage 1: PR curve per type; stage 2:
-heading-error histogram; two-stage: no plot yet) into the output folder.
+heading-error histogram; two-stage: PR curve per (type, identity) and the heading-error
+histogram of the correctly detected robots) into the output folder.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_bytes_atomic
 from robcompose.train.datasets import CocoDetection, Stage2Crops, load_coco
-from robcompose.train.metrics import ClassCurve, evaluate_two_stage, heading_errors
+from robcompose.train.metrics import ClassCurve, evaluate_two_stage_details, heading_errors
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -36,7 +37,13 @@ def _plot(path: Path, curves: Sequence[ClassCurve], errors: np.ndarray | None, t
         ax = axes[0][k]
         for c in curves:
             if c.scores.size:
-                ax.step(c.recall, c.precision, where="post", label=f"{c.name} AP={c.ap or 0:.3f}")
+                # Raw curve from recall 0 (the first detection's precision holds there).
+                ax.plot(
+                    np.r_[0.0, c.recall],
+                    np.r_[c.precision[0], c.precision],
+                    drawstyle="steps-pre",
+                    label=f"{c.name} AP={c.ap or 0:.3f}",
+                )
         ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=title)
         ax.legend(fontsize=7)
         k += 1
@@ -128,13 +135,16 @@ def evaluate_two_stage_results(
     """Table III (mAP over (type, identity), heading MAE of true positives) from results."""
     coco = load_coco(dataset, split)
     records = [r for r in records_for_coco(frames, coco, dataset / "images") if r["identity"]]
-    report = evaluate_two_stage(coco, records, heading_min_score=heading_min_score)
+    report, result, errors = evaluate_two_stage_details(
+        coco, records, heading_min_score=heading_min_score
+    )
     latencies = [f["latency_ms"] for f in frames if "latency_ms" in f]
     if latencies:
         report["latency_ms"] = {k: float(np.mean([x[k] for x in latencies])) for k in latencies[0]}
     report.update({"stage": "two-stage", "split": split, "dataset": str(dataset)})
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_json(out_dir / "eval.json", report)
+    _plot(out_dir / "eval.png", result.curves, errors, f"two-stage, {split}")
     return report
 
 

@@ -269,6 +269,19 @@ def evaluate_two_stage(
     heading_min_score: float = 0.0,
     max_detections: int = 100,
 ) -> dict[str, Any]:
+    """The report of :func:`evaluate_two_stage_details` (JSON-ready)."""
+    return evaluate_two_stage_details(
+        ground_truth, records, heading_min_score=heading_min_score, max_detections=max_detections
+    )[0]
+
+
+def evaluate_two_stage_details(
+    ground_truth: Mapping[str, Any],
+    records: Sequence[Mapping[str, Any]],
+    *,
+    heading_min_score: float = 0.0,
+    max_detections: int = 100,
+) -> tuple[dict[str, Any], DetectionResult, NDArray[np.float64]]:
     """The paper's Table III on a COCO ground truth with ``attributes``.
 
     ``records``: one dict per localized robot ``{"image_id", "type", "identity",
@@ -278,6 +291,7 @@ def evaluate_two_stage(
     ``{"map", "ap": {"type/identity": AP}, "per_type": {type: {"map", "heading_mae_deg",
     "true_positives"}}, "heading_mae_deg", "true_positives"}``; heading MAE is over the true
     positives (IoU >= 0.5, right type and identity) with ``score >= heading_min_score``.
+    Also returns the per-class curves and those true positives' heading errors (degrees).
     """
     type_names = {int(c["id"]): str(c["name"]) for c in ground_truth["categories"]}
     pairs: list[tuple[str, str]] = sorted(
@@ -332,7 +346,7 @@ def evaluate_two_stage(
             "true_positives": len(errors),
         }
     all_errors = [e for errs in errors_by_type.values() for e in errs]
-    return {
+    report = {
         "iou_threshold": IOU_THRESHOLD,
         "map": result.mean_ap,
         "ap": dict(result.per_class_ap),
@@ -341,3 +355,4 @@ def evaluate_two_stage(
         "true_positives": len(all_errors),
         "heading_min_score": heading_min_score,
     }
+    return report, result, np.asarray(all_errors, dtype=np.float64)
