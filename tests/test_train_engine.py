@@ -183,3 +183,67 @@ def test_stage2_learns_identity_and_heading_on_held_out_crops(tmp_path: Path) ->
         out = model(images)
     assert (out["identity"].argmax(1) == 1).float().mean() >= 0.9
     assert float(np.mean(heading_difference(decode_heading(out["heading"], "bins"), headings))) < 40
+
+
+class _FixedDetector(torch.nn.Module):
+    """Stands in for a trained stage 1: one box, given in the detector's input pixels."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[tuple[int, ...]] = []
+
+    def forward(self, images: list[torch.Tensor]) -> list[dict[str, torch.Tensor]]:
+        self.seen += [tuple(im.shape) for im in images]
+        return [
+            {
+                "boxes": torch.tensor([[10.0, 10.0, 30.0, 20.0]]),
+                "labels": torch.tensor([1]),
+                "scores": torch.tensor([0.8]),
+            }
+            for _ in images
+        ]
+
+
+class _FixedStage2(torch.nn.Module):
+    """Stands in for a trained stage 2: identity 1 at p = 0.75, heading mass on bin 42."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.inputs: list[torch.Tensor] = []
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        self.inputs.append(x)
+        heading = torch.full((len(x), 360), -50.0)
+        heading[:, 42] = 10.0
+        identity = torch.log(torch.tensor([[0.25, 0.75]])).repeat(len(x), 1)
+        return {"identity": identity, "heading": heading}
+
+
+def test_localizer_maps_boxes_to_full_resolution_and_cuts_crops_there() -> None:
+    from robcompose.train.localize import Localizer
+
+    frame = np.zeros((240, 320, 3), np.uint8)
+    frame[20:40, 20:60] = (0, 0, 255)  # BGR red robot where the box lands at full resolution
+    detector, net = _FixedDetector(), _FixedStage2()
+    localizer = Localizer(
+        detector,
+        Stage1Config(categories=("sphero",), input_size=(160, 120)),
+        {"sphero": (net, Stage2Config("sphero", ("a", "b"), input_size=32))},
+        score_threshold=0.5,
+        margin=0.0,
+    )
+    records, latency = localizer(frame)
+    assert detector.seen == [(3, 120, 160)]  # stage 1 ran at low resolution
+    assert len(records) == 1
+    r = records[0]
+    np.testing.assert_allclose(r["bbox"], [20.0, 20.0, 40.0, 20.0])
+    assert (r["type"], r["identity"]) == ("sphero", "b")
+    assert r["score"] == pytest.approx(0.8 * 0.75)
+    assert heading_difference(r["heading_deg"], 42.0) < 1e-3
+    assert set(latency) == {"stage1_ms", "stage2_ms", "total_ms"}
+    # The crop: the 40x20 box centred on a black 40x40 square, resized to 32x32, RGB.
+    crop = net.inputs[0][0].numpy().transpose(1, 2, 0)
+    assert crop.shape == (32, 32, 3)
+    np.testing.assert_allclose(crop[8:24, :, 0], 1.0)  # red channel over the robot rows
+    assert np.abs(crop[:8]).max() == 0.0
+    assert np.abs(crop[24:]).max() == 0.0
