@@ -210,6 +210,8 @@ def test_quota_for_a_missing_identity_is_an_error(built: Built) -> None:
     with pytest.raises(OutputError, match=r"sphero/red in split 'val'") as err:
         export(built, crops_per_identity=3)
     assert "export_options.stage2.crops_per_identity" in str(err.value)
+    with pytest.raises(OutputError, match=r"unknown split\(s\) \['tran'\]"):
+        export(built, crops_per_identity={"tran": 3})
 
 
 def all_bytes(folder: Path) -> dict[str, bytes]:

@@ -210,6 +210,13 @@ class Stage2Exporter(Exporter):
 
     def crop_counts(self) -> list[int]:
         """Crops of each recorded instance (same order as the instances were added)."""
+        if isinstance(self._opts.crops_per_identity, dict):
+            unknown = sorted(set(self._opts.crops_per_identity) - set(self.info.splits))
+            if unknown:
+                raise OutputError(
+                    f"unknown split(s) {unknown} (the dataset's: {list(self.info.splits)})",
+                    where="export_options.stage2.crops_per_identity",
+                )
         per_instance = self._opts.crops_per_instance or 1
         counts = [per_instance] * len(self._refs)
         groups: dict[tuple[str, str, str], list[int]] = {}
