@@ -524,6 +524,7 @@ def _train_options(**kw: Any) -> Any:
         max_steps=kw["max_steps"],
         progress=not kw["no_progress"],
         augment=not kw["no_augment"],
+        lr_drop_steps=tuple(sorted(kw["lr_drop_step"])),
     )
 
 
@@ -543,6 +544,12 @@ def _common_train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                 type=click.Path(path_type=Path),
                 default=None,
                 help="Local weights file (checkpoint or state dict) to start from.",
+            ),
+            click.option(
+                "--lr-drop-step",
+                type=click.IntRange(min=1),
+                multiple=True,
+                help="Step after which the learning rate drops 10x (repeatable).",
             ),
             click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True),
             click.option(

@@ -45,7 +45,9 @@ def _falls(losses: list[float]) -> bool:
 @pytest.mark.parametrize("heading", ["bins", "regression"])
 def test_stage2_trains_and_checkpoint_reloads(tmp_path: Path, heading: str) -> None:
     root = make_stage2(tmp_path / "ds", counts={"train": 48, "val": 16}, size=48)
-    opts = TrainOptions(epochs=2, batch_size=8, lr=2e-3, progress=False, augment=False)
+    opts = TrainOptions(
+        epochs=2, batch_size=8, lr=2e-3, progress=False, augment=False, lr_drop_steps=(8,)
+    )
     history = train_stage2(
         root, "sphero", tmp_path / "run", alpha=0.25, heading=heading, options=opts
     )  # type: ignore[arg-type]
@@ -54,6 +56,7 @@ def test_stage2_trains_and_checkpoint_reloads(tmp_path: Path, heading: str) -> N
     assert _falls(losses)
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert [h["epoch"] for h in on_disk] == [1, 2]
+    assert [h["lr"] for h in on_disk] == pytest.approx([2e-3, 2e-4])  # dropped after step 8
     # last.pt is the model that produced epoch 2's validation numbers.
     model, config = load_checkpoint(tmp_path / "run" / "last.pt")
     assert isinstance(config, Stage2Config)

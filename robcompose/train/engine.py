@@ -65,6 +65,9 @@ class TrainOptions:
     val_split: str | None = "val"
     progress: bool = True
     augment: bool = True
+    lr_drop_steps: tuple[int, ...] = ()
+    """Global steps after which the learning rate is multiplied by 0.1 (the paper's stage 1:
+    0.004 -> 0.0004 after 15k steps)."""
 
 
 def pick_device(name: str | None) -> str:
@@ -210,6 +213,7 @@ def train_stage2(
         torch.manual_seed(opts.seed)  # scoped: init + dropout of this run only
         model = build_stage2(config, weights).to(opts.device)
         optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
+        schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
         loader = DataLoader(
             train_set,
             batch_size=opts.batch_size,
@@ -236,6 +240,7 @@ def train_stage2(
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
+                schedule.step()
                 losses.append(float(loss.detach()))
                 bar.set_postfix(loss=f"{losses[-1]:.3f}")
             record: dict[str, Any] = {
@@ -243,6 +248,7 @@ def train_stage2(
                 "steps": len(losses),
                 "train_loss": float(np.mean(losses)) if losses else None,
                 "step_losses": losses,
+                "lr": float(optimizer.param_groups[0]["lr"]),
             }
             score = -float(np.mean(losses)) if losses else -math.inf
             if val_set is not None and len(val_set):
@@ -361,6 +367,7 @@ def train_stage1(
         optimizer = torch.optim.RMSprop(
             model.parameters(), lr=opts.lr, alpha=0.9, momentum=0.9, eps=1.0
         )
+        schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
         loader = DataLoader(
             train_set,
             batch_size=opts.batch_size,
@@ -389,6 +396,7 @@ def train_stage1(
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
+                schedule.step()
                 losses.append(float(loss.detach()))
                 bar.set_postfix(loss=f"{losses[-1]:.3f}")
             record: dict[str, Any] = {
@@ -396,6 +404,7 @@ def train_stage1(
                 "steps": len(losses),
                 "train_loss": float(np.mean(losses)) if losses else None,
                 "step_losses": losses,
+                "lr": float(optimizer.param_groups[0]["lr"]),
             }
             score = -float(np.mean(losses)) if losses else -math.inf
             if val_set is not None and len(val_set):
