@@ -240,24 +240,25 @@ def test_library_index_is_json_lines(recording: Path, tmp_path: Path) -> None:
 
 @pytest.mark.skipif(not (REALDATA / "overhead-kilobots").is_dir(), reason="no ../shared/realdata")
 def test_real_floor_smoke() -> None:
-    """A rendered robot on a real overhead photo of a Kilobot arena (clutter, cables,
-    robots) used as the floor: the crop still matches the silhouette."""
+    """Rendered robots on a real overhead photo of a Kilobot arena (cables, paper, robots,
+    JPEG-like texture) used as the floor: the crops still match the silhouettes."""
     from robcompose.crops import BackgroundModel, segment_frame
 
-    photo = cv2.imread(
-        str(
-            REALDATA / "overhead-kilobots" / "dataset_videa_distributed_boundary_detection_test.png"
-        )
-    )
-    floor = cv2.resize(photo, (480, 270), interpolation=cv2.INTER_AREA).astype(np.float32)
-    scene = Scene(size=(480, 270), seed=0)
+    photo = cv2.imread(str(REALDATA / "overhead-kilobots" / "utils_images_test.png"))
+    floor = cv2.resize(photo, (960, 540), interpolation=cv2.INTER_AREA).astype(np.float32)
+    scene = Scene(size=(960, 540), seed=0)
     scene.floor = floor
     rng = np.random.default_rng(1)
     model = BackgroundModel.fit(scene.empty(4, rng))
     ious = []
-    for kind, heading in (("medium", 20.0), ("large", 200.0), ("small", 300.0)):
-        frame = scene.render([RobotSpec(kind, heading, (240.0, 135.0))], rng)
+    # Spots on bare arena floor (a dark robot over a dark Kilobot is invisible to anyone).
+    for kind, heading, centre in (
+        ("large", 200.0, (560.0, 150.0)),
+        ("medium", 20.0, (250.0, 330.0)),
+        ("small", 300.0, (300.0, 470.0)),
+    ):
+        frame = scene.render([RobotSpec(kind, heading, centre)], rng)
         seg = segment_frame(model, frame.image)
         assert seg.status == "ok", seg.message
         ious.append((seg.mask & frame.silhouette).sum() / (seg.mask | frame.silhouette).sum())
-    assert min(ious) > 0.9, ious
+    assert min(ious) > 0.97, ious

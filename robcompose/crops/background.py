@@ -94,7 +94,8 @@ class AutoCropParams:
 @dataclass(frozen=True)
 class _Level:
     """The model at one resolution: median colour ``(H, W, 3)``, its squared norm ``(H, W)``
-    and the per-pixel noise sigma ``(H, W)`` (DN per channel), all float32."""
+    and ``sigma`` ``(H, W)``, the spread (DN per channel) of ``frame - model`` for an empty
+    frame: sensor noise plus the model's own uncertainty, all float32."""
 
     mean: F32
     norm2: F32
@@ -105,23 +106,26 @@ class BackgroundModel:
     """Robust model of the empty scene: per-pixel median colour and measured noise.
 
     Build with :meth:`fit`. ``shape`` is the frames' ``(H, W, 3)``; ``noise_sigma`` the
-    median measured noise (DN) for reports; ``coarse_factor`` the downscale of the ROI pass.
+    median measured sensor noise (DN) for reports; ``coarse_factor`` the downscale of the
+    ROI pass.
     """
 
-    def __init__(self, full: _Level, coarse: _Level, coarse_factor: int) -> None:
+    def __init__(
+        self, full: _Level, coarse: _Level, coarse_factor: int, noise_sigma: float
+    ) -> None:
         self.full = full
         self.coarse = coarse
         self.coarse_factor = coarse_factor
         self.shape: tuple[int, int, int] = full.mean.shape
-        self.noise_sigma = float(np.median(full.sigma))
+        self.noise_sigma = noise_sigma
 
     @classmethod
     def fit(cls, frames: Sequence[Image]) -> BackgroundModel:
         """Fit to empty-scene frames, BGR ``uint8`` ``(H, W, 3)``, all the same size.
 
         Exposure flicker is removed first (each frame divided by its median brightness ratio
-        to the median frame). The noise is the per-pixel variance across frames pooled over
-        15x15 pixels; a single frame gets a global wavelet estimate (scikit-image).
+        to the median frame). The sensor noise is the per-pixel variance across frames pooled
+        over 15x15 pixels; a single frame gets a global wavelet estimate (scikit-image).
         """
         if not frames:
             raise InputError("no background frames given", where="--background")
@@ -144,26 +148,33 @@ class BackgroundModel:
             reference = np.median(stack, axis=0).astype(np.float32)
             for i in range(len(stack)):
                 stack[i] /= _gain(stack[i], reference, _dot_norm2(reference)[1])
-        full = _fit_level(stack)
+        full, noise = _fit_level(stack, rounding_var=0.0)
         coarse_size = (max(1, w // factor), max(1, h // factor))
         small = np.stack([cv2.resize(f, coarse_size, interpolation=cv2.INTER_AREA) for f in stack])
-        return cls(full, _fit_level(small), factor)
+        # Frames are downscaled as uint8 at run time: their rounding adds 1/12 DN^2 there.
+        coarse, _ = _fit_level(small, rounding_var=1.0 / 12.0 if factor > 1 else 0.0)
+        return cls(full, coarse, factor, noise)
 
 
-def _fit_level(stack: F32) -> _Level:
+def _fit_level(stack: F32, *, rounding_var: float) -> tuple[_Level, float]:
+    """The level of one resolution and its median sensor noise sigma (DN)."""
     n = stack.shape[0]
     mean = np.median(stack, axis=0).astype(np.float32) if n > 1 else stack[0].copy()
     if n > 1:
         var = stack.var(axis=0, ddof=1).mean(axis=2)
         pooled = cv2.blur(var, (_NOISE_POOL_PX, _NOISE_POOL_PX), borderType=cv2.BORDER_REFLECT)
-        sigma = np.sqrt(pooled).astype(np.float32)
+        sensor = np.sqrt(pooled).astype(np.float32)
     else:
         from skimage.restoration import estimate_sigma
 
         est = float(estimate_sigma(stack[0], channel_axis=-1, average_sigmas=True))
-        sigma = np.full(mean.shape[:2], est, np.float32)
-    np.maximum(sigma, _QUANTISATION_SIGMA, out=sigma)
-    return _Level(mean, _dot_norm2(mean)[1], sigma)
+        sensor = np.full(mean.shape[:2], est, np.float32)
+    np.maximum(sensor, _QUANTISATION_SIGMA, out=sensor)
+    # frame - model also carries the model's error: the median of n samples has variance
+    # pi / (2 n) sigma^2 (the mean's 1 / n for n <= 2; a single frame is its own model).
+    model_var = 1.0 / n if n <= 2 else math.pi / (2.0 * n)
+    sigma = np.sqrt(np.square(sensor) * (1.0 + model_var) + rounding_var).astype(np.float32)
+    return _Level(mean, _dot_norm2(mean)[1], sigma), float(np.median(sensor))
 
 
 def _dot_norm2(a: F32, b: F32 | None = None) -> tuple[F32, F32]:
@@ -247,22 +258,22 @@ def _kernel(radius: int) -> NDArray[np.uint8]:
 
 
 def _regions_of_interest(
-    frame: Image, model: BackgroundModel, gain: float, params: AutoCropParams
+    small: F32, model: BackgroundModel, gain: float, params: AutoCropParams
 ) -> list[IntBox]:
-    """Boxes (full-resolution pixels) around the changes seen on the coarse copy."""
+    """Boxes (full-resolution pixels) around the changes seen on ``small``, the frame
+    downscaled to the coarse level."""
     h, w = model.shape[:2]
     f = model.coarse_factor
-    ch, cw = model.coarse.mean.shape[:2]
-    small = cv2.resize(frame, (cw, ch), interpolation=cv2.INTER_AREA).astype(np.float32)
+    ch, cw = small.shape[:2]
     full_window = (slice(0, ch), slice(0, cw))
     changed = _robot_like(small, model.coarse, full_window, gain, params).astype(np.uint8)
-    count, _, stats, _ = cv2.connectedComponentsWithStats(changed, connectivity=8)
+    # A robot of min_area_px covers 3x3 coarse pixels or more: a 2x2 opening keeps it and
+    # drops the lone noise pixels.
+    opened = cv2.morphologyEx(changed, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    _, _, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
     pad = 2 * f + params.morph_radius_px + 4
     boxes: list[IntBox] = []
-    for i in range(1, count):
-        x, y, bw, bh, area = (int(v) for v in stats[i])
-        if area < 2:  # a lone coarse pixel is noise; a robot of min_area covers several
-            continue
+    for x, y, bw, bh, _area in stats[1:].tolist():
         x0, y0 = max(0, x * f - pad), max(0, y * f - pad)
         x1, y1 = min(w, (x + bw) * f + pad), min(h, (y + bh) * f + pad)
         boxes.append((x0, y0, x1 - x0, y1 - y0))
@@ -318,7 +329,7 @@ def segment_frame(
         ch, cw = model.coarse.mean.shape[:2]
         small = cv2.resize(frame, (cw, ch), interpolation=cv2.INTER_AREA).astype(np.float32)
         gain = _gain(small, level_for_gain.mean, level_for_gain.norm2)
-        boxes = _regions_of_interest(frame, model, gain, p)
+        boxes = _regions_of_interest(small, model, gain, p)
     else:
         gain = _gain(frame.astype(np.float32), model.full.mean, model.full.norm2)
         boxes = [(0, 0, w, h)]
@@ -404,9 +415,12 @@ def _matte(
     x0, y0 = max(0, bx + offset[0] - m), max(0, by + offset[1] - m)
     x1, y1 = min(w, bx + offset[0] + bw + m), min(h, by + offset[1] + bh + m)
     window = (slice(y0, y1), slice(x0, x1))
+    # The blob (in the coordinates of ``offset``) copied into the window.
     local = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    sub = blob[y0 - offset[1] : y1 - offset[1], x0 - offset[0] : x1 - offset[0]]
-    local[: sub.shape[0], : sub.shape[1]] = sub
+    ox, oy = offset
+    sx0, sy0 = max(x0, ox), max(y0, oy)
+    sx1, sy1 = min(x1, ox + blob.shape[1]), min(y1, oy + blob.shape[0])
+    local[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = blob[sy0 - oy : sy1 - oy, sx0 - ox : sx1 - ox]
     filled = _fill_largest(local)
 
     F = frame[window].astype(np.float32)
