@@ -18,6 +18,7 @@ from pydantic import ValidationError
 
 from robcompose.export.coco import annotation_file
 from robcompose.export.yolo import YOLOExporter, YOLOOBBExporter, YOLOOptions, oriented_corners
+from robcompose.geometry import mask_to_oriented_box
 
 TOL = 5e-7 + 1e-12  # labels carry 6 decimals (half a unit of the last one)
 
@@ -261,3 +262,15 @@ def test_ultralytics_reads_both_exports(
                 else:
                     got = np.array(theirs["segments"]).reshape(len(ours), 8)
                     np.testing.assert_allclose(got, [v for _, v in ours], atol=1e-6)
+
+
+def test_oriented_corners_use_the_whole_mask_when_the_box_disagrees(built: Built) -> None:
+    from dataclasses import replace
+
+    inst = built.samples[0].instances[1]
+    mask = mask_utils.decode(dict(inst.segmentation))
+    expected = mask_to_oriented_box(mask, inst.heading_deg)
+    assert expected is not None
+    np.testing.assert_allclose(oriented_corners(inst), expected, atol=1e-9)
+    shrunk = replace(inst, bbox=(inst.bbox[0] + 4, inst.bbox[1] + 4, 3.0, 3.0))
+    np.testing.assert_allclose(oriented_corners(shrunk), expected, atol=1e-9)
