@@ -115,12 +115,14 @@ def test_roi_pass_gives_the_full_resolution_answer() -> None:
     big = Scene(size=(1200, 900), seed=4)
     model = BackgroundModel.fit(big.empty(3, np.random.default_rng(0)))
     assert model.coarse_factor == 3
-    frame = big.render([RobotSpec("small", 50, (600, 450))], np.random.default_rng(2))
-    with_roi = segment_frame(model, frame.image)
-    without = segment_frame(model, frame.image, AutoCropParams(use_roi=False))
-    assert with_roi.status == without.status == "ok"
-    assert np.array_equal(with_roi.mask, without.mask)
-    assert iou(with_roi.mask, frame.silhouette) > 0.93
+    rng = np.random.default_rng(2)
+    for kind, heading in (("small", 50.0), ("large", 33.0)):
+        frame = big.render([RobotSpec(kind, heading, (600.0, 450.0))], rng)
+        with_roi = segment_frame(model, frame.image)
+        without = segment_frame(model, frame.image, AutoCropParams(use_roi=False))
+        assert with_roi.status == without.status == "ok"
+        assert np.array_equal(with_roi.mask, without.mask)
+        assert iou(with_roi.mask, frame.silhouette) > 0.97
 
 
 def test_frame_of_another_size_is_an_error(model: BackgroundModel) -> None:
