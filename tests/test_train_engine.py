@@ -250,3 +250,29 @@ def test_localizer_maps_boxes_to_full_resolution_and_cuts_crops_there() -> None:
     np.testing.assert_allclose(crop[8:24, :, 0], 1.0)  # red channel over the robot rows
     assert np.abs(crop[:8]).max() == 0.0
     assert np.abs(crop[24:]).max() == 0.0
+
+
+def test_ssd_mobilenet_v2_feature_maps_at_the_papers_input() -> None:
+    from robcompose.train.models import build_stage1
+
+    model = build_stage1(Stage1Config(categories=("a", "b", "c"), alpha=0.5)).eval()
+    with torch.no_grad():
+        maps = model.backbone(torch.zeros(1, 3, 300, 400))
+    sizes = [tuple(m.shape[-2:]) for m in maps.values()]
+    assert sizes == [(19, 25), (10, 13), (5, 7), (3, 4), (2, 2), (1, 1)]
+    with torch.no_grad():
+        out = model([torch.rand(3, 300, 400)])[0]
+    assert set(out) == {"boxes", "labels", "scores"}
+    assert out["labels"].numel() == 0 or int(out["labels"].max()) <= 3
+
+
+def test_ssdlite_option_builds_for_the_robot_types() -> None:
+    from robcompose.train.models import build_stage1
+
+    model = build_stage1(
+        Stage1Config(categories=("a", "b"), arch="ssdlite320_mobilenet_v3_large")
+    ).eval()
+    with torch.no_grad():
+        features = list(model.backbone(torch.zeros(1, 3, 320, 320)).values())
+        logits = model.head(features)["cls_logits"]
+    assert logits.shape[-1] == 3  # background + 2 types

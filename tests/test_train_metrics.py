@@ -158,3 +158,11 @@ def test_train_commands_without_torch_print_an_install_hint(
     assert code == 1
     assert err.count("\n") == 1
     assert "pip install 'robcompose[train]'" in err
+
+
+def test_stage2_metrics_on_perfect_predictions() -> None:
+    from robcompose.train.metrics import stage2_metrics
+
+    headings = [0.0, 359.9, 180.0, 42.5]
+    out = stage2_metrics([0, 1, 2, 1], [0, 1, 2, 1], headings, headings)
+    assert out == {"identity_accuracy": 1.0, "heading_mae_deg": 0.0, "count": 4.0}
