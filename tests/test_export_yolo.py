@@ -12,13 +12,15 @@ import numpy as np
 import pytest
 import yaml
 from export_helpers import STANDARD_FRAMES, Built, Robot, build_dataset, run_exporters
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pydantic import ValidationError
 
 from robcompose.export.coco import annotation_file
 from robcompose.export.yolo import YOLOExporter, YOLOOBBExporter, YOLOOptions, oriented_corners
-from robcompose.geometry import mask_to_oriented_box
+from robcompose.geometry import mask_to_box, mask_to_oriented_box
 
 TOL = 5e-7 + 1e-12  # labels carry 6 decimals (half a unit of the last one)
 
@@ -274,3 +276,40 @@ def test_oriented_corners_use_the_whole_mask_when_the_box_disagrees(built: Built
     np.testing.assert_allclose(oriented_corners(inst), expected, atol=1e-9)
     shrunk = replace(inst, bbox=(inst.bbox[0] + 4, inst.bbox[1] + 4, 3.0, 3.0))
     np.testing.assert_allclose(oriented_corners(shrunk), expected, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    cells=st.lists(st.tuples(st.integers(0, 11), st.integers(0, 15)), min_size=1, max_size=30),
+    heading=st.floats(0.0, 359.999),
+)
+def test_oriented_box_encloses_every_pixel_square(
+    cells: list[tuple[int, int]], heading: float
+) -> None:
+    """Property: all four corners of every mask pixel lie inside the oriented rectangle;
+    heading 0 gives exactly the axis-aligned tight box; the front edge comes first."""
+    mask = np.zeros((12, 16), bool)
+    for r, c in cells:
+        mask[r, c] = True
+    corners = mask_to_oriented_box(mask, heading)
+    assert corners is not None
+    t = math.radians(heading)
+    front = np.array([math.cos(t), -math.sin(t)])
+    left = np.array([-math.sin(t), -math.cos(t)])
+    along, across = corners @ front, corners @ left
+    ys, xs = np.nonzero(mask)
+    squares = np.concatenate([np.stack([xs + dx, ys + dy], 1) for dx in (0, 1) for dy in (0, 1)])
+    assert (squares @ front).min() >= along.min() - 1e-9
+    assert (squares @ front).max() <= along.max() + 1e-9
+    assert (squares @ left).min() >= across.min() - 1e-9
+    assert (squares @ left).max() <= across.max() + 1e-9
+    # Tight: the extremes are reached by pixel corners.
+    assert abs((squares @ front).max() - along.max()) < 1e-9
+    assert abs((squares @ left).min() - across.min()) < 1e-9
+    # Corners 1 and 2 are the front ones, 1 on the left.
+    assert along[0] == pytest.approx(along.max())
+    assert along[1] == pytest.approx(along.max())
+    assert across[0] == pytest.approx(across.max())
+    box = mask_to_oriented_box(mask, 0.0)
+    x, y, w, h = mask_to_box(mask)  # type: ignore[misc]
+    np.testing.assert_allclose(box, [[x + w, y], [x + w, y + h], [x, y + h], [x, y]], atol=1e-12)
