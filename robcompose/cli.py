@@ -495,11 +495,17 @@ def export_command(dataset: Path, formats: tuple[str, ...], overwrite: bool) -> 
 
 def _require_train() -> None:
     """torch, torchvision and albumentations, or a one-line install hint (exit 1)."""
+    import importlib.util
+
+    import robcompose.train  # noqa: F401  (keeps albumentations offline)
+
     for package in ("torch", "torchvision", "albumentations", "matplotlib"):
         try:
-            __import__(package)
-        except ImportError:
-            raise OptionalDependencyError(package, "train", "robcompose train") from None
+            found = importlib.util.find_spec(package) is not None
+        except (ImportError, ValueError):  # ValueError: sys.modules[package] is None
+            found = False
+        if not found:
+            raise OptionalDependencyError(package, "train", "robcompose train")
 
 
 def _parse_stage2_runs(values: Sequence[str]) -> dict[str, Path]:

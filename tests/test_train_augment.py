@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import robcompose.train  # noqa: F401  (sets NO_ALBUMENTATIONS_UPDATE before albumentations)
+
 pytest.importorskip("torch")
 A = pytest.importorskip("albumentations")
 

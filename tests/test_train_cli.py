@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 
+import robcompose.train  # noqa: F401  (sets NO_ALBUMENTATIONS_UPDATE before albumentations)
 from robcompose.cli import main
 
 torch = pytest.importorskip("torch")

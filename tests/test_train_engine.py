@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import robcompose.train  # noqa: F401  (sets NO_ALBUMENTATIONS_UPDATE before albumentations)
+
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchvision")
 pytest.importorskip("albumentations")
