@@ -278,3 +278,16 @@ def test_ssdlite_option_builds_for_the_robot_types() -> None:
         features = list(model.backbone(torch.zeros(1, 3, 320, 320)).values())
         logits = model.head(features)["cls_logits"]
     assert logits.shape[-1] == 3  # background + 2 types
+
+
+def test_same_seed_same_run_other_seed_other_run(tmp_path: Path) -> None:
+    root = make_stage2(tmp_path / "ds", counts={"train": 16}, size=32)
+
+    def losses(seed: int, name: str) -> list[float]:
+        opts = TrainOptions(epochs=1, batch_size=4, seed=seed, progress=False, val_split=None)
+        history = train_stage2(root, "sphero", tmp_path / name, alpha=0.25, options=opts)
+        return history[0]["step_losses"]
+
+    first = losses(0, "a")
+    assert losses(0, "b") == first  # init, dropout, shuffling and augmentation all seeded
+    assert losses(1, "c") != first

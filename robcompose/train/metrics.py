@@ -19,7 +19,6 @@ pixel of the VOC devkit, which matches robcompose's pixel-corner frame.
 from __future__ import annotations
 
 import contextlib
-import copy
 import io
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -104,7 +103,7 @@ class DetectionResult:
 def _quiet_coco(dataset: Mapping[str, Any]) -> COCO:
     """A pycocotools COCO object over an in-memory dataset dict (its prints silenced)."""
     coco = COCO()
-    coco.dataset = copy.deepcopy(dict(dataset))
+    coco.dataset = dict(dataset)
     with contextlib.redirect_stdout(io.StringIO()):
         coco.createIndex()
     return coco
@@ -128,10 +127,11 @@ def evaluate_detections(
     gt = _quiet_coco(
         {
             "images": ground_truth["images"],
-            # Internal ids 1..N: COCOeval marks "no match" as 0, so an id 0 would vanish.
+            # New dicts (COCOeval writes "ignore" into them), without the masks (bbox IoU
+            # only) and with ids 1..N: COCOeval marks "no match" as 0, so an id 0 would vanish.
             "annotations": [
                 {
-                    **a,
+                    **{k: v for k, v in a.items() if k != "segmentation"},
                     "id": i + 1,
                     "iscrowd": a.get("iscrowd", 0),
                     "area": a.get("area", a["bbox"][2] * a["bbox"][3]),

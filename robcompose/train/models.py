@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import itertools
 from collections import OrderedDict
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any, Literal
@@ -173,7 +173,6 @@ class Stage2Config:
     heading: HeadingMode = "bins"
     input_size: int = 128
     decode_window: int = 5
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "stage": "stage2"}
@@ -187,7 +186,6 @@ class Stage2Config:
             heading=d["heading"],
             input_size=int(d["input_size"]),
             decode_window=int(d.get("decode_window", 5)),
-            extra=dict(d.get("extra", {})),
         )
 
 
