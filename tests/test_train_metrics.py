@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -166,3 +167,62 @@ def test_stage2_metrics_on_perfect_predictions() -> None:
     headings = [0.0, 359.9, 180.0, 42.5]
     out = stage2_metrics([0, 1, 2, 1], [0, 1, 2, 1], headings, headings)
     assert out == {"identity_accuracy": 1.0, "heading_mae_deg": 0.0, "count": 4.0}
+
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+
+
+@pytest.mark.skipif(not (REALDATA / "coco2017-ccby").is_dir(), reason="no ../shared/realdata")
+def test_voc_map_agrees_with_cocoeval_ap50_on_real_coco_annotations() -> None:
+    """Real COCO ground truth (66 classes, crowd regions): our all-point AP at IoU 0.5 and
+    pycocotools' own 101-point AP50 differ only by the interpolation (well under 0.02)."""
+    import contextlib
+    import io
+    import json
+
+    import numpy as np
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    gt_dict = json.loads((REALDATA / "coco2017-ccby" / "instances_subset.json").read_text())
+    rng = np.random.default_rng(np.random.SeedSequence(7))
+    dets = []
+    for a in gt_dict["annotations"]:
+        x, y, w, h = a["bbox"]
+        if a["iscrowd"] or rng.random() < 0.2:  # 20 % missed
+            continue
+        jitter = rng.normal(0, 0.12, 4) * [w, h, w, h]
+        dets.append(
+            _det(
+                a["image_id"],
+                [x + jitter[0], y + jitter[1], w + jitter[2], h + jitter[3]],
+                float(rng.random()),
+                a["category_id"],
+            )
+        )
+    for _ in range(150):  # false positives anywhere
+        im = gt_dict["images"][int(rng.integers(len(gt_dict["images"])))]
+        cat = gt_dict["categories"][int(rng.integers(len(gt_dict["categories"])))]["id"]
+        dets.append(
+            _det(
+                im["id"],
+                [float(rng.uniform(0, 300)), float(rng.uniform(0, 200)), 60.0, 40.0],
+                float(rng.random() * 0.7),
+                cat,
+            )
+        )
+    ours = evaluate_detections(gt_dict, dets)
+    assert ours.mean_ap is not None
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO()
+        gt.dataset = json.loads(json.dumps(gt_dict))
+        gt.createIndex()
+        ev = COCOeval(gt, gt.loadRes([dict(d) for d in dets]), "bbox")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    coco_ap50 = float(ev.stats[1])
+    assert 0.3 < coco_ap50 < 0.95  # a non-trivial case
+    assert ours.mean_ap == pytest.approx(coco_ap50, abs=0.02)
+    assert ours.mean_ap != coco_ap50  # really the other integration, not COCO's number
