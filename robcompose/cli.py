@@ -176,37 +176,32 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
 @click.option(
     "--noise-k",
     type=click.FloatRange(min=0.5),
-    default=4.0,
-    show_default=True,
-    help="Threshold in measured noise sigmas.",
+    default=None,
+    help="Threshold in measured noise sigmas [default 4].",
 )
 @click.option(
     "--shadow-min-ratio",
     type=click.FloatRange(0.01, 0.99),
-    default=0.35,
-    show_default=True,
-    help="Darkest brightness ratio still taken as shadow.",
+    default=None,
+    help="Darkest brightness ratio still taken as shadow [default 0.5].",
 )
 @click.option(
     "--shadow-max-chroma",
     type=click.FloatRange(min=0.0),
-    default=0.1,
-    show_default=True,
-    help="Largest chroma change of a shadow (relative).",
+    default=None,
+    help="Largest chroma change of a shadow, relative [default 0.1].",
 )
 @click.option(
     "--morph-radius",
     type=click.IntRange(min=0),
-    default=2,
-    show_default=True,
-    help="Closing radius bridging gaps in the mask (px).",
+    default=None,
+    help="Closing radius bridging gaps in the mask, px [default 2].",
 )
 @click.option(
     "--min-area",
     type=click.IntRange(min=1),
-    default=150,
-    show_default=True,
-    help="Smallest robot (px).",
+    default=None,
+    help="Smallest robot, px [default 150].",
 )
 @click.option(
     "--max-area",
@@ -226,11 +221,11 @@ def crop_auto_command(
     replace: bool,
     headings_csv: Path | None,
     track: bool,
-    noise_k: float,
-    shadow_min_ratio: float,
-    shadow_max_chroma: float,
-    morph_radius: int,
-    min_area: int,
+    noise_k: float | None,
+    shadow_min_ratio: float | None,
+    shadow_max_chroma: float | None,
+    morph_radius: int | None,
+    min_area: int | None,
     max_area: int | None,
 ) -> None:
     """Crop a robot from frames by background subtraction against the empty scene."""
@@ -248,8 +243,20 @@ def crop_auto_command(
     from robcompose.errors import InputError
 
     tag_map = parse_tags(tags)
-    if max_area is not None and max_area < min_area:
-        raise InputError(f"must be >= --min-area ({min_area})", where="--max-area")
+    d = AutoCropParams()  # options left out keep its defaults
+    try:
+        params = AutoCropParams(
+            noise_k=d.noise_k if noise_k is None else noise_k,
+            shadow_min_ratio=d.shadow_min_ratio if shadow_min_ratio is None else shadow_min_ratio,
+            shadow_max_chroma=d.shadow_max_chroma
+            if shadow_max_chroma is None
+            else shadow_max_chroma,
+            morph_radius_px=d.morph_radius_px if morph_radius is None else morph_radius,
+            min_area_px=d.min_area_px if min_area is None else min_area,
+            max_area_px=max_area,
+        )
+    except ValueError as exc:  # the one cross-option rule: max area >= min area
+        raise InputError(str(exc), where="--max-area") from exc
     library = _open_output(out, masks_dir)
     sequence = open_frames(frames)
     if (heading is None) == (headings_csv is None):
@@ -260,18 +267,10 @@ def crop_auto_command(
         plan = HeadingPlan(per_frame=read_headings_csv(headings_csv, sequence.names))
     else:
         plan = HeadingPlan(heading_deg=check_heading(float(heading)), track=track)  # type: ignore[arg-type]
-    params = AutoCropParams(
-        noise_k=noise_k,
-        shadow_min_ratio=shadow_min_ratio,
-        shadow_max_chroma=shadow_max_chroma,
-        morph_radius_px=morph_radius,
-        min_area_px=min_area,
-        max_area_px=max_area,
-    )
     model = BackgroundModel.fit(load_backgrounds(backgrounds))
     click.echo(
         f"background: {len(backgrounds)} frames, measured noise {model.noise_sigma:.2f} DN "
-        f"(threshold {noise_k:g} sigma)"
+        f"(threshold {params.noise_k:g} sigma)"
     )
     run = auto_crop(
         model,

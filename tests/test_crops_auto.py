@@ -41,6 +41,18 @@ def test_noise_is_measured_not_assumed(scene: Scene, model: BackgroundModel) -> 
     assert m2.noise_sigma == pytest.approx(6.0, rel=0.15)
 
 
+def test_one_background_frame_is_enough(scene: Scene) -> None:
+    rng = np.random.default_rng(12)
+    single = BackgroundModel.fit(scene.empty(1, rng))
+    # One frame cannot separate noise from texture: the estimate errs on the high side.
+    assert scene.noise_sigma <= single.noise_sigma < 3 * scene.noise_sigma
+    for kind in KINDS:
+        frame = scene.render([RobotSpec(kind, 20.0, (200.0, 150.0))], rng)
+        seg = segment_frame(single, frame.image)
+        assert seg.status == "ok", (kind, seg.message)
+        assert iou(seg.mask, frame.silhouette) > 0.95
+
+
 def _random_frames(scene: Scene, kind: str, n: int, seed: int) -> list[tuple[SceneFrame, float]]:
     rng = np.random.default_rng(seed)
     out = []

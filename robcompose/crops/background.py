@@ -56,7 +56,8 @@ class AutoCropParams:
     - ``noise_k``: a pixel changed if its colour moved more than ``noise_k`` measured noise
       sigmas from the background (chi-square, 3 dof: 4 -> about 1 false pixel in 900).
     - ``shadow_min_ratio``: darkest brightness ratio (frame / background) still taken as a
-      shadow; darker pixels are robot whatever their colour.
+      shadow; darker pixels are robot whatever their colour (indoor shadows under several
+      lamps keep more than half the light; a dark robot of the floor's hue does not).
     - ``shadow_max_chroma``: largest chroma change of a shadow relative to its brightness
       (radians, roughly): shadows on a real floor turn slightly bluer.
     - ``morph_radius_px``: closing radius that bridges gaps in the mask (pixels).
@@ -67,7 +68,7 @@ class AutoCropParams:
     """
 
     noise_k: float = 4.0
-    shadow_min_ratio: float = 0.35
+    shadow_min_ratio: float = 0.5
     shadow_max_chroma: float = 0.1
     morph_radius_px: int = 2
     min_area_px: int = 150
@@ -125,7 +126,7 @@ class BackgroundModel:
 
         Exposure flicker is removed first (each frame divided by its median brightness ratio
         to the median frame). The sensor noise is the per-pixel variance across frames pooled
-        over 15x15 pixels; a single frame gets a global wavelet estimate (scikit-image).
+        over 15x15 pixels; a single frame gets one global estimate (Immerkaer's).
         """
         if not frames:
             raise InputError("no background frames given", where="--background")
@@ -165,16 +166,22 @@ def _fit_level(stack: F32, *, rounding_var: float) -> tuple[_Level, float]:
         pooled = cv2.blur(var, (_NOISE_POOL_PX, _NOISE_POOL_PX), borderType=cv2.BORDER_REFLECT)
         sensor = np.sqrt(pooled).astype(np.float32)
     else:
-        from skimage.restoration import estimate_sigma
-
-        est = float(estimate_sigma(stack[0], channel_axis=-1, average_sigmas=True))
-        sensor = np.full(mean.shape[:2], est, np.float32)
+        sensor = np.full(mean.shape[:2], _single_frame_noise(stack[0]), np.float32)
     np.maximum(sensor, _QUANTISATION_SIGMA, out=sensor)
     # frame - model also carries the model's error: the median of n samples has variance
     # pi / (2 n) sigma^2 (the mean's 1 / n for n <= 2; a single frame is its own model).
     model_var = 1.0 / n if n <= 2 else math.pi / (2.0 * n)
     sigma = np.sqrt(np.square(sensor) * (1.0 + model_var) + rounding_var).astype(np.float32)
     return _Level(mean, _dot_norm2(mean)[1], sigma), float(np.median(sensor))
+
+
+def _single_frame_noise(frame: F32) -> float:
+    """Noise sigma (DN) of one frame, Immerkaer's estimator (CVIU 1996): the mean absolute
+    response to a mask that cancels planar and linear image structure, per channel.
+    Texture adds to it, so with one frame the threshold errs on the safe (high) side."""
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    response = np.abs(cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_REPLICATE))
+    return float(math.sqrt(math.pi / 2.0) / 6.0 * response[1:-1, 1:-1].mean())
 
 
 def _dot_norm2(a: F32, b: F32 | None = None) -> tuple[F32, F32]:
