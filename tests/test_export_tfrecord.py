@@ -205,7 +205,8 @@ def test_pipeline_config_stage1_settings(built: Built) -> None:
     assert body.count("{") == body.count("}")
     for needle in (
         "num_classes: 2",
-        'type: "ssd_mobilenet_v2"',
+        'type: "ssd_mobilenet_v2_keras"',  # TF2 OD API by default
+        "override_base_feature_extractor_hyperparams: true",
         "fixed_shape_resizer {\n        height: 300\n        width: 400",
         "batch_size: 16",
         "rms_prop_optimizer",
@@ -215,6 +216,7 @@ def test_pipeline_config_stage1_settings(built: Built) -> None:
         "random_vertical_flip",
         "ssd_random_crop",
         'fine_tune_checkpoint: "ckpt/ckpt-0"',
+        "fine_tune_checkpoint_version: V2",
         'label_map_path: "tfrecord/label_map.pbtxt"',
         "num_examples: 2",
     ):
@@ -226,6 +228,11 @@ def test_pipeline_config_stage1_settings(built: Built) -> None:
     ]
     no_ckpt = export(build_dataset(built.root.parent / "b", STANDARD_FRAMES)) / "pipeline.config"
     assert "fine_tune_checkpoint:" not in re.sub(r"#.*", "", no_ckpt.read_text())
+    tf1 = build_dataset(built.root.parent / "tf1", STANDARD_FRAMES)
+    tf1_text = (export(tf1, od_api_version=1) / "pipeline.config").read_text()
+    assert 'type: "ssd_mobilenet_v2"\n' in tf1_text
+    assert "use_depthwise: true" in tf1_text
+    assert "override_base_feature_extractor_hyperparams" not in tf1_text
 
 
 def test_same_input_same_bytes(tmp_path: Path) -> None:

@@ -281,6 +281,10 @@ class TFRecordOptions(BaseModel):
     """Pre-trained SSD MobileNet v2 checkpoint for pipeline.config; empty: train from scratch."""
     num_steps: PositiveInt = 25000
     """Training steps in pipeline.config (the paper evaluated steps 20k to 25k)."""
+    od_api_version: Literal[1, 2] = 2
+    """pipeline.config for the TF2 OD API (``model_main_tf2.py``, Keras feature extractor
+    ``ssd_mobilenet_v2_keras``) or the TF1 one the paper used (``model_main.py``, slim
+    ``ssd_mobilenet_v2``)."""
 
     @model_validator(mode="after")
     def _one_sharding(self) -> TFRecordOptions:
@@ -455,7 +459,8 @@ def pipeline_config_text(
 ) -> str:
     """The OD API ``pipeline.config`` of the paper's stage 1 (text protobuf).
 
-    SSD + MobileNet v2 (the OD API's ssd_mobilenet_v2 sample architecture), 400x300
+    SSD + MobileNet v2 (the OD API's ssd_mobilenet_v2 sample architecture; Keras feature
+    extractor for the TF2 API, slim for TF1), 400x300
     ``fixed_shape_resizer``, batch 16, RMSProp with lr 0.004 -> 0.0004 after 15k steps,
     random horizontal and vertical flips and SSD random crop. Paths are relative to the
     dataset folder: run the OD API from there (or edit them).
@@ -467,9 +472,22 @@ def pipeline_config_text(
             f'  fine_tune_checkpoint: "{options.fine_tune_checkpoint}"\n'
             '  fine_tune_checkpoint_type: "detection"\n'
         )
+        if options.od_api_version == 2:  # TF2 refuses the (default) V1 checkpoint format
+            checkpoint += "  fine_tune_checkpoint_version: V2\n"
     else:
         checkpoint = "  # No fine_tune_checkpoint given (export_options.tfrecord): from scratch.\n"
+    if options.od_api_version == 2:
+        extractor = (
+            '"ssd_mobilenet_v2_keras"',
+            "      override_base_feature_extractor_hyperparams: true\n",
+        )
+    else:
+        extractor = ('"ssd_mobilenet_v2"', "      use_depthwise: true\n")
     return _PIPELINE_TEMPLATE.format(
+        od_api=f"TF{options.od_api_version}",
+        runner="model_main_tf2.py" if options.od_api_version == 2 else "model_main.py",
+        extractor_type=extractor[0],
+        extractor_options=extractor[1],
         num_classes=len(info.categories),
         checkpoint=checkpoint,
         num_steps=options.num_steps,
@@ -513,10 +531,10 @@ def _hyperparams(indent: str) -> str:
 
 _PIPELINE_TEMPLATE = (
     """\
-# robcompose stage 1: SSD with MobileNet v2 at 400x300 for the TF Object Detection API.
+# robcompose stage 1: SSD with MobileNet v2 at 400x300 for the {od_api} Object Detection API.
 # Settings of Hoyer, Steup and Mostaghim (batch 16, RMSProp, lr 0.004 -> 0.0004 after 15k
 # steps, random horizontal/vertical flips and SSD random crop). Paths are relative to the
-# dataset folder: run model_main_tf2.py from there. train: {train_split}, eval: {eval_split}.
+# dataset folder: run {runner} from there. train: {train_split}, eval: {eval_split}.
 
 model {{
   ssd {{
@@ -528,11 +546,10 @@ model {{
       }}
     }}
     feature_extractor {{
-      type: "ssd_mobilenet_v2"
+      type: {extractor_type}
       depth_multiplier: 1.0
       min_depth: 16
-      use_depthwise: true
-"""
+{extractor_options}"""
     + _hyperparams("      ")
     + """
     }}
