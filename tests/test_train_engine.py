@@ -291,3 +291,12 @@ def test_same_seed_same_run_other_seed_other_run(tmp_path: Path) -> None:
     first = losses(0, "a")
     assert losses(0, "b") == first  # init, dropout, shuffling and augmentation all seeded
     assert losses(1, "c") != first
+
+
+def test_a_malformed_validation_split_is_an_error_not_skipped(tmp_path: Path) -> None:
+    root = make_stage2(tmp_path / "ds", counts={"train": 8, "val": 2}, size=32)
+    (root / "stage2" / "sphero" / "val" / "index.jsonl").write_text("{not json\n")
+    opts = TrainOptions(epochs=1, batch_size=4, progress=False)
+    with pytest.raises(InputError, match=r"val[/\\]index.jsonl: line 1"):
+        train_stage2(root, "sphero", tmp_path / "run", alpha=0.25, options=opts)
+    assert not (tmp_path / "run").exists()  # nothing written before the inputs were checked

@@ -35,6 +35,7 @@ from robcompose.train.datasets import (
     Stage2Crops,
     detection_collate,
     read_classes,
+    stage2_folder,
 )
 from robcompose.train.metrics import evaluate_detections, heading_errors, stage2_metrics
 from robcompose.train.models import (
@@ -96,14 +97,12 @@ def _steps(loader: DataLoader[Any], max_steps: int | None) -> Iterator[Any]:
         yield batch
 
 
-def _optional_val(make: Any, split: str | None) -> Any:
-    """The validation dataset, or None when the split is absent from the dataset."""
-    if split is None:
+def _optional_val(make: Any, split: str | None, marker: Path | None) -> Any:
+    """The validation dataset, or None when the dataset has no such split (``marker``, its
+    index file, is absent). A split that exists but is malformed is an error, never skipped."""
+    if split is None or marker is None or not marker.is_file():
         return None
-    try:
-        return make(split)
-    except InputError:
-        return None
+    return make(split)
 
 
 # --------------------------------------------------------------------------------------------
@@ -194,7 +193,12 @@ def train_stage2(
         opts.train_split,
         transform=None if aug is None else (lambda img, h: apply_stage2(aug, img, h)),
     )
-    val_set = _optional_val(lambda s: Stage2Crops(dataset_root, robot_type, s), opts.val_split)
+    val_index = None
+    if opts.val_split is not None:
+        val_index = stage2_folder(dataset_root, robot_type) / opts.val_split / "index.jsonl"
+    val_set = _optional_val(
+        lambda s: Stage2Crops(dataset_root, robot_type, s), opts.val_split, val_index
+    )
     if len(train_set) < 2:
         raise InputError("need at least 2 training crops", where=train_set.folder)
     size = int(train_set[0][0].shape[-1])
@@ -348,8 +352,11 @@ def train_stage1(
         input_size = (320, 320)
     aug = stage1_transform(opts.seed) if opts.augment else None
     train_set = CocoDetection(dataset_root, opts.train_split, size=input_size, transform=aug)
+    val_file = None
+    if opts.val_split is not None:
+        val_file = Path(dataset_root) / "annotations" / f"instances_{opts.val_split}.json"
     val_set = _optional_val(
-        lambda s: CocoDetection(dataset_root, s, size=input_size), opts.val_split
+        lambda s: CocoDetection(dataset_root, s, size=input_size), opts.val_split, val_file
     )
     if len(train_set) < 2:
         raise InputError(
