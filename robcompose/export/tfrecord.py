@@ -26,6 +26,7 @@ import struct
 from collections.abc import Iterator, Mapping, Sequence
 from functools import cache
 from pathlib import Path
+from types import TracebackType
 from typing import IO, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, PositiveInt, model_validator
@@ -396,15 +397,17 @@ class TFRecordExporter(Exporter):
             files.append(self._partial(split, shard).open("wb"))
         return files[shard]
 
-    def shard_paths(self) -> dict[str, list[Path]]:
-        """Final shard paths per split (valid after :meth:`close`)."""
-        return {
-            split: [
-                self.out_dir / shard_name(split, k, len(self._files[split]))
-                for k in range(len(self._files[split]))
-            ]
-            for split in self.info.splits
-        }
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is not None:  # failed run: release the shard files, finalise nothing
+            for files in self._files.values():
+                for file in files:
+                    file.close()
+        super().__exit__(exc_type, exc, tb)
 
     def close(self) -> None:
         for split in self.info.splits:
