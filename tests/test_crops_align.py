@@ -92,6 +92,23 @@ def test_no_dark_fringe_and_a_one_pixel_soft_edge() -> None:
     assert alpha[:, -1].any()
 
 
+def test_auto_crop_edges_carry_robot_colour_not_floor(scene: Scene, model: BackgroundModel) -> None:
+    # The large robot's rim is its dark green base (55, 75, 55); the floor is light beige.
+    # Edge pixels of the aligned crop must show the base (floor unmixed), neither the floor
+    # nor black.
+    aligned = align_crop(_crop(scene, model, "large", 27.0), 27.0)
+    alpha = aligned[..., 3]
+    soft = (alpha > 0) & (alpha < 255)
+    assert soft.sum() > 200
+    rim = aligned[soft][:, :3].astype(float)
+    distance = np.linalg.norm(rim - (55, 75, 55), axis=1)
+    assert np.median(distance) < 15
+    assert (distance < 40).mean() > 0.9
+    # Fully opaque pixels hold no floor either: none is floor-bright along the rim.
+    opaque_edge = (alpha == 255) & (cv2.dilate(soft.astype(np.uint8), np.ones((3, 3))) > 0)
+    assert (aligned[opaque_edge][:, :3].mean(axis=1) < 120).mean() > 0.95
+
+
 def test_cardinal_rotations_are_lossless() -> None:
     rng = np.random.default_rng(0)
     bgra = rng.integers(0, 256, (7, 11, 4), dtype=np.uint8)

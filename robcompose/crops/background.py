@@ -268,50 +268,25 @@ def _regions_of_interest(
     small: F32, model: BackgroundModel, gain: float, params: AutoCropParams
 ) -> list[IntBox]:
     """Boxes (full-resolution pixels) around the changes seen on ``small``, the frame
-    downscaled to the coarse level."""
+    downscaled to the coarse level; boxes may overlap (their pixels are then tested twice)."""
     h, w = model.shape[:2]
     f = model.coarse_factor
     ch, cw = small.shape[:2]
     full_window = (slice(0, ch), slice(0, cw))
     changed = _robot_like(small, model.coarse, full_window, gain, params).astype(np.uint8)
     # A robot of min_area_px covers 3x3 coarse pixels or more: a 2x2 opening keeps it and
-    # drops the lone noise pixels.
+    # drops the lone noise pixels. Growing the rest by the margin joins nearby changes into
+    # one region each.
     opened = cv2.morphologyEx(changed, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    _, _, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
-    pad = 2 * f + params.morph_radius_px + 4
+    margin = math.ceil((params.morph_radius_px + 4) / f) + 2  # coarse pixels
+    grown = cv2.dilate(opened, np.ones((2 * margin + 1, 2 * margin + 1), np.uint8))
+    _, _, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
     boxes: list[IntBox] = []
     for x, y, bw, bh, _area in stats[1:].tolist():
-        x0, y0 = max(0, x * f - pad), max(0, y * f - pad)
-        x1, y1 = min(w, (x + bw) * f + pad), min(h, (y + bh) * f + pad)
+        x0, y0 = x * f, y * f
+        x1, y1 = min(w, (x + bw) * f), min(h, (y + bh) * f)
         boxes.append((x0, y0, x1 - x0, y1 - y0))
-    return _merge_boxes(boxes)
-
-
-def _merge_boxes(boxes: list[IntBox]) -> list[IntBox]:
-    """Union overlapping boxes until none overlap."""
-    merged = list(boxes)
-    changed = True
-    while changed:
-        changed = False
-        for i in range(len(merged)):
-            for j in range(i + 1, len(merged)):
-                a, b = merged[i], merged[j]
-                if (
-                    a[0] < b[0] + b[2]
-                    and b[0] < a[0] + a[2]
-                    and a[1] < b[1] + b[3]
-                    and b[1] < a[1] + a[3]
-                ):
-                    x0, y0 = min(a[0], b[0]), min(a[1], b[1])
-                    x1 = max(a[0] + a[2], b[0] + b[2])
-                    y1 = max(a[1] + a[3], b[1] + b[3])
-                    merged[i] = (x0, y0, x1 - x0, y1 - y0)
-                    del merged[j]
-                    changed = True
-                    break
-            if changed:
-                break
-    return merged
+    return boxes
 
 
 def segment_frame(
@@ -462,11 +437,13 @@ def _matte(
     alpha[solid & (alpha < 0.5)] = 1.0
     near = cv2.dilate(solid.astype(np.uint8), k3) > 0
     alpha[~near] = 0.0  # soft edge: at most one pixel outside the mask
-    # Unmix the floor from edge pixels: F = c R + (1 - c) B  =>  R = B + (F - B) / c.
+    # Unmix the floor from edge pixels: F = c R + (1 - c) B  =>  R = B + (F - B) / c; below
+    # c = 1/2 that would amplify noise more than twofold, so the local robot colour is used.
     colour = F.copy()
     soft = (alpha > 0) & (alpha < 1) & usable
-    c = np.maximum(alpha[soft], 0.25)[:, None]
-    colour[soft] = np.clip(B[soft] + change[soft] / c, 0.0, 255.0)
+    c = alpha[soft][:, None]
+    unmixed = np.clip(B[soft] + change[soft] / np.maximum(c, 0.5), 0.0, 255.0)
+    colour[soft] = np.where(c >= 0.5, unmixed, robot_colour[soft])
 
     tight = mask_to_box(alpha > 0)
     if tight is None:
