@@ -137,9 +137,13 @@ def manual_crop(
             continue
         colour = frame.image[by : by + bh, bx : bx + bw].astype(np.float32)
         seg = FrameSegmentation("ok", "mask applied", (h, w), (bx, by, bw, bh), alpha, colour)
+        unaligned = seg.crop_bgra()
+        if unaligned is None:  # an ok segmentation with alpha and colour always has one
+            raise ValueError(f"frame {frame.name}: no crop")
         crop = make_crop(
             frame,
             seg,
+            unaligned,
             heading,
             robot_type=robot_type,
             identity=identity,

@@ -112,6 +112,8 @@ class _Headings:
 
     def heading(self, frame: Frame, crop: Image) -> float:
         if self.plan.per_frame:
+            if frame.name not in self.plan.per_frame:
+                raise InputError("no heading given for this frame", where=frame.source)
             return self.plan.per_frame[frame.name]
         first = check_heading(float(self.plan.heading_deg))  # type: ignore[arg-type]
         if not self.plan.track:
@@ -125,6 +127,7 @@ class _Headings:
 def make_crop(
     frame: Frame,
     seg: FrameSegmentation,
+    unaligned: Image,
     heading_deg: float,
     *,
     robot_type: str,
@@ -132,9 +135,9 @@ def make_crop(
     method: CropMethod,
     tags: Mapping[str, str],
 ) -> NewCrop:
-    """The aligned library crop of one segmented frame."""
-    unaligned = seg.crop_bgra()
-    if unaligned is None or seg.box is None:
+    """The library crop of one segmented frame: ``unaligned`` (its ``crop_bgra()``) aligned
+    with ``heading_deg``, cut from ``seg.box`` of the frame."""
+    if seg.box is None:
         raise ValueError(f"frame {frame.name} has no single robot ({seg.status})")
     return NewCrop(
         rgba=align_crop(unaligned, heading_deg),
@@ -186,11 +189,13 @@ def auto_crop(
             results.append(FrameResult(frame.name, frame.source, seg))
             continue
         unaligned = seg.crop_bgra()
-        assert unaligned is not None  # status ok always carries a crop
+        if unaligned is None:  # an ok frame always carries a crop
+            raise ValueError(f"frame {frame.name}: segmentation ok without a crop")
         heading = source.heading(frame, unaligned)
         crop = make_crop(
             frame,
             seg,
+            unaligned,
             heading,
             robot_type=robot_type,
             identity=identity,
