@@ -603,6 +603,13 @@ def train_group() -> None:
     show_default=True,
 )
 @click.option("--input-size", default="400x300", show_default=True, help="WIDTHxHEIGHT.")
+@click.option(
+    "--min-scale",
+    type=click.FloatRange(0.01, 0.9),
+    default=0.2,
+    show_default=True,
+    help="Smallest default box, fraction of the input (smaller for tiny robots).",
+)
 def train_stage1_command(**kw: Any) -> None:
     """Stage 1: SSD + MobileNetV2 robot detector on annotations/instances_train.json."""
     _require_train()
@@ -619,6 +626,7 @@ def train_stage1_command(**kw: Any) -> None:
         arch=kw["arch"],
         alpha=float(kw["alpha"]),
         input_size=(w, h),
+        min_scale=float(kw["min_scale"]),
         weights=kw["weights"],
         options=_train_options(**kw),
     )

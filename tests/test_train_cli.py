@@ -83,11 +83,15 @@ def test_train_evaluate_localize_end_to_end(
         "2",
         "--input-size",
         "160x120",
+        "--min-scale",
+        "0.1",
         *common,
         "--out",
         tmp_path / "s1",
     )
     assert code == 0, err
+    s1_config = json.loads((tmp_path / "s1" / "config.json").read_text())["model"]
+    assert (s1_config["min_scale"], s1_config["input_size"]) == (0.1, [160, 120])
     code, _, err = _run(
         capsys,
         "train",

@@ -341,6 +341,7 @@ def train_stage1(
     arch: Stage1Arch = "ssd_mobilenet_v2",
     alpha: float = 1.0,
     input_size: tuple[int, int] = (400, 300),
+    min_scale: float = 0.2,
     weights: str | Path | None = None,
     options: TrainOptions | None = None,
 ) -> list[dict[str, Any]]:
@@ -362,7 +363,7 @@ def train_stage1(
         raise InputError(
             "need at least 2 training frames", where=Path(dataset_root) / "annotations"
         )
-    config = Stage1Config(tuple(train_set.categories), arch, alpha, input_size)
+    config = Stage1Config(tuple(train_set.categories), arch, alpha, input_size, min_scale=min_scale)
     _prepare_out(out)
     _write_json(
         out / "config.json",

@@ -63,6 +63,10 @@ class Stage1Config:
     alpha: float = 1.0
     input_size: tuple[int, int] = (400, 300)
     score_thresh: float = 0.01
+    min_scale: float = 0.2
+    """Default-box scale of the first feature map, as a fraction of the input size (the TF
+    OD API's 0.2; robots a few pixels wide at 400x300, e.g. Spheros, match better with ~0.05)."""
+    max_scale: float = 0.95
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "stage": "stage1"}
@@ -75,6 +79,8 @@ class Stage1Config:
             alpha=float(d["alpha"]),
             input_size=(int(d["input_size"][0]), int(d["input_size"][1])),
             score_thresh=float(d.get("score_thresh", 0.01)),
+            min_scale=float(d.get("min_scale", 0.2)),
+            max_scale=float(d.get("max_scale", 0.95)),
         )
 
 
@@ -135,7 +141,9 @@ def build_stage1(config: Stage1Config, weights: str | Path | None = None) -> nn.
         norm = partial(nn.BatchNorm2d, eps=0.001, momentum=0.03)
         backbone = MobileNetV2SSDBackbone(config.alpha, norm)
         anchors = DefaultBoxGenerator(
-            [[2, 3] for _ in backbone.out_channels], min_ratio=0.2, max_ratio=0.95
+            [[2, 3] for _ in backbone.out_channels],
+            min_ratio=config.min_scale,
+            max_ratio=config.max_scale,
         )
         head = SSDLiteHead(
             backbone.out_channels, anchors.num_anchors_per_location(), num_classes, norm
