@@ -161,6 +161,17 @@ def test_video_input(recording: Path, tmp_path: Path) -> None:
     assert records[0].source_frame == f"{video}#000000"
 
 
+def test_frames_whose_masks_would_collide(recording: Path, tmp_path: Path, capsys) -> None:
+    other = tmp_path / "f_0.jpg"
+    cv2.imwrite(str(other), cv2.imread(str(recording / "f_0.png")))
+    args = auto_args(recording, tmp_path / "lib", "--heading", "40")
+    args.insert(args.index("--frames") + 1, str(other))
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "--frames" in err
+    assert "collide" in err
+
+
 def _truncate(src: Path, dst: Path) -> Path:
     data = src.read_bytes()
     dst.write_bytes(data[: len(data) // 2])

@@ -75,14 +75,14 @@ def open_frames(paths: Sequence[str | Path], *, option: str = "--frames") -> Fra
         return FrameSequence(names, sources, decoded.__getitem__)
     names = [f.name for f in files]
     seen: dict[str, Path] = {}
-    for f in files:
-        if f.name in seen:
+    for f in files:  # masks are saved as <stem>.png
+        if f.stem in seen:
             raise InputError(
-                f"two frames share the file name {f.name!r} ({seen[f.name]} and {f}); "
+                f"two frames share the name {f.stem!r} ({seen[f.stem]} and {f}); "
                 "their masks would collide",
                 where=option,
             )
-        seen[f.name] = f
+        seen[f.stem] = f
     return FrameSequence(names, [str(f) for f in files], lambda i: read_image(files[i]))
 
 
