@@ -530,6 +530,7 @@ def _train_options(**kw: Any) -> Any:
         progress=not kw["no_progress"],
         augment=not kw["no_augment"],
         lr_drop_steps=tuple(sorted(kw["lr_drop_step"])),
+        workers=int(kw["workers"]),
     )
 
 
@@ -565,6 +566,13 @@ def _common_train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                 type=click.IntRange(min=1),
                 default=None,
                 help="Cap on optimizer steps per epoch.",
+            ),
+            click.option(
+                "--workers",
+                type=click.IntRange(min=0),
+                default=0,
+                show_default=True,
+                help="Data-loading worker processes.",
             ),
             click.option("--no-augment", is_flag=True, help="Train without augmentation."),
             click.option("--no-progress", is_flag=True, help="Hide the progress bar."),

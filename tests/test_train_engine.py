@@ -300,3 +300,24 @@ def test_a_malformed_validation_split_is_an_error_not_skipped(tmp_path: Path) ->
     with pytest.raises(InputError, match=r"val[/\\]index.jsonl: line 1"):
         train_stage2(root, "sphero", tmp_path / "run", alpha=0.25, options=opts)
     assert not (tmp_path / "run").exists()  # nothing written before the inputs were checked
+
+
+def test_loader_workers_draw_different_augmentations_reproducibly(tmp_path: Path) -> None:
+    from robcompose.train.augment import stage2_transform
+    from robcompose.train.engine import Stage2Augment, _loader
+
+    root = make_stage2(tmp_path, counts={"train": 1}, size=32)
+    index = root / "stage2" / "sphero" / "train" / "index.jsonl"
+    index.write_text((index.read_text().strip() + "\n") * 8)  # one crop, 8 times
+
+    def headings() -> list[float]:
+        aug = Stage2Augment(stage2_transform(seed=3, photometric=False))
+        ds = Stage2Crops(root, "sphero", "train", transform=aug)
+        opts = TrainOptions(batch_size=1, workers=2, seed=5)
+        return [float(t["heading_deg"]) for _, t in _loader(ds, opts)]
+
+    first = headings()
+    assert len(first) == 8
+    # Items alternate between the two workers; copies of one seeded pipeline would pair up.
+    assert any(abs(a - b) > 1e-3 for a, b in zip(first[0::2], first[1::2], strict=True))
+    assert headings() == first

@@ -69,6 +69,8 @@ class TrainOptions:
     lr_drop_steps: tuple[int, ...] = ()
     """Global steps after which the learning rate is multiplied by 0.1 (the paper's stage 1:
     0.004 -> 0.0004 after 15k steps)."""
+    workers: int = 0
+    """DataLoader worker processes (0: load in the main process)."""
 
 
 def pick_device(name: str | None) -> str:
@@ -95,6 +97,46 @@ def _steps(loader: DataLoader[Any], max_steps: int | None) -> Iterator[Any]:
         if max_steps is not None and i >= max_steps:
             return
         yield batch
+
+
+def _reseed_worker(worker_id: int) -> None:
+    """Give each loader worker its own augmentation stream.
+
+    Workers start with copies of the same seeded albumentations pipeline, so without this
+    they would draw identical augmentations. torch derives ``info.seed`` from the loader's
+    seeded generator, per worker and epoch, so runs stay reproducible.
+    """
+    info = torch.utils.data.get_worker_info()
+    if info is None:
+        return
+    transform = getattr(info.dataset, "transform", None)
+    pipeline: Any = getattr(transform, "pipeline", transform)
+    if hasattr(pipeline, "set_random_seed"):
+        pipeline.set_random_seed(info.seed % 2**32)
+
+
+def _loader(dataset: Any, opts: TrainOptions, collate: Any = None) -> DataLoader[Any]:
+    return DataLoader(
+        dataset,
+        batch_size=opts.batch_size,
+        shuffle=True,
+        collate_fn=collate,
+        # Batch norm needs 2+ samples: never end an epoch on a batch of one.
+        drop_last=len(dataset) > opts.batch_size,
+        generator=torch.Generator().manual_seed(opts.seed),
+        num_workers=opts.workers,
+        worker_init_fn=_reseed_worker if opts.workers else None,
+    )
+
+
+class Stage2Augment:
+    """Picklable ``(image, heading) -> (image, heading)`` over a stage-2 pipeline."""
+
+    def __init__(self, pipeline: Any) -> None:
+        self.pipeline = pipeline
+
+    def __call__(self, image: np.ndarray, heading_deg: float) -> tuple[np.ndarray, float]:
+        return apply_stage2(self.pipeline, image, heading_deg)
 
 
 def _optional_val(make: Any, split: str | None, marker: Path | None) -> Any:
@@ -191,7 +233,7 @@ def train_stage2(
         dataset_root,
         robot_type,
         opts.train_split,
-        transform=None if aug is None else (lambda img, h: apply_stage2(aug, img, h)),
+        transform=None if aug is None else Stage2Augment(aug),
     )
     val_index = None
     if opts.val_split is not None:
@@ -218,13 +260,7 @@ def train_stage2(
         model = build_stage2(config, weights).to(opts.device)
         optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
         schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
-        loader = DataLoader(
-            train_set,
-            batch_size=opts.batch_size,
-            shuffle=True,
-            drop_last=len(train_set) > opts.batch_size,
-            generator=torch.Generator().manual_seed(opts.seed),
-        )
+        loader = _loader(train_set, opts)
         history: list[dict[str, Any]] = []
         best = -math.inf
         for epoch in range(1, opts.epochs + 1):
@@ -376,14 +412,7 @@ def train_stage1(
             model.parameters(), lr=opts.lr, alpha=0.9, momentum=0.9, eps=1.0
         )
         schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
-        loader = DataLoader(
-            train_set,
-            batch_size=opts.batch_size,
-            shuffle=True,
-            collate_fn=detection_collate,
-            drop_last=len(train_set) > opts.batch_size,
-            generator=torch.Generator().manual_seed(opts.seed),
-        )
+        loader = _loader(train_set, opts, detection_collate)
         history: list[dict[str, Any]] = []
         best = -math.inf
         for epoch in range(1, opts.epochs + 1):
