@@ -123,6 +123,17 @@ def test_flicker_does_not_fool_the_threshold(model: BackgroundModel) -> None:
         assert iou(seg.mask, frame.silhouette) > 0.96
 
 
+def test_white_balance_drift_is_a_gain_not_a_robot(scene: Scene, model: BackgroundModel) -> None:
+    # Auto white balance moved the channels apart (B up 6 %, R down 5 %) since the empty
+    # frames were taken: a chroma change over the whole frame, not a robot.
+    frame = scene.render([RobotSpec("large", 70.0, (200.0, 150.0))], np.random.default_rng(4))
+    drifted = np.clip(frame.image * np.array([1.06, 1.0, 0.95]), 0, 255).astype(np.uint8)
+    seg = segment_frame(model, drifted)
+    assert seg.status == "ok", seg.message
+    assert iou(seg.mask, frame.silhouette) > 0.97
+    assert seg.gain[0] / seg.gain[2] == pytest.approx(1.06 / 0.95, rel=0.01)
+
+
 def test_roi_pass_gives_the_full_resolution_answer() -> None:
     big = Scene(size=(1200, 900), seed=4)
     model = BackgroundModel.fit(big.empty(3, np.random.default_rng(0)))

@@ -10,7 +10,8 @@ of freedom, so the threshold is ``noise_k`` *measured* sigmas, per pixel. A cast
 darker floor of the same chromaticity: ``shadow_min_ratio <= a < 1`` with ``|D|`` within noise
 or below ``shadow_max_chroma * a |B|``; it is not robot.
 
-Pipeline per frame (:func:`segment_frame`): exposure gain (median brightness ratio) -> coarse
+Pipeline per frame (:func:`segment_frame`): exposure and white-balance gain (per-channel
+median ratio to the background) -> coarse
 change test on a downscaled copy to find regions of interest -> full-resolution change test
 inside them -> opening (3x3, isolated pixels) and closing (``morph_radius_px``) -> connected
 blobs of robot size (``min_area_px`` .. ``max_area_px``) -> status ``ok`` / ``no_robot`` /
@@ -94,12 +95,11 @@ class AutoCropParams:
 
 @dataclass(frozen=True)
 class _Level:
-    """The model at one resolution: median colour ``(H, W, 3)``, its squared norm ``(H, W)``
-    and ``sigma`` ``(H, W)``, the spread (DN per channel) of ``frame - model`` for an empty
+    """The model at one resolution: median colour ``mean`` ``(H, W, 3)`` and ``sigma``
+    ``(H, W)``, the spread (DN per channel) of ``frame - model`` for an empty
     frame: sensor noise plus the model's own uncertainty, all float32."""
 
     mean: F32
-    norm2: F32
     sigma: F32
 
 
@@ -124,7 +124,7 @@ class BackgroundModel:
     def fit(cls, frames: Sequence[Image]) -> BackgroundModel:
         """Fit to empty-scene frames, BGR ``uint8`` ``(H, W, 3)``, all the same size.
 
-        Exposure flicker is removed first (each frame divided by its median brightness ratio
+        Exposure flicker is removed first (each frame divided by its per-channel median ratio
         to the median frame). The sensor noise is the per-pixel variance across frames pooled
         over 15x15 pixels; a single frame gets one global estimate (Immerkaer's).
         """
@@ -148,7 +148,7 @@ class BackgroundModel:
         if len(frames) > 1:
             reference = np.median(stack, axis=0).astype(np.float32)
             for i in range(len(stack)):
-                stack[i] /= _gain(stack[i], reference, _dot_norm2(reference)[1])
+                stack[i] /= _gain(stack[i], reference)
         full, noise = _fit_level(stack, rounding_var=0.0)
         coarse_size = (max(1, w // factor), max(1, h // factor))
         small = np.stack([cv2.resize(f, coarse_size, interpolation=cv2.INTER_AREA) for f in stack])
@@ -172,7 +172,7 @@ def _fit_level(stack: F32, *, rounding_var: float) -> tuple[_Level, float]:
     # pi / (2 n) sigma^2 (the mean's 1 / n for n <= 2; a single frame is its own model).
     model_var = 1.0 / n if n <= 2 else math.pi / (2.0 * n)
     sigma = np.sqrt(np.square(sensor) * (1.0 + model_var) + rounding_var).astype(np.float32)
-    return _Level(mean, _dot_norm2(mean)[1], sigma), float(np.median(sensor))
+    return _Level(mean, sigma), float(np.median(sensor))
 
 
 def _single_frame_noise(frame: F32) -> float:
@@ -184,29 +184,22 @@ def _single_frame_noise(frame: F32) -> float:
     return float(math.sqrt(math.pi / 2.0) / 6.0 * response[1:-1, 1:-1].mean())
 
 
-def _dot_norm2(a: F32, b: F32 | None = None) -> tuple[F32, F32]:
-    """Per-pixel dot product ``a.b`` and squared norm ``b.b`` (``b`` defaults to ``a``)."""
-    b = a if b is None else b
-    ab = (a * b).sum(axis=2, dtype=np.float32)
-    return ab, np.maximum((b * b).sum(axis=2, dtype=np.float32), 1.0)
-
-
-def _gain(frame: F32, mean: F32, norm2: F32) -> float:
-    """Exposure gain of ``frame`` against the background: the median brightness ratio over a
-    regular subsample (robust while robots and shadows cover less than half the frame)."""
+def _gain(frame: F32, mean: F32) -> F32:
+    """Per-channel gain ``(3,)`` of ``frame`` against the background (exposure flicker and
+    white-balance drift): the median ratio of each channel over a regular subsample (robust
+    while robots and shadows cover less than half the frame)."""
     step = max(1, int(math.sqrt(frame.shape[0] * frame.shape[1] / 40000)))
-    f, m, n = frame[::step, ::step], mean[::step, ::step], norm2[::step, ::step]
-    ratio = (f * m).sum(axis=2) / n
-    return float(np.median(ratio))
+    f, m = frame[::step, ::step].reshape(-1, 3), mean[::step, ::step].reshape(-1, 3)
+    return np.median(f / np.maximum(m, 1.0), axis=0).astype(np.float32)
 
 
 def _robot_like(
-    frame: F32, level: _Level, window: tuple[slice, slice], gain: float, params: AutoCropParams
+    frame: F32, level: _Level, window: tuple[slice, slice], gain: F32, params: AutoCropParams
 ) -> NDArray[np.bool_]:
     """The change test inside ``window`` of ``level``: True where the frame differs from the
     gain-corrected background by more than ``noise_k`` sigmas and is not a shadow."""
-    mean = level.mean[window] * np.float32(gain)
-    n2 = level.norm2[window] * np.float32(gain * gain)
+    mean = level.mean[window] * gain
+    n2 = np.maximum((mean * mean).sum(axis=2), 1.0)
     sigma2 = np.square(level.sigma[window])
     dot = (frame * mean).sum(axis=2)
     a = dot / n2
@@ -227,7 +220,8 @@ class FrameSegmentation:
     ``alpha`` the soft matte inside it, float32 in [0, 1] ``(h, w)``; ``colour`` the robot
     colour there, BGR float32 ``(h, w, 3)`` with the floor unmixed from edge pixels. For
     ``several_blobs`` the patch holds all blobs of robot size (for inspection).
-    ``mask`` is the full-size binary mask (``alpha >= 0.5``); ``gain`` the exposure gain.
+    ``mask`` is the full-size binary mask (``alpha >= 0.5``); ``gain`` the per-channel (B, G,
+    R) gain of the frame against the background.
     """
 
     status: Status
@@ -236,7 +230,7 @@ class FrameSegmentation:
     box: IntBox | None = None
     alpha: F32 | None = None
     colour: F32 | None = None
-    gain: float = 1.0
+    gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -265,7 +259,7 @@ def _kernel(radius: int) -> NDArray[np.uint8]:
 
 
 def _regions_of_interest(
-    small: F32, model: BackgroundModel, gain: float, params: AutoCropParams
+    small: F32, model: BackgroundModel, gain: F32, params: AutoCropParams
 ) -> list[IntBox]:
     """Boxes (full-resolution pixels) around the changes seen on ``small``, the frame
     downscaled to the coarse level; boxes may overlap (their pixels are then tested twice)."""
@@ -306,17 +300,17 @@ def segment_frame(
     coarse_ok = p.use_roi and model.coarse_factor > 1
     # A robot must span a few coarse pixels to be seen by the ROI pass.
     coarse_ok = coarse_ok and p.min_area_px >= (3 * model.coarse_factor) ** 2
-    level_for_gain = model.coarse if coarse_ok else model.full
     if coarse_ok:
         ch, cw = model.coarse.mean.shape[:2]
         small = cv2.resize(frame, (cw, ch), interpolation=cv2.INTER_AREA).astype(np.float32)
-        gain = _gain(small, level_for_gain.mean, level_for_gain.norm2)
+        gain = _gain(small, model.coarse.mean)
         boxes = _regions_of_interest(small, model, gain, p)
     else:
-        gain = _gain(frame.astype(np.float32), model.full.mean, model.full.norm2)
+        gain = _gain(frame.astype(np.float32), model.full.mean)
         boxes = [(0, 0, w, h)]
+    gains = _as_tuple(gain)
     if not boxes:
-        return FrameSegmentation("no_robot", "no change from the background", shape, gain=gain)
+        return FrameSegmentation("no_robot", "no change from the background", shape, gain=gains)
 
     # Work inside the union of the boxes; test only the boxes themselves.
     ux0, uy0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
@@ -343,7 +337,7 @@ def segment_frame(
                 f"no blob of robot size ({p.min_area_px}..{max_area} px); "
                 f"largest {int(areas.max())} px"
             )
-        return FrameSegmentation("no_robot", message, shape, gain=gain)
+        return FrameSegmentation("no_robot", message, shape, gain=gains)
     if len(robots) > 1:
         blobs = np.isin(labels, robots)
         bx, by, bw, bh = _int_box(blobs)
@@ -356,7 +350,7 @@ def segment_frame(
             (bx + ux0, by + uy0, bw, bh),
             alpha,
             None,
-            gain,
+            gains,
         )
     return _matte(frame, model, labels == robots[0], (ux0, uy0), gain, p)
 
@@ -385,7 +379,7 @@ def _matte(
     model: BackgroundModel,
     blob: NDArray[np.bool_],
     offset: tuple[int, int],
-    gain: float,
+    gain: F32,
     p: AutoCropParams,
 ) -> FrameSegmentation:
     """Fill the blob's outer contour and matte its edge: each edge pixel's coverage ``c`` is
@@ -406,7 +400,7 @@ def _matte(
     filled = _fill_largest(local)
 
     F = frame[window].astype(np.float32)
-    B = model.full.mean[window] * np.float32(gain)
+    B = model.full.mean[window] * gain
     sigma = model.full.sigma[window]
     k3 = _kernel(1)
     # The floor beside the robot may lie in its shadow: scale the background by the
@@ -447,7 +441,8 @@ def _matte(
 
     tight = mask_to_box(alpha > 0)
     if tight is None:
-        return FrameSegmentation("no_robot", "the blob vanished at matting", (h, w), gain=gain)
+        gains = _as_tuple(gain)
+        return FrameSegmentation("no_robot", "the blob vanished at matting", (h, w), gain=gains)
     tx, ty, tw, th = (int(v) for v in tight)
     box = (x0 + tx, y0 + ty, tw, th)
     alpha = alpha[ty : ty + th, tx : tx + tw]
@@ -456,4 +451,8 @@ def _matte(
     message = f"robot of {int(solid.sum())} px at box {list(box)}"
     if box[0] == 0 or box[1] == 0 or box[0] + box[2] == w or box[1] + box[3] == h:
         status, message = "at_border", f"robot touches the frame edge (box {list(box)})"
-    return FrameSegmentation(status, message, (h, w), box, alpha, colour, gain)
+    return FrameSegmentation(status, message, (h, w), box, alpha, colour, _as_tuple(gain))
+
+
+def _as_tuple(gain: F32) -> tuple[float, float, float]:
+    return float(gain[0]), float(gain[1]), float(gain[2])
