@@ -2,8 +2,9 @@
 
 Prints frames per second of the whole auto crop of one frame (segmentation with ROI,
 matting, crop, alignment) next to the floor of decoding the same frames from PNG, as a ratio,
-and the same without the ROI pass; then the mask IoU against the rendered silhouettes and the
-heading error of the aligned crops (measured from each robot's marker pixels), per kind.
+and the same without the ROI pass; then the mask IoU against the rendered silhouettes, the
+heading error of the aligned crops (measured from each robot's marker pixels) and of heading
+tracking, per kind.
 
     .venv/bin/python benchmarks/crop_auto.py [--frames 30]
 """
@@ -21,7 +22,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from scenes import KINDS, RobotSpec, Scene, marker_heading
 
-from robcompose.crops import AutoCropParams, BackgroundModel, align_crop, segment_frame
+from robcompose.crops import (
+    AutoCropParams,
+    BackgroundModel,
+    align_crop,
+    segment_frame,
+    track_headings,
+)
 
 
 def auto_crop_one(
@@ -69,6 +76,8 @@ def main() -> None:
 
     ious: dict[str, list[float]] = {k: [] for k in KINDS}
     errors: dict[str, list[float]] = {k: [] for k in KINDS}
+    unaligned: dict[str, list[np.ndarray]] = {k: [] for k in KINDS}
+    headings: dict[str, list[float]] = {k: [] for k in KINDS}
     for frame, (kind, heading) in zip(frames, truth, strict=True):
         mask, aligned = auto_crop_one(model, frame.image, heading, roi)
         sil = frame.silhouette
@@ -76,6 +85,8 @@ def main() -> None:
         if aligned is not None:
             d = marker_heading(aligned, kind)
             errors[kind].append(min(d, 360.0 - d))
+        unaligned[kind].append(segment_frame(model, frame.image, roi).crop_bgra())
+        headings[kind].append(heading)
     every = [v for vs in ious.values() for v in vs]
     print(f"mask IoU vs rendered silhouette: median {np.median(every):.4f}, min {min(every):.4f}")
     for kind in KINDS:
@@ -84,6 +95,12 @@ def main() -> None:
             f"aligned heading error (marker) mean {np.mean(errors[kind]):.2f} "
             f"max {max(errors[kind]):.2f} deg"
         )
+    print("tracking (each kind's frames as one moving robot, first heading given):")
+    for kind in KINDS:
+        tracked = track_headings(unaligned[kind], headings[kind][0])
+        err = [min(abs(a - b) % 360, 360 - abs(a - b) % 360)
+               for a, b in zip(tracked[1:], headings[kind][1:], strict=True)]  # fmt: skip
+        print(f"  {kind:<7} heading error mean {np.mean(err):.2f} max {max(err):.2f} deg")
 
 
 if __name__ == "__main__":
