@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import cv2
@@ -114,3 +115,55 @@ def read_video_frames(path: str | Path) -> list[Image]:
     if not frames:
         raise InputError("cannot decode any frame from the video", where=p)
     return frames
+
+
+def count_video_frames(path: str | Path) -> int:
+    """Number of frames OpenCV can read from a video (a demux pass with ``grab``, no colour
+    conversion; container frame counts are often wrong). Raises :class:`InputError` when the
+    file is missing or has no readable frame."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("file not found", where=p)
+    cap = cv2.VideoCapture(str(p))
+    count = 0
+    try:
+        while cap.grab():
+            count += 1
+    finally:
+        cap.release()
+    if count == 0:
+        raise InputError("cannot decode any frame from the video", where=p)
+    return count
+
+
+def iter_video_frames(path: str | Path, indices: Iterable[int] | None = None) -> Iterator[Image]:
+    """Decode a video's frames one at a time (memory stays one frame), BGR ``(H, W, 3)``.
+
+    With ``indices`` (ascending), only those frames are decoded and yielded. Raises
+    :class:`InputError` naming the file when it is missing or ends before a wanted frame.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("file not found", where=p)
+    wanted = None if indices is None else iter(indices)
+    target = None if wanted is None else next(wanted, None)
+    cap = cv2.VideoCapture(str(p))
+    try:
+        index = 0
+        while wanted is None or target is not None:
+            if not cap.grab():
+                if index == 0:
+                    raise InputError("cannot decode any frame from the video", where=p)
+                if wanted is not None:
+                    raise InputError(f"the video has {index} frames, not frame {target}", where=p)
+                return
+            if target is None or index == target:
+                ok, frame = cap.retrieve()
+                if not ok:
+                    raise InputError(f"cannot decode frame {index}", where=p)
+                yield np.asarray(frame, dtype=np.uint8)
+                if wanted is not None:
+                    target = next(wanted, None)
+            index += 1
+    finally:
+        cap.release()

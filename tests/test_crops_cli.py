@@ -172,6 +172,27 @@ def test_frames_whose_masks_would_collide(recording: Path, tmp_path: Path, capsy
     assert "collide" in err
 
 
+def test_long_background_video_is_subsampled(tmp_path: Path) -> None:
+    from robcompose.crops import load_backgrounds, open_frames
+
+    video = tmp_path / "empty.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(30):
+        writer.write(np.full((48, 64, 3), 4 * i, np.uint8))  # frame i has grey level 4 i
+    writer.release()
+    sequence = open_frames([video])
+    assert len(sequence) == 30
+    frames = [f.image for f in sequence]  # streamed one frame at a time
+    levels = [float(np.median(f)) for f in frames]
+    assert levels == pytest.approx([4 * i for i in range(30)], abs=3)
+    backgrounds = load_backgrounds([video])
+    assert len(backgrounds) == 25
+    picked = [next(i for i, f in enumerate(frames) if np.array_equal(f, b)) for b in backgrounds]
+    assert picked[0] == 0
+    assert picked[-1] == 29
+    assert picked == sorted(set(picked))
+
+
 def _truncate(src: Path, dst: Path) -> Path:
     data = src.read_bytes()
     dst.write_bytes(data[: len(data) // 2])

@@ -11,13 +11,22 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from robcompose.errors import InputError
 from robcompose.geometry import normalize_heading
-from robcompose.images import VIDEO_SUFFIXES, Image, read_image, read_video_frames
+from robcompose.images import (
+    VIDEO_SUFFIXES,
+    Image,
+    count_video_frames,
+    iter_video_frames,
+    read_image,
+)
+
+MAX_BACKGROUND_FRAMES = 25
+"""More empty-scene frames than this add little to the model: evenly spaced ones are used."""
 
 
 @dataclass(frozen=True)
@@ -31,22 +40,30 @@ class Frame:
 
 
 class FrameSequence:
-    """An ordered sequence of frames, decoded lazily one at a time (image files) or held
-    decoded (a video). ``names`` and ``sources`` are known without decoding images."""
+    """An ordered sequence of frames, decoded one at a time while iterating (so a long video
+    never sits in memory); ``names`` and ``sources`` are known without decoding. ``images``
+    returns a fresh iterator over the pixels, in order."""
 
     def __init__(
-        self, names: Sequence[str], sources: Sequence[str], load: Callable[[int], Image]
+        self,
+        names: Sequence[str],
+        sources: Sequence[str],
+        images: Callable[[], Iterable[Image]],
     ) -> None:
         self.names = tuple(names)
         self.sources = tuple(sources)
-        self._load = load
+        self._images = images
 
     def __len__(self) -> int:
         return len(self.names)
 
     def __iter__(self) -> Iterator[Frame]:
-        for i, (name, source) in enumerate(zip(self.names, self.sources, strict=True)):
-            yield Frame(name, source, self._load(i))
+        pixels = iter(self._images())
+        for name, source in zip(self.names, self.sources, strict=True):
+            image = next(pixels, None)
+            if image is None:  # a video that decodes fewer frames than it counted
+                raise InputError("cannot decode this frame", where=source)
+            yield Frame(name, source, image)
 
 
 def open_frames(paths: Sequence[str | Path], *, option: str = "--frames") -> FrameSequence:
@@ -69,10 +86,10 @@ def open_frames(paths: Sequence[str | Path], *, option: str = "--frames") -> Fra
         if len(files) > 1:
             raise InputError("give either one video file or image files, not both", where=option)
         video = files[0]
-        decoded = read_video_frames(video)
-        names = [f"{video.stem}_{i:06d}.png" for i in range(len(decoded))]
-        sources = [f"{video}#{i:06d}" for i in range(len(decoded))]
-        return FrameSequence(names, sources, decoded.__getitem__)
+        count = count_video_frames(video)
+        names = [f"{video.stem}_{i:06d}.png" for i in range(count)]
+        sources = [f"{video}#{i:06d}" for i in range(count)]
+        return FrameSequence(names, sources, lambda: iter_video_frames(video))
     names = [f.name for f in files]
     seen: dict[str, Path] = {}
     for f in files:  # masks are saved as <stem>.png
@@ -83,7 +100,7 @@ def open_frames(paths: Sequence[str | Path], *, option: str = "--frames") -> Fra
                 where=option,
             )
         seen[f.stem] = f
-    return FrameSequence(names, [str(f) for f in files], lambda i: read_image(files[i]))
+    return FrameSequence(names, [str(f) for f in files], lambda: map(read_image, files))
 
 
 def frames_from_images(
@@ -95,21 +112,32 @@ def frames_from_images(
     )
     if len(labels) != len(images):
         raise ValueError(f"{len(images)} images but {len(labels)} names")
-    return FrameSequence(labels, labels, lambda i: images[i])
+    return FrameSequence(labels, labels, lambda: iter(images))
 
 
 def load_backgrounds(paths: Sequence[str | Path], *, option: str = "--background") -> list[Image]:
-    """Decode the empty-scene frames (image files or one video); all must share one size."""
-    frames = list(open_frames(paths, option=option))
-    first = frames[0]
-    for f in frames[1:]:
-        if f.image.shape != first.image.shape:
+    """Decode the empty-scene frames (image files or one video); all must share one size.
+
+    Of more than ``MAX_BACKGROUND_FRAMES`` frames, that many evenly spaced ones are decoded.
+    """
+    sequence = open_frames(paths, option=option)
+    n, most = len(sequence), MAX_BACKGROUND_FRAMES
+    # Evenly spaced; distinct because the step (n - 1) / (most - 1) exceeds 1.
+    keep = list(range(n)) if n <= most else [round(i * (n - 1) / (most - 1)) for i in range(most)]
+    sources = [sequence.sources[i] for i in keep]
+    video = Path(paths[0])
+    if video.suffix.lower() in VIDEO_SUFFIXES:  # open_frames allows one video only
+        images = list(iter_video_frames(video, keep))
+    else:
+        images = [read_image(s) for s in sources]
+    for image, source in zip(images[1:], sources[1:], strict=True):
+        if image.shape != images[0].shape:
             raise InputError(
-                f"background is {f.image.shape[1]}x{f.image.shape[0]} but {first.source} is "
-                f"{first.image.shape[1]}x{first.image.shape[0]}",
-                where=f.source,
+                f"background is {image.shape[1]}x{image.shape[0]} but {sources[0]} is "
+                f"{images[0].shape[1]}x{images[0].shape[0]}",
+                where=source,
             )
-    return [f.image for f in frames]
+    return images
 
 
 def read_headings_csv(path: str | Path, names: Sequence[str]) -> dict[str, float]:
