@@ -121,7 +121,8 @@ def _results(
         for i in range(count):
             yield worker.run(i)
         return
-    ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
+    # Not "fork": forking a parent whose OpenCV thread pool is running can deadlock children.
+    ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
     chunk = max(1, min(16, count // (workers * 8)))
     with ctx.Pool(workers, initializer=_init_worker, initargs=(recipe, root)) as pool:
         yield from pool.imap(_work, range(count), chunksize=chunk)

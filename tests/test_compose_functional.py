@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pycocotools import mask as mask_utils
 
@@ -28,6 +28,9 @@ from robcompose.compose.functional import (
     shape=st.tuples(st.integers(1, 14), st.integers(1, 14)),
     density=st.floats(0.0, 1.0),
 )
+# A mask running to the frame's last pixel: its RLE has no trailing zero run.
+@example(frame_w=1, frame_h=1, x0=0, y0=0, seed=0, shape=(1, 1), density=1.0)
+@example(frame_w=5, frame_h=4, x0=2, y0=1, seed=0, shape=(3, 3), density=1.0)
 def test_roi_rle_equals_full_mask_encode(
     frame_w: int,
     frame_h: int,

@@ -120,9 +120,10 @@ def composite_premultiplied(frame: Image, x0: int, y0: int, local: Image) -> Non
     fr, fc, lr, lc = sl
     src = local[lr, lc]
     dst = frame[fr, fc]
-    inv = (255 - src[..., 3:4]).astype(np.uint16)
-    out = (dst.astype(np.uint16) * inv + 127) // 255 + src[..., :3]
-    frame[fr, fc] = np.minimum(out, 255).astype(np.uint8)
+    inv = cv2.cvtColor(cv2.bitwise_not(src[..., 3]), cv2.COLOR_GRAY2BGR)
+    # OpenCV's saturating uint8 arithmetic (SIMD): dst * (255 - a) / 255, rounded, + src.
+    kept = cv2.multiply(dst, inv, scale=1.0 / 255.0)
+    frame[fr, fc] = cv2.add(kept, np.ascontiguousarray(src[..., :3]))
 
 
 def inside_frame(x0: int, y0: int, mask: BoolMask, frame_w: int, frame_h: int) -> BoolMask:
@@ -176,7 +177,9 @@ def roi_mask_to_rle(x0: int, y0: int, mask: BoolMask, frame_w: int, frame_h: int
         # gives the same boundary twice: drop both so the run is one, as pycocotools does.
         values, seen = np.unique(flat, return_counts=True)
         flat = values[seen == 1]
-        bounds = np.concatenate([[0], flat, [total]])
+        # A last run that ends at the frame's end has no zeros after it (no trailing 0).
+        tail = [] if flat[-1] == total else [total]
+        bounds = np.concatenate([[0], flat, tail])
         counts = np.diff(bounds).tolist()
     rle = mask_utils.frPyObjects({"size": [frame_h, frame_w], "counts": counts}, frame_h, frame_w)
     return {"size": [frame_h, frame_w], "counts": rle["counts"].decode("ascii")}

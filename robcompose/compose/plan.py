@@ -33,7 +33,13 @@ from typing import Any
 import numpy as np
 
 from robcompose.compose.assets import Assets, PreparedCrop
-from robcompose.compose.functional import BoolMask, inside_frame, overlap, warp_to_roi
+from robcompose.compose.functional import (
+    BoolMask,
+    inside_frame,
+    overlap,
+    placement_roi,
+    warp_to_roi,
+)
 from robcompose.geometry import rotated_bounds
 from robcompose.records import CropRecord
 from robcompose.rng import Stream, image_rng, schedule_rng
@@ -208,14 +214,57 @@ class ImagePlan:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass
 class _Placed:
-    x0: int
-    y0: int
-    mask: BoolMask  # whole pasted robot (alpha above threshold), ROI-local
-    total: int  # its pixel count, inside the frame or not
-    in_frame: int  # of which inside the frame
-    covered: BoolMask  # covered by robots pasted later, ROI-local
+    """A robot placed while planning. Its mask (warped alpha above threshold, ROI-local) is
+    warped only when needed: a robot whose ROI is inside the frame and meets no other ROI
+    is accepted from rectangles alone."""
+
+    def __init__(
+        self, crop: PreparedCrop, scale: float, rotation: float, center: tuple[float, float]
+    ) -> None:
+        self.crop, self.scale, self.rotation, self.center = crop, scale, rotation, center
+        rec = crop.record
+        self.x0, self.y0, self.w, self.h = placement_roi(
+            rec.width, rec.height, scale, rotation, center
+        )
+        self._mask: BoolMask | None = None
+        self._covered: BoolMask | None = None  # covered by robots pasted later
+
+    @property
+    def mask(self) -> BoolMask:
+        if self._mask is None:
+            alpha = self.crop.premultiplied[..., 3]
+            x0, y0, local = warp_to_roi(alpha, self.scale, self.rotation, self.center)
+            assert (x0, y0) == (self.x0, self.y0)
+            self._mask = local > self.crop.alpha_threshold
+        return self._mask
+
+    @property
+    def covered(self) -> BoolMask:
+        if self._covered is None:
+            self._covered = np.zeros((self.h, self.w), dtype=bool)
+        return self._covered
+
+    @property
+    def total(self) -> int:
+        return int(self.mask.sum())
+
+    def inside(self, width: int, height: int) -> bool:
+        """Whether the whole ROI lies inside the frame (no pixel can be cut off)."""
+        return (
+            self.x0 >= 0
+            and self.y0 >= 0
+            and self.x0 + self.w <= width
+            and (self.y0 + self.h <= height)
+        )
+
+    def meets(self, other: _Placed) -> bool:
+        return not (
+            self.x0 >= other.x0 + other.w
+            or other.x0 >= self.x0 + self.w
+            or self.y0 >= other.y0 + other.h
+            or other.y0 >= self.y0 + self.h
+        )
 
 
 class Planner:
@@ -318,44 +367,46 @@ class Planner:
         width, height = r.image_size
         w, h = crop.record.width, crop.record.height
         bw, bh = rotated_bounds(w, h, rotation, scale)
-        alpha = crop.premultiplied[..., 3]
         for _ in range(r.placement_attempts):
             if r.allow_truncation:
                 cx, cy = float(rng.uniform(0.0, width)), float(rng.uniform(0.0, height))
             else:
                 cx = float(rng.uniform(bw / 2.0, max(bw / 2.0, width - bw / 2.0)))
                 cy = float(rng.uniform(bh / 2.0, max(bh / 2.0, height - bh / 2.0)))
-            x0, y0, local = warp_to_roi(alpha, scale, rotation, (cx, cy))
-            mask = local > crop.alpha_threshold
-            total = int(mask.sum())
-            if total == 0:
+            new = _Placed(crop, scale, rotation, (cx, cy))
+            met = [p for p in placed if p.meets(new)]
+            if not new.inside(width, height):
+                total = new.total
+                if total == 0:
+                    continue
+                in_frame = int(inside_frame(new.x0, new.y0, new.mask, width, height).sum())
+                if in_frame < r.min_visible_fraction * total:
+                    continue
+            if met and not self._occlusion_ok(new, met):
                 continue
-            in_frame = int(inside_frame(x0, y0, mask, width, height).sum())
-            new = _Placed(x0, y0, mask, total, in_frame, np.zeros_like(mask))
-            if in_frame / total < r.min_visible_fraction or not self._occlusion_ok(new, placed):
-                continue
-            for p in placed:
-                ov = overlap((p.x0, p.y0, p.covered), (x0, y0, mask))
+            for p in met:
+                ov = overlap((p.x0, p.y0, p.covered), (new.x0, new.y0, new.mask))
                 if ov is not None:
-                    (pa, pb) = ov
-                    p.covered[pa] |= mask[pb]
+                    pa, pb = ov
+                    p.covered[pa] |= new.mask[pb]
             return cx, cy, new
         return None
 
-    def _occlusion_ok(self, new: _Placed, placed: list[_Placed]) -> bool:
+    def _occlusion_ok(self, new: _Placed, met: list[_Placed]) -> bool:
         r = self.recipe
         width, height = r.image_size
-        for p in placed:
+        for p in met:
             ov = overlap((p.x0, p.y0, p.mask), (new.x0, new.y0, new.mask))
             if ov is None:
                 continue
             pa, pb = ov
             covered = p.covered.copy()
             covered[pa] |= new.mask[pb]
-            hidden = p.mask & covered
-            if hidden.sum() > r.max_occlusion * p.total:
+            total = p.total
+            hidden = int((p.mask & covered).sum())
+            if hidden > r.max_occlusion * total:
                 return False
-            visible = inside_frame(p.x0, p.y0, p.mask & ~covered, width, height).sum()
-            if visible < r.min_visible_fraction * p.total:
+            visible = int(inside_frame(p.x0, p.y0, p.mask & ~covered, width, height).sum())
+            if visible < r.min_visible_fraction * total:
                 return False
         return True
