@@ -144,29 +144,57 @@ class BackgroundModel:
                 )
         h, w = shape[:2]
         factor = max(1, w // _COARSE_WIDTH)
-        stack = np.stack(frames).astype(np.float32)
-        if len(frames) > 1:
-            reference = np.median(stack, axis=0).astype(np.float32)
-            for i in range(len(stack)):
-                stack[i] /= _gain(stack[i], reference)
-        full, noise = _fit_level(stack, rounding_var=0.0)
+        gains = _relative_gains(frames)
+        full, noise = _level(*_statistics(frames, gains), len(frames), rounding_var=0.0)
         coarse_size = (max(1, w // factor), max(1, h // factor))
-        small = np.stack([cv2.resize(f, coarse_size, interpolation=cv2.INTER_AREA) for f in stack])
+        small = [
+            cv2.resize(f.astype(np.float32) / g, coarse_size, interpolation=cv2.INTER_AREA)
+            for f, g in zip(frames, gains, strict=True)
+        ]
         # Frames are downscaled as uint8 at run time: their rounding adds 1/12 DN^2 there.
-        coarse, _ = _fit_level(small, rounding_var=1.0 / 12.0 if factor > 1 else 0.0)
+        ones = np.ones_like(gains)
+        coarse, _ = _level(
+            *_statistics(small, ones), len(frames), rounding_var=1.0 / 12.0 if factor > 1 else 0.0
+        )
         return cls(full, coarse, factor, noise)
 
 
-def _fit_level(stack: F32, *, rounding_var: float) -> tuple[_Level, float]:
-    """The level of one resolution and its median sensor noise sigma (DN)."""
-    n = stack.shape[0]
-    mean = np.median(stack, axis=0).astype(np.float32) if n > 1 else stack[0].copy()
-    if n > 1:
-        var = stack.var(axis=0, ddof=1).mean(axis=2)
+def _relative_gains(frames: Sequence[NDArray[np.generic]]) -> F32:
+    """Per-channel gain ``(n, 3)`` of each frame against their median (on a subsample)."""
+    if len(frames) == 1:
+        return np.ones((1, 3), np.float32)
+    h, w = frames[0].shape[:2]
+    step = max(1, int(math.sqrt(h * w / 40000)))
+    sub = np.stack([f[::step, ::step] for f in frames]).astype(np.float32)
+    reference = np.median(sub, axis=0)
+    return np.stack([_gain(s, reference) for s in sub])
+
+
+def _statistics(frames: Sequence[NDArray[np.generic]], gains: F32) -> tuple[F32, F32 | None]:
+    """Per-pixel median ``(H, W, 3)`` of the gain-corrected frames and their variance
+    across frames ``(H, W)`` (mean over channels; None for one frame), computed in strips of
+    rows so memory stays a few strips of the stack, not the whole stack in float."""
+    n = len(frames)
+    h, w = frames[0].shape[:2]
+    mean = np.empty((h, w, 3), np.float32)
+    var = np.empty((h, w), np.float32) if n > 1 else None
+    rows = max(1, 2**22 // (n * w * 3))  # about 16 MB of float32 per strip
+    for y in range(0, h, rows):
+        block = np.stack([f[y : y + rows] for f in frames]).astype(np.float32)
+        block /= gains[:, None, None, :]
+        mean[y : y + rows] = np.median(block, axis=0)
+        if var is not None:
+            var[y : y + rows] = block.var(axis=0, ddof=1).mean(axis=2)
+    return mean, var
+
+
+def _level(mean: F32, var: F32 | None, n: int, *, rounding_var: float) -> tuple[_Level, float]:
+    """The model at one resolution from its statistics, and its median sensor noise (DN)."""
+    if var is not None:
         pooled = cv2.blur(var, (_NOISE_POOL_PX, _NOISE_POOL_PX), borderType=cv2.BORDER_REFLECT)
         sensor = np.sqrt(pooled).astype(np.float32)
-    else:
-        sensor = np.full(mean.shape[:2], _single_frame_noise(stack[0]), np.float32)
+    else:  # one frame: it is its own model
+        sensor = np.full(mean.shape[:2], _single_frame_noise(mean), np.float32)
     np.maximum(sensor, _QUANTISATION_SIGMA, out=sensor)
     # frame - model also carries the model's error: the median of n samples has variance
     # pi / (2 n) sigma^2 (the mean's 1 / n for n <= 2; a single frame is its own model).
