@@ -71,6 +71,7 @@ def _crop_common(func: Callable[..., None]) -> Callable[..., None]:
             multiple=True,
             required=True,
             type=click.Path(path_type=Path),
+            metavar="IMG...",
             help="Frames with the robot: image files (a glob is fine) or ONE video.",
         ),
         click.option("--type", "robot_type", required=True, help="Robot type, e.g. sphero."),
@@ -78,6 +79,7 @@ def _crop_common(func: Callable[..., None]) -> Callable[..., None]:
         click.option(
             "--heading",
             type=float,
+            metavar="DEG",
             default=None,
             help="Robot heading in the frames (deg, CCW on screen, 0 = +x).",
         ),
@@ -158,6 +160,7 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
     multiple=True,
     required=True,
     type=click.Path(path_type=Path),
+    metavar="IMG...",
     help="Frames of the empty scene (several: noise is measured across them).",
 )
 @_crop_common
@@ -290,6 +293,7 @@ def crop_auto_command(
     "mask_path",
     required=True,
     type=click.Path(path_type=Path),
+    metavar="MASK",
     help="Mask PNG of the frames' size: nonzero (or alpha) = robot.",
 )
 @_crop_common
