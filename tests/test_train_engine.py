@@ -321,3 +321,17 @@ def test_loader_workers_draw_different_augmentations_reproducibly(tmp_path: Path
     # Items alternate between the two workers; copies of one seeded pipeline would pair up.
     assert any(abs(a - b) > 1e-3 for a, b in zip(first[0::2], first[1::2], strict=True))
     assert headings() == first
+
+
+@pytest.mark.slow
+def test_stage1_memorises_a_few_frames(tmp_path: Path) -> None:
+    """The whole detection path (targets, SSD, postprocess, box scaling, VOC mAP) is right
+    when the detector can learn 8 frames by heart (evaluated in eval mode on those frames)."""
+    root = make_coco(tmp_path / "ds", counts={"train": 8})
+    opts = TrainOptions(
+        epochs=60, batch_size=4, lr=1e-3, progress=False, augment=False, val_split="train"
+    )
+    history = train_stage1(
+        root, tmp_path / "run", alpha=0.5, input_size=(160, 120), min_scale=0.1, options=opts
+    )
+    assert history[-1]["val"]["map"] > 0.6

@@ -138,7 +138,10 @@ def build_stage1(config: Stage1Config, weights: str | Path | None = None) -> nn.
             score_thresh=config.score_thresh,
         )
     else:
-        norm = partial(nn.BatchNorm2d, eps=0.001, momentum=0.03)
+        # Running statistics must keep up with weights that move fast (training from
+        # scratch, small batches): with ssdlite's momentum 0.03 they lagged so far behind
+        # that a detector exact in training mode found nothing in eval mode.
+        norm = partial(nn.BatchNorm2d, eps=0.001, momentum=0.1)
         backbone = MobileNetV2SSDBackbone(config.alpha, norm)
         anchors = DefaultBoxGenerator(
             [[2, 3] for _ in backbone.out_channels],
