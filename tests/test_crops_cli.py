@@ -132,6 +132,29 @@ def test_tracking_and_csv_headings(recording: Path, tmp_path: Path) -> None:
         assert min(d, 360 - d) < 1.0
 
 
+@pytest.mark.parametrize(
+    ("rows", "where", "message"),
+    [
+        ("t_0.png,1\nt_1.png,2\n", ":", "no heading for frame(s) t_2.png"),
+        ("t_0.png,1\nt_9.png,2\n", ":3", "no frame named 't_9.png'"),
+        ("t_0.png,1\nt_0,2\n", ":3", "a second heading"),
+        ("t_0.png,1,3\n", ":2", "expected 2 columns"),
+    ],
+)
+def test_headings_csv_errors_name_the_line(
+    tmp_path: Path, rows: str, where: str, message: str
+) -> None:
+    from robcompose.crops import read_headings_csv
+    from robcompose.errors import InputError
+
+    csv = tmp_path / "h.csv"
+    csv.write_text("frame,heading_deg\n" + rows)
+    with pytest.raises(InputError) as exc:
+        read_headings_csv(csv, ["t_0.png", "t_1.png", "t_2.png"])
+    assert str(exc.value).startswith(f"{csv}{where}")
+    assert message in str(exc.value)
+
+
 def test_manual_command(recording: Path, tmp_path: Path) -> None:
     lib = tmp_path / "lib"
     args = ["crop", "manual", "--mask", str(recording / "mask.png"),
