@@ -704,9 +704,9 @@ def train_stage2_command(**kw: Any) -> None:
 @click.option(
     "--score-threshold",
     type=click.FloatRange(0, 1),
-    default=0.5,
+    default=0.01,
     show_default=True,
-    help="Two-stage: detections kept by stage 1.",
+    help="Two-stage: detections kept by stage 1 (low: mAP integrates over all scores).",
 )
 @click.option("--device", default=None)
 @click.option(

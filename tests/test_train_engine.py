@@ -150,6 +150,10 @@ def test_coco_dataset_targets_in_torchvision_format(tmp_path: Path) -> None:
         target["boxes"][0], torch.tensor([x / 2, y / 2, (x + w) / 2, (y + h) / 2])
     )
     assert target["labels"].tolist() == [a["category_id"] for a in first]
+    robots = ds.robots(0)
+    assert [r["annotation_id"] for r in robots] == target["annotation_ids"].tolist()
+    assert robots[0]["identity"] == first[0]["attributes"]["identity"]
+    assert robots[0]["heading_deg"] == first[0]["attributes"]["heading_deg"]
 
 
 def test_localize_crop_matches_the_stage2_export_rule() -> None:

@@ -103,6 +103,22 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         resized = np.asarray(cv2.resize(image, self.size, interpolation=cv2.INTER_AREA), np.uint8)
         return resized, (self.size[0] / w, self.size[1] / h)
 
+    def robots(self, index: int) -> list[dict[str, Any]]:
+        """Ground-truth robots of frame ``index`` for evaluation: ``{"annotation_id", "type",
+        "identity", "heading_deg", "bbox"}`` (original pixels, XYWH), crowd regions left out."""
+        info = self.images[index]
+        return [
+            {
+                "annotation_id": int(a["id"]),
+                "type": self.categories[int(a["category_id"]) - 1],
+                "identity": a.get("attributes", {}).get("identity"),
+                "heading_deg": a.get("attributes", {}).get("heading_deg"),
+                "bbox": [float(v) for v in a["bbox"]],
+            }
+            for a in self._anns.get(info["id"], [])
+            if not a.get("iscrowd", 0)
+        ]
+
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         info = self.images[index]
         image, (sx, sy) = self.load_resized(index)
