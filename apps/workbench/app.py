@@ -1,0 +1,84 @@
+"""The workbench: one ``gr.Blocks`` with a frames panel and four views, served on loopback.
+
+``build_app(project)`` makes the Blocks; ``launch(project, host, port)`` serves it with the
+safety settings (no share link, files only from the project folder, an upload size limit).
+Gradio is imported here, so import this module only where gradio is installed.
+"""
+
+from __future__ import annotations
+
+import os
+
+from apps.workbench.project import Project
+
+# Next/previous crop in the Align view with the keyboard ("]"/"[" or PageDown/PageUp), except
+# while typing in a field. Gradio buttons are reached by their elem_id.
+KEYBOARD_JS = """
+<script>
+document.addEventListener("keydown", (event) => {
+  const t = event.target;
+  if (t && (t.tagName === "INPUT" || t.tagName === "TEXTAREA" || t.isContentEditable)) return;
+  const ids = {"]": "align-next", "PageDown": "align-next",
+               "[": "align-prev", "PageUp": "align-prev"};
+  const id = ids[event.key];
+  if (!id) return;
+  const button = document.getElementById(id);
+  if (button && button.offsetParent !== null) { event.preventDefault(); button.click(); }
+});
+</script>
+"""
+
+CSS = """
+.wb-status {font-family: monospace;}
+"""
+
+
+def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, gradio untyped
+    """The workbench Blocks for ``project`` (nothing is launched)."""
+    import gradio as gr
+
+    from apps.workbench.views import align, auto_crop, frames, manual_mask, recipe
+
+    with gr.Blocks(title="robcompose workbench", analytics_enabled=False) as demo:
+        gr.Markdown(f"# robcompose workbench\nProject folder: `{project.root}`")
+        frame_panel = frames.build(project)
+        with gr.Tabs():
+            with gr.Tab("Auto crop", id="auto"):
+                auto_crop.build(project, frame_panel)
+            with gr.Tab("Manual mask", id="manual"):
+                manual_mask.build(project, frame_panel)
+            with gr.Tab("Align headings", id="align"):
+                align.build(project, demo)
+            with gr.Tab("Recipe and preview", id="recipe"):
+                recipe.build(project, demo)
+        frame_panel.wire(demo)
+    return demo
+
+
+def prepare_environment(project: Project) -> None:
+    """Point gradio's temporary folder into the project and switch off its telemetry.
+
+    Must run before gradio is first imported: gradio reads these variables at import time.
+    """
+    os.environ["GRADIO_TEMP_DIR"] = str(project.cache)
+    os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"
+
+
+def launch(project: Project, *, host: str = "127.0.0.1", port: int | None = None) -> None:
+    """Serve the workbench until interrupted (blocks)."""
+    prepare_environment(project)
+    demo = build_app(project)
+    demo.queue(default_concurrency_limit=1)
+    demo.launch(
+        server_name=host,
+        server_port=port,
+        share=False,
+        inbrowser=False,
+        allowed_paths=[str(project.root)],
+        max_file_size=project.max_upload_bytes,
+        show_error=True,
+        ssr_mode=False,
+        head=KEYBOARD_JS,
+        css=CSS,
+        footer_links=[],
+    )

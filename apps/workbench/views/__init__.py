@@ -1,0 +1,1 @@
+"""One module per workbench view; each ``build`` adds its components to the open Blocks."""

@@ -1,0 +1,189 @@
+"""Auto crop: background subtraction on a sequence against empty-scene frames.
+
+Sliders recompute on release; every frame is shown with its mask tinted and its status
+(ok, no robot, several blobs). Saving writes the accepted crops into the project's library
+(:func:`robcompose.crops.save_crops`) and every frame's mask into ``masks/<set>/``
+(:func:`robcompose.crops.save_masks`), exactly as ``robcompose crop auto --save-masks``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gradio as gr
+
+from apps.workbench.display import tint_mask, to_rgb
+from apps.workbench.project import Project
+from apps.workbench.views.common import need, split_tags, user_errors
+from apps.workbench.views.frames import FramesPanel
+from robcompose.crops import (
+    AutoCropParams,
+    BackgroundModel,
+    CropRun,
+    HeadingPlan,
+    already_cropped,
+    auto_crop,
+    load_backgrounds,
+    open_frames,
+    parse_tags,
+    save_crops,
+    save_masks,
+)
+from robcompose.crops.sequence import check_heading
+from robcompose.errors import InputError
+from robcompose.images import read_image
+
+
+def _frames(project: Project, set_name: str | None, what: str) -> list[Path]:
+    paths = project.frames(need(set_name, what))
+    if not paths:
+        raise InputError("the set has no frames", where=f"{what} {set_name!r}")
+    return paths
+
+
+def params_from(
+    noise_k: float,
+    morph_radius_px: float,
+    shadow_min_ratio: float,
+    shadow_max_chroma: float,
+    min_area_px: float,
+) -> AutoCropParams:
+    """The slider values as :class:`AutoCropParams` (invalid combinations: InputError)."""
+    try:
+        return AutoCropParams(
+            noise_k=float(noise_k),
+            morph_radius_px=int(morph_radius_px),
+            shadow_min_ratio=float(shadow_min_ratio),
+            shadow_max_chroma=float(shadow_max_chroma),
+            min_area_px=int(min_area_px),
+        )
+    except ValueError as exc:
+        raise InputError(str(exc), where="auto-crop settings") from exc
+
+
+def run_auto(
+    project: Project,
+    background_set: str | None,
+    frame_set: str | None,
+    robot_type: str,
+    identity: str,
+    heading_deg: float | None,
+    tags: str,
+    params: AutoCropParams,
+) -> CropRun:
+    """``crop auto`` over the sets of the project (nothing is written)."""
+    backgrounds = load_backgrounds(_frames(project, background_set, "empty-scene set"))
+    frames = open_frames(_frames(project, frame_set, "sequence set"))
+    heading = check_heading(float(heading_deg or 0.0), option="heading")
+    return auto_crop(
+        BackgroundModel.fit(backgrounds),
+        frames,
+        robot_type=need(robot_type, "type"),
+        identity=need(identity, "identity"),
+        headings=HeadingPlan(heading_deg=heading),
+        params=params,
+        tags=parse_tags(split_tags(tags), option="tags"),
+    )
+
+
+def gallery(project: Project, run: CropRun) -> tuple[list[tuple[Any, str]], list[list[str]]]:
+    """Per frame: (the frame RGB with its mask tinted, caption) and a status-table row
+    ``[frame, status, message]``."""
+    items, rows = [], []
+    for result in run.results:
+        frame = read_image(result.source)
+        status = result.status.replace("_", " ")
+        items.append((to_rgb(tint_mask(frame, result.mask)), f"{result.name}: {status}"))
+        rows.append([result.name, status, result.message])
+    return items, rows
+
+
+def save(project: Project, frame_set: str, run: CropRun) -> str:
+    """Append the run's crops to the library, write every frame's mask; a status line."""
+    library = project.library()
+    before = already_cropped(library, run)
+    records = save_crops(library, run)
+    mask_dir = project.mask_dir(frame_set)
+    save_masks(mask_dir, run)
+    note = f" ({before} crops of these frames were already there)" if before else ""
+    return (
+        f"Saved {len(records)} crops to `{project.relative(project.library_dir)}`{note} and "
+        f"{len(run.results)} masks to `{project.relative(mask_dir)}`."
+    )
+
+
+SLIDERS = (
+    # (AutoCropParams field, label, minimum, maximum, step)
+    ("noise_k", "Threshold (noise sigmas)", 1.0, 12.0, 0.5),
+    ("morph_radius_px", "Morphology: closing radius (px)", 0, 10, 1),
+    ("shadow_min_ratio", "Shadow: darkest brightness ratio", 0.05, 0.95, 0.05),
+    ("shadow_max_chroma", "Shadow: largest chroma change", 0.0, 0.5, 0.01),
+    ("min_area_px", "Smallest robot (px)", 10, 5000, 10),
+)
+
+
+def build(project: Project, panel: FramesPanel) -> None:
+    sets = project.frame_sets()
+    defaults = AutoCropParams()
+    with gr.Row():
+        background_set = panel.register(
+            gr.Dropdown(sets, label="Empty-scene set", elem_id="auto-background")
+        )
+        frame_set = panel.register(gr.Dropdown(sets, label="Sequence set", elem_id="auto-frames"))
+    with gr.Row():
+        robot_type = gr.Textbox(label="Type", placeholder="sphero", elem_id="auto-type")
+        identity = gr.Textbox(label="Identity", placeholder="red", elem_id="auto-identity")
+        heading = gr.Number(
+            0, label="Heading in the frames (°, CCW, 0 = +x)", elem_id="auto-heading"
+        )
+        tags = gr.Textbox(label="Tags", placeholder="lighting=dim, floor=grey", elem_id="auto-tags")
+    with gr.Row():
+        sliders = [
+            gr.Slider(
+                lo,
+                hi,
+                value=getattr(defaults, name),
+                step=step,
+                label=label,
+                elem_id=f"auto-{name.replace('_', '-')}",
+            )
+            for name, label, lo, hi, step in SLIDERS
+        ]
+    with gr.Row():
+        run_button = gr.Button("Segment", elem_id="auto-run")
+        save_button = gr.Button("Save accepted crops", variant="primary", elem_id="auto-save")
+    frames_out = gr.Gallery(
+        label="Mask (magenta) on every frame",
+        format="png",
+        columns=4,
+        height=360,
+        elem_id="auto-gallery",
+    )
+    table = gr.Dataframe(
+        headers=["frame", "status", "message"],
+        value=[],
+        interactive=False,
+        label="Per-frame status",
+        elem_id="auto-table",
+    )
+    status = gr.Markdown(elem_classes=["wb-status"], elem_id="auto-status")
+
+    @user_errors
+    def on_run(b: str, f: str, t: str, i: str, h: float, g: str, *values: float) -> Any:
+        run = run_auto(project, b, f, t, i, h, g, params_from(*values))
+        items, rows = gallery(project, run)
+        summary = run.summary()
+        lines = [f"{summary['crops']} of {summary['frames']} frames ok (only those are saved)."]
+        return items, rows, "\n\n".join(lines + list(run.warnings))
+
+    @user_errors
+    def on_save(b: str, f: str, t: str, i: str, h: float, g: str, *values: float) -> str:
+        run = run_auto(project, b, f, t, i, h, g, params_from(*values))
+        return save(project, f, run)
+
+    run_inputs = [background_set, frame_set, robot_type, identity, heading, tags, *sliders]
+    run_button.click(on_run, run_inputs, [frames_out, table, status], api_name="auto_segment")
+    for slider in sliders:
+        slider.release(on_run, run_inputs, [frames_out, table, status])
+    save_button.click(on_save, run_inputs, [status], api_name="auto_save")

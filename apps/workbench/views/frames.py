@@ -1,0 +1,94 @@
+"""The frames panel: upload images into a named set of the project folder, list the sets.
+
+Every view that picks frames registers its dropdowns here, so an import refreshes them all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gradio as gr
+
+from apps.workbench.project import Project
+from apps.workbench.views.common import need, user_errors
+
+
+@dataclass
+class FramesPanel:
+    """The upload components and the set dropdowns of all views (which register here)."""
+
+    project: Project
+    set_name: gr.Textbox
+    files: gr.File
+    button: gr.Button
+    status: gr.Markdown
+    listing: gr.Markdown
+    dropdowns: list[gr.Dropdown] = field(default_factory=list)
+
+    def register(self, dropdown: gr.Dropdown) -> gr.Dropdown:
+        self.dropdowns.append(dropdown)
+        return dropdown
+
+    def wire(self, demo: gr.Blocks) -> None:
+        """Connect the import button and the page-load refresh (the folder may have changed
+        since the page was built); call once every view has registered its dropdowns."""
+        project = self.project
+
+        def on_load() -> tuple[Any, ...]:
+            choices = project.frame_sets()
+            return (summary(project), *[gr.update(choices=choices) for _ in self.dropdowns])
+
+        demo.load(on_load, None, [self.listing, *self.dropdowns])
+
+        @user_errors
+        def on_import(name: str, paths: list[str] | None) -> tuple[Any, ...]:
+            message = import_frames(project, name, paths)
+            choices = project.frame_sets()
+            updates = [gr.update(choices=choices) for _ in self.dropdowns]
+            return (message, summary(project), None, *updates)
+
+        self.button.click(
+            on_import,
+            inputs=[self.set_name, self.files],
+            outputs=[self.status, self.listing, self.files, *self.dropdowns],
+            api_name="import_frames",
+        )
+
+
+def summary(project: Project) -> str:
+    """Markdown list of the frame sets and their frame counts."""
+    sets = project.frame_sets()
+    if not sets:
+        return "No frames yet: upload the empty-scene frames and each sequence as a set."
+    return "\n".join(f"- `{s}`: {len(project.frames(s))} frames" for s in sets)
+
+
+def import_frames(project: Project, set_name: str, files: list[str] | None) -> str:
+    """Copy the uploaded ``files`` into ``uploads/<set_name>/``; returns a status line."""
+    name = need(set_name, "set name")
+    added = project.import_frames(name, files or [])
+    return f"Added {len(added)} frames to `{name}`."
+
+
+def build(project: Project) -> FramesPanel:
+    with gr.Accordion("Frames: upload into the project folder", open=True):
+        with gr.Row():
+            set_name = gr.Textbox(
+                label="Set name",
+                placeholder="e.g. empty-lab or sphero-red-1",
+                elem_id="frames-set-name",
+                scale=1,
+            )
+            files = gr.File(
+                label="Images (PNG, JPEG, ...)",
+                file_count="multiple",
+                file_types=["image"],
+                type="filepath",
+                elem_id="frames-files",
+                scale=2,
+            )
+        button = gr.Button("Add to project", variant="primary", elem_id="frames-add")
+        status = gr.Markdown(elem_classes=["wb-status"], elem_id="frames-status")
+        listing = gr.Markdown(summary(project), elem_id="frames-list")
+    return FramesPanel(project, set_name, files, button, status, listing)

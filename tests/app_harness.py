@@ -1,0 +1,123 @@
+"""Helpers of the workbench tests: serve ``robcompose app`` on loopback, make small frames.
+
+The app runs as its own process (``python -m robcompose.cli app``) exactly as a user starts
+it; tests talk to it with ``gradio_client`` or a real browser and then check the files it
+wrote into the project folder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scenes import RobotSpec, Scene
+
+SIZE = (160, 120)  # frame width, height: small, so the app and the browser stay quick
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def served_app(project: Path, *, timeout_s: float = 90.0) -> Iterator[str]:
+    """Start ``robcompose app --project PROJECT`` on a free loopback port; yield its URL.
+
+    The server's output goes to ``PROJECT.log`` (shown in the failure message when it does
+    not come up). The process is terminated on exit.
+    """
+    port = free_port()
+    log_path = project.parent / f"{project.name}.log"
+    env = {**os.environ, "GRADIO_ANALYTICS_ENABLED": "False", "NO_PROXY": "127.0.0.1,localhost"}
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "robcompose.cli",
+                "app",
+                "--project",
+                str(project),
+                "--port",
+                str(port),
+                "--max-upload-mb",
+                "2",
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"app exited {proc.returncode}:\n{log_path.read_text()}")
+            try:
+                with urllib.request.urlopen(url + "config", timeout=2) as response:
+                    if response.status == 200:
+                        break
+            except OSError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"app not up after {timeout_s} s:\n{log_path.read_text()}")
+            time.sleep(0.3)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def scene() -> Scene:
+    return Scene(size=SIZE, seed=3, noise_sigma=1.5, flicker=0.02)
+
+
+def write_frames(folder: Path, images: list[np.ndarray], stem: str) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k, image in enumerate(images):
+        path = folder / f"{stem}_{k:03d}.png"
+        cv2.imwrite(str(path), image)
+        paths.append(path)
+    return paths
+
+
+def recording(folder: Path) -> dict[str, list[Path]]:
+    """Empty-scene frames, a moving sequence (ok, ok, no robot, two robots) and a still
+    sequence (the robot in one place, then moved), as PNG files under ``folder``."""
+    s = scene()
+    rng = np.random.default_rng(np.random.SeedSequence(7))
+    empty = s.empty(4, rng)
+    moving = [
+        s.render([RobotSpec("small", 30.0, (60.0, 50.0))], rng).image,
+        s.render([RobotSpec("small", 30.0, (100.0, 70.0))], rng).image,
+        s.render([], rng).image,
+        s.render(
+            [RobotSpec("small", 30.0, (40.0, 40.0)), RobotSpec("small", 200.0, (115.0, 80.0))], rng
+        ).image,
+    ]
+    still = [
+        s.render([RobotSpec("small", 120.0, (80.0, 60.0))], rng).image,
+        s.render([RobotSpec("small", 120.0, (80.0, 60.0))], rng).image,
+        s.render([RobotSpec("small", 120.0, (120.0, 40.0))], rng).image,
+    ]
+    return {
+        "empty": write_frames(folder / "empty", empty, "empty"),
+        "moving": write_frames(folder / "moving", moving, "frame"),
+        "still": write_frames(folder / "still", still, "still"),
+    }

@@ -1,0 +1,405 @@
+"""The workbench through gradio_client, against ``robcompose app`` served on loopback.
+
+Each view's main action runs on small code-generated frames (tests/scenes.py); the checks
+look at what the app wrote into the project folder (frames, masks, crops, records, recipes,
+previews, datasets) and at the images it returned, measured from their pixels.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("gradio")
+gradio_client = pytest.importorskip("gradio_client")
+
+from app_harness import recording, scene, served_app  # noqa: E402
+from scenes import RobotSpec, marker_heading  # noqa: E402
+
+from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
+from robcompose.geometry import heading_difference, mask_to_box  # noqa: E402
+
+Client = gradio_client.Client
+handle_file = gradio_client.handle_file
+AppError = gradio_client.exceptions.AppError
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, Path, dict]]:
+    base = tmp_path_factory.mktemp("app")
+    frames = recording(base / "recording")
+    project = base / "project"
+    with served_app(project) as url:
+        client = Client(url, verbose=False, download_files=str(base / "downloads"))
+        yield client, project, frames
+
+
+def _upload(client: Any, set_name: str, paths: list[Path]) -> str:
+    message, *_ = client.predict(
+        set_name, [handle_file(p) for p in paths], api_name="/import_frames"
+    )
+    return str(message)
+
+
+def _gallery(result: Any) -> list[tuple[np.ndarray, str]]:
+    """(BGR image, caption) per gallery item, decoded from the files the client fetched."""
+    items = []
+    for item in result:
+        image = item["image"]
+        path = image["path"] if isinstance(image, dict) else image
+        items.append((cv2.imread(str(path), cv2.IMREAD_UNCHANGED), item["caption"]))
+    return items
+
+
+def _rows(table: Any) -> list[list[Any]]:
+    return [list(r) for r in (table["data"] if isinstance(table, dict) else table)]
+
+
+# -- frames panel: uploads and safety ------------------------------------------------------
+
+
+def test_upload_copies_frames_into_the_project(served: tuple[Any, Path, dict]) -> None:
+    client, project, frames = served
+    message = _upload(client, "empty", frames["empty"])
+    assert "Added 4 frames" in message
+    for src in frames["empty"]:
+        assert (project / "uploads" / "empty" / src.name).read_bytes() == src.read_bytes()
+
+
+def test_upload_rejects_non_images_traversal_and_size(
+    served: tuple[Any, Path, dict], tmp_path: Path
+) -> None:
+    client, project, frames = served
+    fake = tmp_path / "fake.png"
+    fake.write_bytes(b"<html>not an image</html>")
+    with pytest.raises(AppError, match=r"fake\.png: cannot decode"):
+        _upload(client, "bad", [fake])
+    with pytest.raises(AppError, match="plain name"):
+        _upload(client, "../outside", frames["empty"][:1])
+    big = tmp_path / "big.png"
+    noise = np.random.default_rng(np.random.SeedSequence(1)).integers(0, 255, (900, 900, 3))
+    cv2.imwrite(str(big), noise.astype(np.uint8))  # ~2.4 MB of noise: over the 2 MiB limit
+    with pytest.raises(Exception, match=r"(?i)(size|large|limit)"):
+        _upload(client, "big", [big])
+    assert not (project / "uploads" / "bad").exists()
+    assert not (project / "outside").exists()
+    assert not (project.parent / "outside").exists()
+    assert not (project / "uploads" / "big").exists()
+
+
+# -- auto crop -----------------------------------------------------------------------------
+
+SLIDERS = (4.0, 2, 0.35, 0.1, 150)  # noise_k, morph radius, shadow ratio, chroma, min area
+
+
+def _magenta(overlay: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Pixels the app tinted: moved towards magenta (B and R up, G down) from the frame."""
+    d = overlay.astype(int) - frame.astype(int)
+    return (d[..., 0] - d[..., 1] > 40) & (d[..., 2] - d[..., 1] > 40)
+
+
+def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -> None:
+    client, project, frames = served
+    _upload(client, "auto-bg", frames["empty"])
+    _upload(client, "auto-seq", frames["moving"])
+    items, table, status = client.predict(
+        "auto-bg",
+        "auto-seq",
+        "sphero",
+        "red",
+        30.0,
+        "lighting=lab",
+        *SLIDERS,
+        api_name="/auto_segment",
+    )
+    shown = _gallery(items)
+    assert [c for _, c in shown] == [
+        "frame_000.png: ok",
+        "frame_001.png: ok",
+        "frame_002.png: no robot",
+        "frame_003.png: several blobs",
+    ]
+    assert [r[1] for r in _rows(table)] == ["ok", "ok", "no robot", "several blobs"]
+    assert "2 of 4 frames ok" in status
+    # The tint sits on the robot: compare with the renderer's silhouette of frame 0.
+    truth = (
+        scene()
+        .render([RobotSpec("small", 30.0, (60.0, 50.0))], np.random.default_rng(0))
+        .silhouette
+    )
+    overlay, frame0 = shown[0][0], cv2.imread(str(frames["moving"][0]))
+    assert overlay.shape == frame0.shape  # PNG, full size, no alpha
+    tinted = _magenta(overlay, frame0)
+    assert (tinted & truth).sum() / (tinted | truth).sum() > 0.85
+    assert not _magenta(shown[2][0], cv2.imread(str(frames["moving"][2]))).any()
+    assert not list((project / "library").glob("crops/*.png"))  # preview writes nothing
+
+    message = client.predict(
+        "auto-bg",
+        "auto-seq",
+        "sphero",
+        "red",
+        30.0,
+        "lighting=lab",
+        *SLIDERS,
+        api_name="/auto_save",
+    )
+    assert "Saved 2 crops" in message
+    assert "4 masks" in message
+    library = CropLibrary.open(project / "library")
+    records = library.select("sphero", "red")
+    assert len(records) == 2
+    for record, src in zip(records, frames["moving"][:2], strict=True):
+        assert Path(record.source_frame).name == src.name
+        assert record.method == "auto"
+        assert dict(record.tags) == {"lighting": "lab"}
+        assert record.source_heading_deg == pytest.approx(30.0)
+        crop = library.load_rgba(record)
+        # Aligned: the green marker is in front, along +x, measured from the crop's pixels.
+        assert heading_difference(marker_heading(crop, "small"), 0.0) < 6.0
+    for src in frames["moving"]:
+        mask = cv2.imread(str(project / "masks" / "auto-seq" / src.name), cv2.IMREAD_UNCHANGED)
+        assert mask.shape == (120, 160)
+        assert set(np.unique(mask)) <= {0, 255}
+    saved0 = cv2.imread(str(project / "masks" / "auto-seq" / "frame_000.png"), 0) > 0
+    assert (saved0 & truth).sum() / (saved0 | truth).sum() > 0.85
+
+
+def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dict]) -> None:
+    client, _, frames = served
+    _upload(client, "auto-bg2", frames["empty"])
+    with pytest.raises(AppError, match="identity: must not be empty"):
+        client.predict(
+            "auto-bg2", "auto-bg2", "sphero", "", 0.0, "", *SLIDERS, api_name="/auto_segment"
+        )
+    with pytest.raises(AppError, match="tags: expected key=value"):
+        client.predict(
+            "auto-bg2",
+            "auto-bg2",
+            "sphero",
+            "red",
+            0.0,
+            "lighting",
+            *SLIDERS,
+            api_name="/auto_segment",
+        )
+
+
+# -- manual mask ---------------------------------------------------------------------------
+
+
+def _layer(path: Path, painted: dict[tuple[int, int, int], np.ndarray]) -> Path:
+    """An RGBA layer PNG as the editor sends it: strokes opaque in their colour."""
+    rgba = np.zeros((120, 160, 4), np.uint8)
+    for rgb, where in painted.items():
+        rgba[where] = (*rgb, 255)
+    cv2.imwrite(str(path), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
+    return path
+
+
+def test_manual_mask_applies_to_all_frames_and_flags_movement(
+    served: tuple[Any, Path, dict], tmp_path: Path
+) -> None:
+    client, project, frames = served
+    _upload(client, "still", frames["still"])
+    value = client.predict("still", False, api_name="/manual_load")
+    background = cv2.imread(
+        str(
+            value["background"]["path"]
+            if isinstance(value["background"], dict)
+            else value["background"]
+        )
+    )
+    assert np.array_equal(background, cv2.imread(str(frames["still"][0])))
+
+    truth = (
+        scene()
+        .render([RobotSpec("small", 120.0, (80.0, 60.0))], np.random.default_rng(0))
+        .silhouette
+    )
+    painted = cv2.dilate(truth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    layer = _layer(tmp_path / "layer.png", {(255, 0, 255): painted})
+    editor = {
+        "background": handle_file(frames["still"][0]),
+        "layers": [handle_file(layer)],
+        "composite": None,
+        "id": None,
+    }
+    items, table, status = client.predict(
+        "still", editor, False, "sphero", "blue", 120.0, "", api_name="/manual_apply"
+    )
+    written = cv2.imread(str(project / "masks" / "still" / "manual_mask.png"), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(written > 0, painted)
+    assert set(np.unique(written)) == {0, 255}
+    assert [r[1] for r in _rows(table)] == ["ok", "ok", "moved"]
+    assert "1 of 3 frames flagged" in status
+    assert [c for _, c in _gallery(items)][2] == "still_002.png: moved"
+
+    message = client.predict(
+        "still", "sphero", "blue", 120.0, "floor=grey", api_name="/manual_save"
+    )
+    assert "Saved 2 crops" in message
+    records = CropLibrary.open(project / "library").select("sphero", "blue")
+    assert [Path(r.source_frame).name for r in records] == ["still_000.png", "still_001.png"]
+    library = CropLibrary.open(project / "library")
+    for record in records:
+        assert record.method == "manual"
+        assert dict(record.tags) == {"floor": "grey"}
+        assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
+
+
+def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict], tmp_path: Path) -> None:
+    client, project, frames = served
+    _upload(client, "still-bg", frames["empty"])
+    _upload(client, "still2", frames["still"])
+    client.predict(
+        "still-bg", "still2", "sphero", "green", 120.0, "", *SLIDERS, api_name="/auto_save"
+    )
+    auto = cv2.imread(str(project / "masks" / "still2" / "still_000.png"), 0) > 0
+    value = client.predict("still2", True, api_name="/manual_load")
+    path = (
+        value["background"]["path"]
+        if isinstance(value["background"], dict)
+        else value["background"]
+    )
+    tinted = _magenta(cv2.imread(str(path)), cv2.imread(str(frames["still"][0])))
+    assert (tinted & auto).sum() / (tinted | auto).sum() > 0.9
+
+    remove = np.zeros_like(auto)
+    remove[:, :80] = True  # cyan over the left half of the robot
+    add = np.zeros_like(auto)
+    add[5:10, 5:10] = True  # a magenta patch elsewhere
+    layer = _layer(tmp_path / "edit.png", {(0, 255, 255): remove & auto, (255, 0, 255): add})
+    editor = {
+        "background": handle_file(path),
+        "layers": [handle_file(layer)],
+        "composite": None,
+        "id": None,
+    }
+    client.predict("still2", editor, True, "sphero", "green", 120.0, "", api_name="/manual_apply")
+    written = cv2.imread(str(project / "masks" / "still2" / "manual_mask.png"), 0) > 0
+    assert np.array_equal(written, (auto & ~remove) | add)
+
+
+# -- align headings ------------------------------------------------------------------------
+
+
+def _misaligned_crop(heading_deg: float) -> np.ndarray:
+    """A BGRA crop of the small robot whose front points along ``heading_deg``."""
+    shot = scene().render([RobotSpec("small", heading_deg, (80.0, 60.0))], np.random.default_rng(0))
+    x, y, w, h = (int(v) for v in mask_to_box(shot.silhouette))
+    bgra = cv2.cvtColor(shot.image, cv2.COLOR_BGR2BGRA)
+    bgra[..., 3] = shot.silhouette * 255
+    return np.ascontiguousarray(bgra[y : y + h, x : x + w])
+
+
+def _arrow_heading(image: np.ndarray) -> float:
+    """Direction of the drawn arrow measured from its pixels: centroid of the arrow-coloured
+    pixels relative to the image centre (the arrow starts at the centre)."""
+    arrow = np.abs(image.astype(int) - (0, 200, 255)).sum(axis=-1) < 60
+    yy, xx = np.nonzero(arrow)
+    dx = xx.mean() + 0.5 - image.shape[1] / 2
+    dy = yy.mean() + 0.5 - image.shape[0] / 2
+    return float(np.degrees(np.arctan2(-dy, dx)) % 360)
+
+
+def test_align_suggests_draws_and_realigns(served: tuple[Any, Path, dict]) -> None:
+    client, project, _ = served
+    library = CropLibrary.open(project / "library", create=True)
+    (record,) = library.add(
+        [
+            NewCrop(
+                rgba=_misaligned_crop(90.0),
+                robot_type="aligntest",
+                identity="a",
+                method="manual",
+                source_frame="synthetic.png",
+                source_box=(0, 0, 27, 27),
+                source_heading_deg=10.0,
+            )
+        ]
+    )
+    assert heading_difference(marker_heading(library.load_rgba(record), "small"), 90) < 6
+    suggested = client.predict(record.id, api_name="/align_suggest")
+    assert heading_difference(suggested % 360, 90.0) < 10.0
+    shown = client.predict(record.id, 45.0, api_name="/align_preview")
+    image = cv2.imread(str(shown["path"] if isinstance(shown, dict) else shown))
+    assert heading_difference(_arrow_heading(image), 45.0) < 5.0
+
+    message, _, reset = client.predict(record.id, 90.0, api_name="/align_save")
+    assert "10.0° -> 100.0°" in message
+    assert reset == 0
+    after = CropLibrary.open(project / "library").get(record.id)
+    assert after.source_heading_deg == pytest.approx(100.0)
+    crop = CropLibrary.open(project / "library").load_rgba(after)
+    assert heading_difference(marker_heading(crop, "small"), 0.0) < 6.0
+
+
+# -- recipe and preview ---------------------------------------------------------------------
+
+RECIPE = """\
+seed: 1
+count: 3
+image_size: [160, 120]
+library: ../library
+backgrounds:
+  - {name: floor, path: ../uploads/recipe-bg, weight: 1}
+robots_per_image: [1, 2]
+robot_types:
+  recipebot: {size_px: [24, 30]}
+splits: {train: 1.0}
+exports: [coco]
+"""
+
+
+def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> None:
+    client, project, frames = served
+    _upload(client, "recipe-bg", frames["empty"][:2])
+    library = CropLibrary.open(project / "library", create=True)
+    library.add(
+        [
+            NewCrop(
+                rgba=_misaligned_crop(0.0),
+                robot_type="recipebot",
+                identity="x",
+                method="manual",
+                source_frame="synthetic.png",
+                source_box=(0, 0, 27, 27),
+                source_heading_deg=0.0,
+            )
+        ]
+    )
+
+    bad = RECIPE.replace("seed: 1", "seed: 1\nbogus: 2").replace("[24, 30]", "[30, 24]")
+    status, errors, _ = client.predict("bad", bad, api_name="/recipe_save")
+    assert "has errors" in status
+    rows = _rows(errors)
+    assert rows
+    assert rows[0][0] in {"bogus", "robot_types.recipebot.size_px"}
+    assert {r[0] for r in rows} == {"bogus", "robot_types.recipebot.size_px"}
+    assert (project / "recipes" / "bad.yaml").read_text() == bad  # the draft is kept
+
+    status, errors, _ = client.predict("good", RECIPE, api_name="/recipe_save")
+    assert "valid" in status
+    assert _rows(errors) == []
+    status, sheet = client.predict("good", 2, api_name="/recipe_preview")
+    written = cv2.imread(str(project / "previews" / "good.png"))
+    returned = cv2.imread(str(sheet["path"] if isinstance(sheet, dict) else sheet))
+    assert np.array_equal(written, returned)
+
+    status = client.predict("good", False, api_name="/recipe_generate")
+    assert "datasets/good" in status
+    coco = json.loads(
+        (project / "datasets" / "good" / "annotations" / "instances_train.json").read_text()
+    )
+    assert len(coco["images"]) == 3
+    assert [c["name"] for c in coco["categories"]] == ["recipebot"]
+    assert all(a["attributes"]["identity"] == "x" for a in coco["annotations"])
+    with pytest.raises(AppError, match="exists"):
+        client.predict("good", False, api_name="/recipe_generate")
