@@ -416,7 +416,7 @@ def generate_command(
     from robcompose.pipeline import generate
     from robcompose.recipe import load_recipe
 
-    recipe = load_recipe(recipe_path)
+    recipe = load_recipe(recipe_path, check_assets=False)  # generate() checks the assets
     out = out_dir if out_dir is not None else Path("datasets") / recipe_path.stem
     result = generate(
         recipe,

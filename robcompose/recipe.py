@@ -119,6 +119,10 @@ class Recipe(_Model):
     @field_validator("exports")
     @classmethod
     def _coco_first(cls, value: list[str]) -> list[str]:
+        from robcompose.export import get_exporter
+
+        for i, name in enumerate(value):
+            get_exporter(name, where=f"exports.{i}")
         # COCO is always written; keep the user's order for the rest, without duplicates.
         out = ["coco"]
         for name in value:
@@ -149,10 +153,13 @@ class Recipe(_Model):
                 )
         from robcompose.export import get_exporter
 
-        for i, name in enumerate(self.exports):
-            get_exporter(name, where=f"exports.{max(i - 1, 0)}")
         for name, options in self.export_options.items():
             exporter = get_exporter(name, where=f"export_options.{name}")
+            if name not in self.exports:
+                raise _FieldError(
+                    f"export_options.{name}",
+                    f"options for an export that is not in exports: {self.exports}",
+                )
             try:
                 exporter.Options.model_validate(options)
             except ValidationError as exc:

@@ -194,3 +194,23 @@ def test_demo_recipe_and_preview(
     image = cv2.imread(str(sheet))
     assert image is not None
     assert image.shape[1] == 2 * 480 + 3 * 4
+
+
+def test_background_failing_in_a_worker(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A background whose header and end marker are fine but whose data is corrupt fails only
+    when a worker decodes it: still one line naming the file, exit 1, nothing left behind."""
+    data = base_recipe(tmp_path, count=6, backgrounds=[{"name": "noise", "path": "bg_noise"}])
+    path = write_recipe(tmp_path, data)
+    for bg in (tmp_path / "bg_noise").iterdir():
+        raw = bytearray(bg.read_bytes())
+        raw[100:-100] = bytes(len(raw) - 200)  # zero the compressed pixel data
+        bg.write_bytes(bytes(raw))
+    out = tmp_path / "out" / "ds"
+    code = main(["generate", str(path), "--out", str(out), "--workers", "2", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert err.count("\n") == 1
+    assert "bg_noise/bg_" in err
+    assert err.startswith("error: ")
+    assert not out.exists()
+    assert list((tmp_path / "out").iterdir()) == []

@@ -129,6 +129,9 @@ class Assets:
         self.recipe = recipe
         self.library = open_recipe_library(recipe)
         self.backgrounds = {b.name: list_backgrounds(b.path) for b in recipe.backgrounds}
+        self._bg_by_name = {
+            (source, f.name): f for source, files in self.backgrounds.items() for f in files
+        }
         self._crops: dict[str, PreparedCrop] = {}
         self._bg_cache: OrderedDict[tuple[str, str], Image] = OrderedDict()
         self._bg_bytes = 0
@@ -147,10 +150,10 @@ class Assets:
         return got
 
     def background_path(self, source: str, file_name: str) -> Path:
-        for f in self.backgrounds[source]:
-            if f.name == file_name:
-                return f
-        raise InputError(f"no background {file_name!r} in source {source!r}")
+        try:
+            return self._bg_by_name[(source, file_name)]
+        except KeyError:
+            raise InputError(f"no background {file_name!r} in source {source!r}") from None
 
     def background(self, source: str, file_name: str) -> Image:
         """The background scaled to cover the output size (BGR uint8), decoded once and
