@@ -89,8 +89,8 @@ def test_rotate90_heading_follows_the_pixels() -> None:
 
 
 def test_stage2_pipeline_keeps_heading_and_flips_are_opt_in() -> None:
-    for flips in (False, True):
-        t = stage2_transform(seed=1, flips=flips, photometric=False)
+    for flips, photometric in [(False, False), (True, False), (False, True)]:
+        t = stage2_transform(seed=1, flips=flips, photometric=photometric)
         assert any(isinstance(x, A.HorizontalFlip) for x in t.transforms) == flips
         for h in np.linspace(0, 350, 8):
             img, out = apply_stage2(t, _arrow_image(float(h)), float(h))
