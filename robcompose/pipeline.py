@@ -220,6 +220,8 @@ def generate(
     n = recipe.count
     if n < 1:
         raise OutputError("count must be at least 1", where="--count")
+    if recipe.seed < 0:
+        raise OutputError("seed must be >= 0", where="--seed")
     check_recipe_assets(recipe)
     out = Path(out_dir).absolute()
     _prepare_out(out, overwrite)

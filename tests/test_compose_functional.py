@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
+from composekit import base_recipe, recipe_from
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pycocotools import mask as mask_utils
 
+from robcompose.compose.assets import Assets, decode_for_size, probe_image_size
 from robcompose.compose.functional import (
     composite_premultiplied,
     cover_size,
@@ -16,6 +21,9 @@ from robcompose.compose.functional import (
     warp_to_roi,
     window,
 )
+from robcompose.compose.plan import Planner
+from robcompose.compose.render import render
+from robcompose.images import read_image, write_image
 
 
 @settings(max_examples=150, deadline=None)
@@ -98,3 +106,33 @@ def test_cover_and_window() -> None:
     assert np.array_equal(right, cover[:, -160:])
     right[...] = 0  # a window is a copy: the cached cover stays intact
     assert cover[:, -160:].any()
+
+
+def test_jpeg_backgrounds_decode_reduced_when_larger(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (960, 1280, 3), dtype=np.uint8), (9, 9), 3)
+    path = tmp_path / "big.jpg"
+    write_image(path, image, jpeg_quality=90)
+    assert probe_image_size(path) == (1280, 960)
+    # 320x240 output: a quarter of the source, so the DCT decode at 1/4 is enough.
+    assert decode_for_size(path, 320, 240).shape == (240, 320, 3)
+    assert decode_for_size(path, 640, 480).shape == (480, 640, 3)
+    assert decode_for_size(path, 1000, 700).shape == (960, 1280, 3)
+    full = cv2.resize(read_image(path), (320, 240), interpolation=cv2.INTER_AREA)
+    reduced = decode_for_size(path, 320, 240)
+    assert np.abs(full.astype(int) - reduced.astype(int)).mean() < 3.0
+
+
+def test_background_cache_does_not_change_frames(tmp_path: Path) -> None:
+    data = base_recipe(tmp_path, count=8)
+    big = Assets(recipe_from(tmp_path, data))
+    none = Assets(recipe_from(tmp_path, data), background_budget=0)
+    planner = Planner(big)
+    for i in range(8):
+        plan = planner.plan(i)
+        a, _ = render(plan, big)
+        b, _ = render(plan, none)
+        c, _ = render(plan, big)  # a cached background is never drawn on
+        assert np.array_equal(a, b)
+        assert np.array_equal(a, c)
+    assert len(none._bg_cache) <= 1
