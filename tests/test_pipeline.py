@@ -214,3 +214,36 @@ def test_background_failing_in_a_worker(tmp_path: Path, capsys: pytest.CaptureFi
     assert err.startswith("error: ")
     assert not out.exists()
     assert list((tmp_path / "out").iterdir()) == []
+
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+
+
+@pytest.mark.skipif(not (REALDATA / "coco2017-ccby").is_dir(), reason="no ../shared/realdata")
+def test_real_photo_backgrounds(tmp_path: Path) -> None:
+    """Real COCO photos (JPEG, EXIF, varied sizes, DCT-reduced decode at 320x240) and a real
+    overhead arena photo (PNG file as a source) as backgrounds."""
+    data = base_recipe(
+        tmp_path,
+        count=8,
+        image_size=[320, 240],
+        image_format="jpg",
+        backgrounds=[
+            {"name": "coco_train", "path": str(REALDATA / "coco2017-ccby" / "train2017")},
+            {"name": "coco_val", "path": str(REALDATA / "coco2017-ccby" / "val2017")},
+            {
+                "name": "arena",
+                "path": str(REALDATA / "overhead-kilobots" / "utils_images_test.png"),
+            },
+        ],
+    )
+    recipe = recipe_from(tmp_path, data)
+    result = generate(recipe, tmp_path / "ds", workers=2, progress=False)
+    assert result.counts.images == 8
+    assert set(result.counts.backgrounds) == {"coco_train", "coco_val", "arena"}
+    frame, sample = render_image(recipe, 3)
+    _, splits = read_dataset(tmp_path / "ds")
+    assert next(s for s in splits[sample.split] if s.index == 3) == sample
+    on_disk = cv2.imread(str(tmp_path / "ds" / "images" / sample.file_name))
+    assert on_disk.shape == (240, 320, 3)
+    assert np.abs(on_disk.astype(int) - frame.astype(int)).mean() < 4  # JPEG only
