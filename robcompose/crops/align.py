@@ -60,10 +60,8 @@ def _warp_premultiplied(
     bgra: Image, cv_matrix: NDArray[np.float64], size: tuple[int, int]
 ) -> Image:
     """``cv2.warpAffine`` of premultiplied colour; ``cv_matrix`` in OpenCV's pixel frame."""
-    alpha = bgra[..., 3:4].astype(np.float32) / 255.0
-    premult = np.concatenate([bgra[..., :3].astype(np.float32) * alpha, alpha * 255.0], axis=2)
     warped = cv2.warpAffine(
-        premult,
+        _premultiplied(bgra),
         cv_matrix,
         size,
         flags=cv2.INTER_LINEAR,
@@ -76,6 +74,21 @@ def _warp_premultiplied(
     bgr = np.clip(np.round(colour), 0, 255).astype(np.uint8)
     bgr[a8 == 0] = 0
     return np.dstack([bgr, a8])
+
+
+def _premultiplied(bgra: Image) -> F32:
+    """Float ``(H, W, 4)``: colour times alpha fraction, and alpha (0..255)."""
+    alpha = bgra[..., 3:4].astype(np.float32)
+    return np.concatenate([bgra[..., :3].astype(np.float32) * (alpha / 255.0), alpha], axis=2)
+
+
+def _alpha_centroid(alpha: NDArray[np.floating]) -> tuple[float, float]:
+    """Alpha-weighted centroid ``(x, y)`` in the pixel-corner frame (pixel centres at +0.5)."""
+    total = float(alpha.sum())
+    if total <= 0:
+        raise InputError("crop has no opaque pixels", where="crop")
+    ys, xs = np.mgrid[0 : alpha.shape[0], 0 : alpha.shape[1]] + 0.5
+    return float((alpha * xs).sum() / total), float((alpha * ys).sum() / total)
 
 
 def cut_to_alpha(bgra: Image) -> Image:
@@ -121,11 +134,9 @@ def suggest_heading(rgba: Image) -> float:
     """
     _check_bgra(rgba)
     alpha = rgba[..., 3].astype(np.float64) / 255.0
+    cx, cy = _alpha_centroid(alpha)
     total = alpha.sum()
-    if total <= 0:
-        raise InputError("crop has no opaque pixels", where="suggest_heading")
     yy, xx = np.mgrid[0 : rgba.shape[0], 0 : rgba.shape[1]] + 0.5
-    cx, cy = (alpha * xx).sum() / total, (alpha * yy).sum() / total
     dx, dy = xx - cx, yy - cy
     cov = (
         np.array(
@@ -158,18 +169,14 @@ def suggest_heading(rgba: Image) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-def _centred(bgra: Image, rotation_deg: float, canvas: int, scale: float) -> F32:
-    """Premultiplied float crop rotated by ``rotation_deg`` about its alpha centroid and
+def _centred(
+    premult: F32, centroid: tuple[float, float], rotation_deg: float, canvas: int, scale: float
+) -> F32:
+    """A premultiplied crop rotated by ``rotation_deg`` about its alpha ``centroid`` and
     scaled, placed with the centroid at the centre of a ``canvas`` x ``canvas`` square."""
-    alpha = bgra[..., 3].astype(np.float32) / 255.0
-    yy, xx = np.mgrid[0 : bgra.shape[0], 0 : bgra.shape[1]] + 0.5
-    total = float(alpha.sum())
-    cx, cy = float((alpha * xx).sum() / total), float((alpha * yy).sum() / total)
+    cx, cy = centroid
     m = rotation_matrix((cx, cy), rotation_deg, scale)
     m[:, 2] += (canvas / 2.0 - cx, canvas / 2.0 - cy)
-    premult = np.concatenate(
-        [bgra[..., :3].astype(np.float32) * alpha[..., None], alpha[..., None] * 255.0], axis=2
-    )
     warped = cv2.warpAffine(premult, to_opencv_affine(m), (canvas, canvas), flags=cv2.INTER_LINEAR)
     return np.asarray(warped, dtype=np.float32)
 
@@ -194,10 +201,13 @@ def rotation_between(reference: Image, moving: Image) -> float:
     size = max(*reference.shape[:2], *moving.shape[:2])
     diag = math.hypot(size, size)
 
+    ref_pm, mov_pm = _premultiplied(reference), _premultiplied(moving)
+    ref_c, mov_c = _alpha_centroid(ref_pm[..., 3]), _alpha_centroid(mov_pm[..., 3])
+
     def search(angles: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
         canvas = math.ceil(diag * scale) + 4
-        ref = _centred(reference, 0.0, canvas, scale)
-        return np.array([_score(ref, _centred(moving, -a, canvas, scale)) for a in angles])
+        ref = _centred(ref_pm, ref_c, 0.0, canvas, scale)
+        return np.array([_score(ref, _centred(mov_pm, mov_c, -a, canvas, scale)) for a in angles])
 
     coarse = np.arange(0.0, 360.0, 3.0)
     best = float(coarse[int(np.argmax(search(coarse, min(1.0, 48.0 / size))))])
