@@ -199,7 +199,8 @@ def _recipe_error(exc: ValidationError, source: str | Path | None) -> RecipeErro
     elif err["type"] == "extra_forbidden":
         msg = "unknown key"
     elif err["type"] == "missing":
-        msg = "required key is missing"
+        last = err["loc"][-1] if err["loc"] else ""
+        msg = "missing item" if isinstance(last, int) else "required key is missing"
     msg = msg.removeprefix("Value error, ")
     if loc:
         return RecipeError(msg, where=loc)
@@ -247,8 +248,10 @@ def load_recipe(path: str | Path, *, check_assets: bool = True) -> Recipe:
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise RecipeError(f"cannot read YAML: {first}", where=p) from exc
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise RecipeError(f"cannot read YAML{at}: {problem}", where=p) from exc
     recipe = resolve_paths(parse_recipe(data, source=p), p.resolve().parent)
     if check_assets:
         check_recipe_assets(recipe)
