@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robcompose.crops.background import FrameSegmentation
-from robcompose.crops.run import CropRun, FrameResult, as_frames, make_crop
+from robcompose.crops.run import CropRun, FrameResult, as_frames, cropped_result
 from robcompose.crops.sequence import Frame, check_heading
 from robcompose.errors import InputError
 from robcompose.geometry import mask_to_box
@@ -137,20 +137,16 @@ def manual_crop(
             continue
         colour = frame.image[by : by + bh, bx : bx + bw].astype(np.float32)
         seg = FrameSegmentation("ok", "mask applied", (h, w), (bx, by, bw, bh), alpha, colour)
-        unaligned = seg.crop_bgra()
-        if unaligned is None:  # an ok segmentation with alpha and colour always has one
-            raise ValueError(f"frame {frame.name}: no crop")
-        crop = make_crop(
+        result = cropped_result(
             frame,
             seg,
-            unaligned,
             heading,
             robot_type=robot_type,
             identity=identity,
             method="manual",
             tags=tags or {},
         )
-        results.append(FrameResult(frame.name, frame.source, seg, heading, crop))
+        results.append(result)
     return CropRun("manual", robot_type, identity, tuple(results))
 
 

@@ -8,8 +8,9 @@ anything is written, and a run that succeeded is written as a whole.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -124,22 +125,24 @@ class _Headings:
         return check_heading(first + rotation_between(self.reference, crop))
 
 
-def make_crop(
+def cropped_result(
     frame: Frame,
     seg: FrameSegmentation,
-    unaligned: Image,
-    heading_deg: float,
+    heading: float | Callable[[Image], float],
     *,
     robot_type: str,
     identity: str,
     method: CropMethod,
     tags: Mapping[str, str],
-) -> NewCrop:
-    """The library crop of one segmented frame: ``unaligned`` (its ``crop_bgra()``) aligned
-    with ``heading_deg``, cut from ``seg.box`` of the frame."""
-    if seg.box is None:
+) -> FrameResult:
+    """The result of a frame with one robot: its crop (``seg.crop_bgra()``, cut from
+    ``seg.box``) aligned with ``heading``, a number or a function of the unaligned crop
+    (tracking)."""
+    unaligned = seg.crop_bgra()
+    if unaligned is None or seg.box is None:
         raise ValueError(f"frame {frame.name} has no single robot ({seg.status})")
-    return NewCrop(
+    heading_deg = heading(unaligned) if callable(heading) else heading
+    crop = NewCrop(
         rgba=align_crop(unaligned, heading_deg),
         robot_type=robot_type,
         identity=identity,
@@ -150,6 +153,7 @@ def make_crop(
         mask_threshold=MASK_THRESHOLD,
         tags=dict(tags),
     )
+    return FrameResult(frame.name, frame.source, seg, heading_deg, crop)
 
 
 def as_frames(frames: Iterable[Frame] | Sequence[str | Path]) -> Iterable[Frame]:
@@ -188,21 +192,16 @@ def auto_crop(
         if seg.status != "ok":
             results.append(FrameResult(frame.name, frame.source, seg))
             continue
-        unaligned = seg.crop_bgra()
-        if unaligned is None:  # an ok frame always carries a crop
-            raise ValueError(f"frame {frame.name}: segmentation ok without a crop")
-        heading = source.heading(frame, unaligned)
-        crop = make_crop(
+        result = cropped_result(
             frame,
             seg,
-            unaligned,
-            heading,
+            partial(source.heading, frame),
             robot_type=robot_type,
             identity=identity,
             method="auto",
             tags=tags or {},
         )
-        results.append(FrameResult(frame.name, frame.source, seg, heading, crop))
+        results.append(result)
     warnings = _still_warnings(results) if not headings.track and not headings.per_frame else []
     return CropRun("auto", robot_type, identity, tuple(results), tuple(warnings))
 
