@@ -104,6 +104,9 @@ def test_auto_crop_edges_carry_robot_colour_not_floor(scene: Scene, model: Backg
     distance = np.linalg.norm(rim - (55, 75, 55), axis=1)
     assert np.median(distance) < 15
     assert (distance < 40).mean() > 0.9
+    # The soft edge stays one pixel wide: every soft pixel touches a mostly opaque one.
+    solid = cv2.dilate((alpha >= 128).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    assert not (soft & ~solid).any()
     # Fully opaque pixels hold no floor either: none is floor-bright along the rim.
     opaque_edge = (alpha == 255) & (cv2.dilate(soft.astype(np.uint8), np.ones((3, 3))) > 0)
     assert (aligned[opaque_edge][:, :3].mean(axis=1) < 120).mean() > 0.95

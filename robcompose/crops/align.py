@@ -102,8 +102,19 @@ def cut_to_alpha(bgra: Image) -> Image:
 
 def align_crop(rgba: Image, heading_deg: float) -> Image:
     """The aligned crop (front along +x) of a robot crop whose robot has ``heading_deg``:
-    rotated by ``-heading_deg``, premultiplied, re-cut to its tight box."""
-    return rotate_bgra(rgba, -float(heading_deg))
+    rotated by ``-heading_deg``, premultiplied, edge trimmed, re-cut to its tight box."""
+    return _robot_edge(rotate_bgra(rgba, -float(heading_deg), cut=False))
+
+
+def _robot_edge(bgra: Image) -> Image:
+    """Keep the soft edge of a robot matte to one pixel: interpolating an edge that was
+    already soft leaves faint alpha (a few /255) a second pixel out; it is cleared, then
+    the crop is re-cut to its tight box."""
+    solid = (bgra[..., 3] >= 128).astype(np.uint8)
+    near = cv2.dilate(solid, np.ones((3, 3), np.uint8)) > 0
+    out = bgra.copy()
+    out[~near] = 0
+    return cut_to_alpha(out)
 
 
 def realign_crop(library: CropLibrary, crop_id: str, heading_deg: float) -> CropRecord:
@@ -119,7 +130,9 @@ def realign_crop(library: CropLibrary, crop_id: str, heading_deg: float) -> Crop
         raise InputError(f"heading must be a finite number, got {heading_deg}", where="--heading")
     record = library.get(crop_id)
     new = float(normalize_heading(heading_deg))
-    rotated = rotate_bgra(library.load_rgba(record), record.source_heading_deg - new)
+    rotated = _robot_edge(
+        rotate_bgra(library.load_rgba(record), record.source_heading_deg - new, cut=False)
+    )
     return library.update(crop_id, rgba=rotated, source_heading_deg=new)
 
 
