@@ -130,9 +130,9 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
     from robcompose.crops import already_cropped, save_crops, save_masks
 
     earlier = 0 if replace else already_cropped(library, run)
-    records = save_crops(library, run, replace=replace)
-    if masks_dir is not None:
+    if masks_dir is not None:  # first: it refuses to overwrite the input frames
         save_masks(masks_dir, run)
+    records = save_crops(library, run, replace=replace)
     summary = run.summary()
     skipped = ", ".join(f"{k} {v}" for k, v in summary["skipped"].items()) or "none"
     click.echo(

@@ -184,6 +184,21 @@ def test_video_input(recording: Path, tmp_path: Path) -> None:
     assert records[0].source_frame == f"{video}#000000"
 
 
+def test_masks_never_overwrite_the_frames(recording: Path, tmp_path: Path, capsys) -> None:
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(4):
+        (frames / f"f_{i}.png").write_bytes((recording / f"f_{i}.png").read_bytes())
+    before = snapshot(frames)
+    args = auto_args(recording, tmp_path / "lib", "--heading", "40", "--save-masks", str(frames))
+    at = args.index("--frames") + 1
+    args[at : at + 4] = [str(frames / f"f_{i}.png") for i in range(4)]
+    assert main(args) == 1
+    assert "overwrite its own frame" in capsys.readouterr().err
+    assert snapshot(frames) == before
+    assert not (tmp_path / "lib").exists()
+
+
 def test_frames_whose_masks_would_collide(recording: Path, tmp_path: Path, capsys) -> None:
     other = tmp_path / "f_0.jpg"
     cv2.imwrite(str(other), cv2.imread(str(recording / "f_0.png")))

@@ -253,7 +253,9 @@ def already_cropped(library: CropLibrary, run: CropRun) -> int:
 
 def save_masks(directory: str | Path, run: CropRun) -> list[Path]:
     """Write every frame's full-size binary mask (0 / 255 PNG) as ``directory/<frame name>``
-    (a ``.png`` suffix replaces another one). Skipped frames get the mask that was found."""
+    (a ``.png`` suffix replaces another one). Skipped frames get the mask that was found.
+    Nothing is written if a mask would overwrite its own frame (``--save-masks`` pointing at
+    the frames' folder)."""
     out = Path(directory)
     if out.exists() and not out.is_dir():
         raise OutputError("not a folder", where=out)
@@ -261,6 +263,8 @@ def save_masks(directory: str | Path, run: CropRun) -> list[Path]:
     encoded = []
     for r in run.results:
         target = out / (Path(r.name).stem + ".png")
+        if target.exists() and target.resolve() == Path(r.source).resolve():
+            raise OutputError("the mask would overwrite its own frame", where=target)
         encoded.append((target, encode_image(r.mask.astype(np.uint8) * 255, ".png")))
         paths.append(target)
     for target, data in encoded:
