@@ -10,7 +10,7 @@ masks, RLE labels) + JPEG encode, in one process, OpenCV single-threaded, with
 
 Prints images per CPU-second for each and the ratios to the floor. Run:
 
-    .venv/bin/python benchmarks/compose.py [--images 60]
+    .venv/bin/python benchmarks/compose.py [--images 40] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -54,7 +54,6 @@ def _backgrounds(folder: Path, n: int) -> list[Path]:
 
 
 def _floor(paths: list[Path], n: int) -> float:
-    frame = read_image(paths[0])
     t0 = time.process_time()
     for i in range(n):
         frame = read_image(paths[i % len(paths)])
@@ -62,49 +61,76 @@ def _floor(paths: list[Path], n: int) -> float:
     return n / (time.process_time() - t0)
 
 
-def _compose(folder: Path, n: int, budget: int) -> tuple[float, float]:
-    recipe = parse_recipe(
-        {
-            "seed": 1,
-            "count": n,
-            "image_size": [W, H],
-            "library": str(demo_root() / "crops"),
-            "backgrounds": [{"name": "bench", "path": str(folder)}],
-            "robots_per_image": [1, 4],
-            "robot_types": {t: {"size_px": [100, 200]} for t in ("sphero", "copter", "youbot")},
-            "jpeg_quality": QUALITY,
-        }
-    )
-    assets = Assets(recipe, background_budget=budget)
-    planner = Planner(assets)
-    robots = 0
-    t0 = time.process_time()
-    for i in range(n):
-        frame, sample = render(planner.plan(i), assets)
-        encode_image(frame, ".jpg", jpeg_quality=QUALITY)
-        robots += len(sample.instances)
-    return n / (time.process_time() - t0), robots / n
+class _Compositor:
+    """Plan + render + encode, with assets opened and crops decoded before timing."""
+
+    def __init__(self, folder: Path, budget: int) -> None:
+        recipe = parse_recipe(
+            {
+                "seed": 1,
+                "image_size": [W, H],
+                "library": str(demo_root() / "crops"),
+                "backgrounds": [{"name": "bench", "path": str(folder)}],
+                "robots_per_image": [1, 4],
+                "robot_types": {t: {"size_px": [100, 200]} for t in ("sphero", "copter", "youbot")},
+                "jpeg_quality": QUALITY,
+            }
+        )
+        self.assets = Assets(recipe, background_budget=budget)
+        self.planner = Planner(self.assets)
+        for record in self.assets.library.records:
+            self.assets.crop(record.id)
+        self.next = 0
+        self.robots = 0
+        self.images = 0
+
+    def run(self, n: int) -> float:
+        t0 = time.process_time()
+        for i in range(self.next, self.next + n):
+            frame, sample = render(self.planner.plan(i), self.assets)
+            encode_image(frame, ".jpg", jpeg_quality=QUALITY)
+            self.robots += len(sample.instances)
+        rate = n / (time.process_time() - t0)
+        self.next += n
+        self.images += n
+        return rate
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--images", type=int, default=60)
+    parser.add_argument("--images", type=int, default=40, help="images per round and mode")
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--backgrounds", type=int, default=8)
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    floors, cached, uncached = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "bg"
         paths = _backgrounds(folder, args.backgrounds)
-        _compose(folder, 4, 1 << 30)  # warm-up: imports, crop decoding
-        floor = _floor(paths, args.images)
-        cached, per_image = _compose(folder, args.images, 1 << 30)
-        uncached, _ = _compose(folder, args.images, 0)
-    print(f"images: {args.images} at {W}x{H} JPEG q{QUALITY}, {per_image:.2f} robots/image")
-    print(f"floor (decode 1 background + encode 1 frame): {floor:7.2f} images/CPU-s")
-    print(f"compose, backgrounds cached at output size:   {cached:7.2f} images/CPU-s")
-    print(f"compose, background decoded every image:      {uncached:7.2f} images/CPU-s")
-    print(f"ratio cached / floor:   {cached / floor:.2f}  (target > 1)")
-    print(f"ratio uncached / floor: {uncached / floor:.2f}  (target >= 0.8)")
+        with_cache = _Compositor(folder, 1 << 30)
+        without = _Compositor(folder, 0)
+        with_cache.run(args.backgrounds)  # warm-up: fills the cache once
+        without.run(2)
+        # Rounds interleave the three measurements so load changes hit all of them alike.
+        for _ in range(args.rounds):
+            floors.append(_floor(paths, args.images))
+            cached.append(with_cache.run(args.images))
+            uncached.append(without.run(args.images))
+    f, c, u = (float(np.median(v)) for v in (floors, cached, uncached))
+    robots = with_cache.robots / with_cache.images
+    print(
+        f"{args.rounds} rounds x {args.images} images at {W}x{H} JPEG q{QUALITY}, "
+        f"{robots:.2f} robots/image of 100-200 px; medians, images per CPU-second:"
+    )
+    print(f"floor (decode 1 background + encode 1 frame): {f:7.2f}")
+    print(f"compose, backgrounds cached at output size:   {c:7.2f}")
+    print(f"compose, background decoded every image:      {u:7.2f}")
+    print(f"ratio cached / floor:   {c / f:.2f}  (target > 1)")
+    print(f"ratio uncached / floor: {u / f:.2f}  (target >= 0.8)")
+    ratios = ", ".join(
+        f"{cu / fl:.2f}/{uu / fl:.2f}" for fl, cu, uu in zip(floors, cached, uncached, strict=True)
+    )
+    print(f"per round (cached/uncached vs floor): {ratios}")
 
 
 if __name__ == "__main__":

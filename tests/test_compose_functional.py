@@ -135,4 +135,4 @@ def test_background_cache_does_not_change_frames(tmp_path: Path) -> None:
         c, _ = render(plan, big)  # a cached background is never drawn on
         assert np.array_equal(a, b)
         assert np.array_equal(a, c)
-    assert len(none._bg_cache) <= 1
+    assert len(none._bg_cache) == 0  # a zero budget keeps nothing

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from robcompose.compose.functional import premultiply, resize_cover
+from robcompose.compose.functional import premultiply, resize_cover, window
 from robcompose.crops.library import CropLibrary, load_library
 from robcompose.errors import InputError
 from robcompose.images import IMAGE_SUFFIXES, Image, read_image
@@ -155,24 +155,36 @@ class Assets:
         except KeyError:
             raise InputError(f"no background {file_name!r} in source {source!r}") from None
 
-    def background(self, source: str, file_name: str) -> Image:
-        """The background scaled to cover the output size (BGR uint8), decoded once and
-        kept in an LRU within the byte budget. Treat as read-only."""
+    def background(self, source: str, file_name: str) -> tuple[Image, bool]:
+        """The background scaled to cover the output size (BGR uint8), and whether it is
+        shared (kept in the LRU cache, so read-only) or the caller's own. Backgrounds are
+        decoded once and kept while they fit the byte budget."""
         key = (source, file_name)
         hit = self._bg_cache.get(key)
         if hit is not None:
             self._bg_cache.move_to_end(key)
-            return hit
+            return hit, True
         out_w, out_h = self.recipe.image_size
         image = resize_cover(
             decode_for_size(self.background_path(source, file_name), out_w, out_h), out_w, out_h
         )
+        if image.nbytes > self._bg_budget:
+            return image, False
         self._bg_cache[key] = image
         self._bg_bytes += image.nbytes
-        while self._bg_bytes > self._bg_budget and len(self._bg_cache) > 1:
+        while self._bg_bytes > self._bg_budget:
             _, old = self._bg_cache.popitem(last=False)
             self._bg_bytes -= old.nbytes
-        return image
+        return image, True
+
+    def background_frame(self, source: str, file_name: str, fx: float, fy: float) -> Image:
+        """A fresh ``image_size`` frame (BGR uint8) cut from the background at window
+        position ``fx``, ``fy`` in [0, 1]; safe to draw on."""
+        out_w, out_h = self.recipe.image_size
+        image, shared = self.background(source, file_name)
+        if not shared and image.shape[:2] == (out_h, out_w):
+            return image  # decoded for this frame alone: no copy needed
+        return window(image, fx, fy, out_w, out_h)
 
 
 _REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4))

@@ -120,10 +120,11 @@ def composite_premultiplied(frame: Image, x0: int, y0: int, local: Image) -> Non
     fr, fc, lr, lc = sl
     src = local[lr, lc]
     dst = frame[fr, fc]
-    inv = cv2.cvtColor(cv2.bitwise_not(src[..., 3]), cv2.COLOR_GRAY2BGR)
-    # OpenCV's saturating uint8 arithmetic (SIMD): dst * (255 - a) / 255, rounded, + src.
+    # OpenCV's channel shuffles and saturating uint8 arithmetic (SIMD), not numpy's strided
+    # channel slices: out = dst * (255 - a) / 255, rounded, + src.
+    inv = cv2.cvtColor(cv2.bitwise_not(cv2.extractChannel(src, 3)), cv2.COLOR_GRAY2BGR)
     kept = cv2.multiply(dst, inv, scale=1.0 / 255.0)
-    frame[fr, fc] = cv2.add(kept, np.ascontiguousarray(src[..., :3]))
+    frame[fr, fc] = cv2.add(kept, cv2.cvtColor(src, cv2.COLOR_BGRA2BGR))
 
 
 def inside_frame(x0: int, y0: int, mask: BoolMask, frame_w: int, frame_h: int) -> BoolMask:
@@ -166,17 +167,18 @@ def roi_mask_to_rle(x0: int, y0: int, mask: BoolMask, frame_w: int, frame_h: int
     else:
         fr, fc, lr, lc = sl
         part = mask[lr, lc]
-        # COCO RLE runs over the column-major flattening of the frame, zeros first.
-        cols = part.T.astype(np.int8)
-        padded = np.zeros((cols.shape[0], cols.shape[1] + 2), np.int8)
-        padded[:, 1:-1] = cols
-        edges = np.diff(padded, axis=1)
-        c_idx, r_idx = np.nonzero(edges)  # row-major scan = column by column, top to bottom
-        flat = (fc.start + c_idx).astype(np.int64) * frame_h + (fr.start + r_idx)
+        ph = part.shape[0]
+        # COCO RLE runs over the column-major flattening of the frame, zeros first. Each
+        # column gets a zero above and below, so one flat diff finds every run boundary.
+        padded = np.zeros((part.shape[1], ph + 2), np.int8)
+        padded[:, 1:-1] = part.T
+        col, row = np.divmod(np.flatnonzero(np.diff(padded.ravel())), ph + 2)
+        flat = (fc.start + col) * frame_h + (fr.start + row)
         # A run ending at the bottom of a column that continues at the top of the next one
         # gives the same boundary twice: drop both so the run is one, as pycocotools does.
-        values, seen = np.unique(flat, return_counts=True)
-        flat = values[seen == 1]
+        dup = np.flatnonzero(flat[1:] == flat[:-1])  # sorted: duplicates are neighbours
+        if dup.size:
+            flat = np.delete(flat, np.concatenate([dup, dup + 1]))
         # A last run that ends at the frame's end has no zeros after it (no trailing 0).
         tail = [] if flat[-1] == total else [total]
         bounds = np.concatenate([[0], flat, tail])

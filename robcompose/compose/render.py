@@ -19,7 +19,6 @@ from robcompose.compose.functional import (
     overlap,
     roi_mask_to_rle,
     warp_to_roi,
-    window,
 )
 from robcompose.compose.plan import ImagePlan
 from robcompose.geometry import mask_to_box, normalize_heading
@@ -36,12 +35,8 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
     """Composite ``plan``'s robots onto its background; the frame is BGR ``(H, W, 3)``."""
     recipe = assets.recipe
     width, height = recipe.image_size
-    frame = window(
-        assets.background(plan.background_source, plan.background_file),
-        plan.window_x,
-        plan.window_y,
-        width,
-        height,
+    frame = assets.background_frame(
+        plan.background_source, plan.background_file, plan.window_x, plan.window_y
     )
     pasted: list[tuple[int, int, BoolMask]] = []
     for robot in plan.robots:
