@@ -105,6 +105,13 @@ def _crop_common(func: Callable[..., None]) -> Callable[..., None]:
             help="Free tag of every crop (repeatable): lighting=lamp, floor=green.",
         ),
         click.option(
+            "--every",
+            type=click.IntRange(min=1),
+            default=1,
+            metavar="N",
+            help="Use only every Nth frame (long recordings give near-identical crops).",
+        ),
+        click.option(
             "--replace",
             is_flag=True,
             help="Remove this type/identity's crops of the same frames first.",
@@ -221,6 +228,7 @@ def crop_auto_command(
     out: Path,
     masks_dir: Path | None,
     tags: tuple[str, ...],
+    every: int,
     replace: bool,
     headings_csv: Path | None,
     track: bool,
@@ -261,7 +269,7 @@ def crop_auto_command(
     except ValueError as exc:  # the one cross-option rule: max area >= min area
         raise InputError(str(exc), where="--max-area") from exc
     library = _open_output(out, masks_dir)
-    sequence = open_frames(frames)
+    sequence = open_frames(frames, every=every)
     if (heading is None) == (headings_csv is None):
         raise InputError("give exactly one of --heading DEG and --headings CSV", where="--heading")
     if headings_csv is not None:
@@ -313,6 +321,7 @@ def crop_manual_command(
     out: Path,
     masks_dir: Path | None,
     tags: tuple[str, ...],
+    every: int,
     replace: bool,
     moved_fraction: float,
 ) -> None:
@@ -326,7 +335,7 @@ def crop_manual_command(
         raise InputError("the robot's heading in the frames is required", where="--heading")
     head = check_heading(heading)
     library = _open_output(out, masks_dir)
-    sequence = open_frames(frames)
+    sequence = open_frames(frames, every=every)
     mask = load_mask(mask_path)
     run = manual_crop(
         mask,

@@ -182,6 +182,13 @@ def test_video_input(recording: Path, tmp_path: Path) -> None:
     # MJPG adds compression noise the background never had; most frames still crop.
     assert len(records) >= 3
     assert records[0].source_frame == f"{video}#000000"
+    # --every 2: frames 0 and 2, named by their index in the video.
+    sparse = tmp_path / "sparse"
+    assert main([*args[:-1], str(sparse), "--every", "2"]) == 0
+    assert sorted(p.name for p in sparse.iterdir()) == ["clip_000000.png", "clip_000002.png"]
+    assert np.array_equal(
+        cv2.imread(str(sparse / "clip_000002.png")), cv2.imread(str(masks / "clip_000002.png"))
+    )
 
 
 def test_masks_never_overwrite_the_frames(recording: Path, tmp_path: Path, capsys) -> None:

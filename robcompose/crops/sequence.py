@@ -66,13 +66,19 @@ class FrameSequence:
             yield Frame(name, source, image)
 
 
-def open_frames(paths: Sequence[str | Path], *, option: str = "--frames") -> FrameSequence:
-    """Frames from image files (decoded when iterated) or from exactly one video file.
+def open_frames(
+    paths: Sequence[str | Path], *, option: str = "--frames", every: int = 1
+) -> FrameSequence:
+    """Frames from image files (decoded when iterated) or from exactly one video file; with
+    ``every`` = N only the 1st, (N+1)th, ... frame (video frames keep their own index in
+    their names).
 
     Raises :class:`InputError` naming the file for a missing one, or naming ``option`` when
     the list is empty, mixes a video with other files, or two frames share a file name (their
     masks would overwrite each other).
     """
+    if every < 1:
+        raise InputError(f"must be >= 1, got {every}", where="--every")
     files = [Path(p) for p in paths]
     if not files:
         raise InputError("no frames given", where=option)
@@ -86,10 +92,11 @@ def open_frames(paths: Sequence[str | Path], *, option: str = "--frames") -> Fra
         if len(files) > 1:
             raise InputError("give either one video file or image files, not both", where=option)
         video = files[0]
-        count = count_video_frames(video)
-        names = [f"{video.stem}_{i:06d}.png" for i in range(count)]
-        sources = [f"{video}#{i:06d}" for i in range(count)]
-        return FrameSequence(names, sources, lambda: iter_video_frames(video))
+        indices = range(0, count_video_frames(video), every)
+        names = [f"{video.stem}_{i:06d}.png" for i in indices]
+        sources = [f"{video}#{i:06d}" for i in indices]
+        return FrameSequence(names, sources, lambda: iter_video_frames(video, indices))
+    files = files[::every]
     names = [f.name for f in files]
     seen: dict[str, Path] = {}
     for f in files:  # masks are saved as <stem>.png
