@@ -165,7 +165,8 @@ class Recipe(_Model):
             except ValidationError as exc:
                 err = exc.errors()[0]
                 path = ".".join(str(p) for p in ("export_options", name, *err["loc"]))
-                raise _FieldError(path, err["msg"]) from None
+                msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+                raise _FieldError(path, msg) from None
         return self
 
     def export_options_for(self, name: str) -> BaseModel:

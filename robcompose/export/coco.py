@@ -132,6 +132,14 @@ class COCOExporter(Exporter):
         self._images.clear()
         self._annotations.clear()
 
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is not None:
+            # Aborted run: close the parts; the pipeline discards its temporary folder.
+            for f in (*self._images.values(), *self._annotations.values()):
+                f.close()
+            return
+        super().__exit__(exc_type, exc, tb)
+
     def _assemble(self, split: str) -> None:
         """Write the final JSON from the parts: keys sorted, one record per line."""
         categories = [
