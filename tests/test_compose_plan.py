@@ -8,10 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from composekit import base_recipe, make_library, recipe_from
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from robcompose.compose.assets import Assets
 from robcompose.compose.plan import ImagePlan, Planner, Schedule, cycle_pick
 from robcompose.compose.render import render
+from robcompose.geometry import rotated_bounds
 
 
 @pytest.mark.parametrize("weights", [[1, 1, 1], [0.9, 0.1], [3, 1, 2, 0.5], [1]])
@@ -139,8 +142,32 @@ def test_placement_rule_holds_in_rendered_labels(tmp_path: Path) -> None:
         assert len(sample.instances) == len(plan.robots)
         for inst in sample.instances:
             seen += 1
-            assert inst.visible_fraction >= 0.7 - 0.02
+            assert inst.visible_fraction >= 0.7
             assert inst.amodal_bbox[0] >= 0
             assert inst.amodal_bbox[0] + inst.amodal_bbox[2] <= 120
     assert dropped > 0  # the frame is too crowded for four: some were left out
     assert seen > 30
+
+
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(seed=st.integers(0, 2**32 - 1), index=st.integers(0, 500))
+def test_plans_without_truncation_stay_inside(
+    balance_assets: Assets, seed: int, index: int
+) -> None:
+    assets = Assets(balance_assets.recipe.model_copy(update={"seed": seed}))
+    plan = Planner(assets).plan(index)
+    width, height = assets.recipe.image_size
+    _, sample = render(plan, assets)
+    for robot in plan.robots:
+        rec = assets.library.get(robot.crop_id)
+        bw, bh = rotated_bounds(rec.width, rec.height, robot.rotation_deg, robot.scale)
+        assert bw / 2 - 1e-9 <= robot.center_x <= width - bw / 2 + 1e-9
+        assert bh / 2 - 1e-9 <= robot.center_y <= height - bh / 2 + 1e-9
+    for inst in sample.instances:
+        assert inst.visible_fraction >= assets.recipe.min_visible_fraction
+        assert inst.amodal_bbox[0] >= 0
+        assert inst.amodal_bbox[1] >= 0
+        assert inst.amodal_bbox[0] + inst.amodal_bbox[2] <= width
+        assert inst.amodal_bbox[1] + inst.amodal_bbox[3] <= height
