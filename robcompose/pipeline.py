@@ -97,7 +97,7 @@ class _Worker:
         return sample, plan.to_json()
 
 
-_WORKER: _Worker | None = None  # per worker process, set by _init_worker
+_WORKER: _Worker | Exception | None = None  # per worker process, set by _init_worker
 
 
 def _init_worker(recipe: Recipe, root: Path) -> None:
@@ -105,11 +105,19 @@ def _init_worker(recipe: Recipe, root: Path) -> None:
     import cv2
 
     cv2.setNumThreads(1)  # parallelism comes from the processes
-    _WORKER = _Worker(recipe, root)
+    try:
+        _WORKER = _Worker(recipe, root)
+    except Exception as exc:
+        # A Pool restarts workers whose initializer raises, forever: keep the error and
+        # raise it from the first task instead, so the parent reports it.
+        _WORKER = exc
 
 
 def _work(index: int) -> tuple[Sample, dict[str, Any]]:
-    assert _WORKER is not None, "worker not initialised"
+    if isinstance(_WORKER, Exception):
+        raise _WORKER
+    if _WORKER is None:
+        raise RuntimeError("worker process not initialised")
     return _WORKER.run(index)
 
 
