@@ -239,6 +239,8 @@ def generate(
     try:
         info = Compositor(recipe).dataset_info()
         counts = Counts()
+        for split in recipe.splits:  # every split is listed, even one that got no image
+            counts.splits[split] += 0
         plans_part = tmp / ".plans.jsonl.part"
         with contextlib.ExitStack() as stack:
             exporters: list[Exporter] = []
