@@ -8,6 +8,7 @@ dataset does not depend on the number or order of workers.
 
 from __future__ import annotations
 
+import hashlib
 from enum import IntEnum
 
 import numpy as np
@@ -42,7 +43,9 @@ def schedule_rng(seed: int, name: str, block: int) -> np.random.Generator:
     A schedule assigns items to consecutive blocks of image indices; block ``b`` is shuffled
     by this generator, so the item of image ``i`` depends on ``(seed, i)`` alone.
     """
-    # A stable integer from the name (Python's hash() is salted per process).
-    name_key = int.from_bytes(name.encode("utf-8")[:8].ljust(8, b"\0"), "little")
+    # A stable 64-bit integer from the whole name (Python's hash() is salted per process).
+    name_key = int.from_bytes(
+        hashlib.blake2b(name.encode("utf-8"), digest_size=8).digest(), "little"
+    )
     seq = np.random.SeedSequence(seed, spawn_key=(_SCHEDULE_NAMESPACE, name_key, block))
     return np.random.default_rng(seq)

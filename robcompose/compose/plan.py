@@ -24,7 +24,6 @@ such position is left out of the image and counted in the plan's ``dropped``. Wi
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -48,12 +47,6 @@ SCHEDULE_BLOCK = 32
 """Positions per shuffled schedule block (at least 2 per item)."""
 
 
-def _name_key(name: str) -> str:
-    # rng.schedule_rng keys on the first 8 bytes of the name only: hash longer names into 8
-    # characters so "identity:sphero" and "identity:copter" get distinct streams.
-    return hashlib.blake2b(name.encode("utf-8"), digest_size=4).hexdigest()
-
-
 class Schedule:
     """An exactly balanced, block-shuffled sequence of item indices ``0..len(weights)-1``.
 
@@ -67,7 +60,7 @@ class Schedule:
             raise ValueError(f"schedule weights must be positive, got {list(weights)}")
         self.shares = w / w.sum()
         self.seed = seed
-        self.key = _name_key(name)
+        self.key = name
         self.block = max(SCHEDULE_BLOCK, 2 * w.size)
         self._items: list[int] = []
         self._ranks: list[int] = []
@@ -125,7 +118,7 @@ def _permutation(seed: int, key: str, epoch: int, n: int) -> tuple[int, ...]:
 def cycle_pick(seed: int, name: str, rank: int, n: int) -> int:
     """The ``rank``-th pick from ``n`` equal items: each run of ``n`` picks is a fresh
     permutation, so every item is used equally often (within one)."""
-    return _permutation(seed, _name_key(name), rank // n, n)[rank % n]
+    return _permutation(seed, name, rank // n, n)[rank % n]
 
 
 # --------------------------------------------------------------------------------------------
