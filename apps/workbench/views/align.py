@@ -20,7 +20,14 @@ from robcompose.crops import realign_crop, suggest_heading
 from robcompose.errors import InputError
 from robcompose.geometry import normalize_heading, vector_to_heading
 
-SCALE = 4  # crops are small (tens of pixels): show them enlarged, nearest-neighbour
+DISPLAY_PX = 240  # crops are small (tens of pixels): show them enlarged to about this size
+
+
+def display_scale(width: int, height: int) -> int:
+    """Integer nearest-neighbour enlargement of a ``width`` x ``height`` crop for display."""
+    return max(1, min(16, DISPLAY_PX // max(width, height, 1)))
+
+
 ALL = "(all)"
 
 
@@ -51,7 +58,8 @@ def render(project: Project, crop_id: str | None, heading_deg: float) -> Any:
     if not crop_id:
         return None
     rgba = project.library().load_rgba(crop_id)
-    return to_rgb(crop_with_arrow(rgba, heading_deg, SCALE))
+    scale = display_scale(rgba.shape[1], rgba.shape[0])
+    return to_rgb(crop_with_arrow(rgba, heading_deg, scale))
 
 
 def describe(project: Project, crop_id: str | None) -> str:
@@ -71,7 +79,8 @@ def heading_from_click(crop_id: str | None, x: float, y: float, project: Project
     if not crop_id:
         raise InputError("select a crop first", where="crop")
     record = project.library().get(crop_id)
-    cx, cy = record.width * SCALE / 2.0, record.height * SCALE / 2.0
+    scale = display_scale(record.width, record.height)
+    cx, cy = record.width * scale / 2.0, record.height * scale / 2.0
     # The click lands on a pixel; its centre is the point the user aimed at.
     dx, dy = (x + 0.5) - cx, (y + 0.5) - cy
     if dx == 0 and dy == 0:

@@ -22,28 +22,35 @@ from robcompose.pipeline import generate
 from robcompose.preview import contact_sheet
 from robcompose.recipe import load_recipe
 
-# A starting point that uses the project's own library (recipes/ sits beside library/).
-TEMPLATE = """\
-seed: 0
-count: 20
-image_size: [640, 480]
-library: ../library
-backgrounds:
-  - {name: project, path: ../uploads/empty, weight: 1}
-robots_per_image: [1, 3]
-robot_types:
-  robot: {size_px: [40, 60]}
-splits: {train: 0.9, val: 0.1}
-exports: [coco]
-"""
+
+def template(project: Project) -> str:
+    """A starting recipe on the project's own assets: every robot type of its library, its
+    empty-scene set as backgrounds (recipes/ sits beside library/ and uploads/)."""
+    types = sorted({r.robot_type for r in project.library().records}) or ["robot"]
+    sets = project.frame_sets()
+    empty = next((s for s in sets if "empty" in s), sets[0] if sets else "empty")
+    lines = [
+        "seed: 0",
+        "count: 20",
+        "image_size: [640, 480]",
+        "library: ../library",
+        "backgrounds:",
+        f"  - {{name: project, path: ../uploads/{empty}, weight: 1}}",
+        "robots_per_image: [1, 3]",
+        "robot_types:",
+        *[f"  {t}: {{size_px: [40, 60]}}" for t in types],
+        "splits: {train: 0.9, val: 0.1}",
+        "exports: [coco]",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def read_text(project: Project, name: str | None) -> str:
     """The recipe's YAML, or the template for a recipe not written yet."""
     if not name:
-        return TEMPLATE
+        return template(project)
     path = project.recipe_path(name)
-    return path.read_text(encoding="utf-8") if path.is_file() else TEMPLATE
+    return path.read_text(encoding="utf-8") if path.is_file() else template(project)
 
 
 def field_errors(exc: RobcomposeError) -> list[list[str]]:
@@ -114,6 +121,7 @@ def build(project: Project, demo: gr.Blocks) -> None:
         elem_id="recipe-yaml",
     )
     with gr.Row():
+        template_button = gr.Button("Template from project", elem_id="recipe-template")
         save_button = gr.Button("Save and validate", variant="primary", elem_id="recipe-save")
         count = gr.Slider(1, 16, value=4, step=1, label="Preview images", elem_id="recipe-count")
         preview_button = gr.Button("Preview", elem_id="recipe-preview")
@@ -161,6 +169,7 @@ def build(project: Project, demo: gr.Blocks) -> None:
 
     demo.load(on_load, [name], [name, editor])
     name.change(lambda n: read_text(project, n), [name], [editor])
+    template_button.click(lambda: template(project), None, [editor])
     save_button.click(on_save, [name, editor], [status, errors, name], api_name="recipe_save")
     preview_button.click(on_preview, [name, count], [status, sheet], api_name="recipe_preview")
     generate_button.click(on_generate, [name, overwrite], [status], api_name="recipe_generate")

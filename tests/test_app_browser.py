@@ -1,0 +1,210 @@
+"""The workbench in a real browser: Debian's chromium driven by pip's playwright.
+
+Opens the served app, uploads frames, paints a brush stroke on the mask canvas, applies it,
+aligns a heading by clicking the crop and with the keyboard, and screenshots every view into
+the test's temp folder. With ``ROBCOMPOSE_DOCS_SCREENSHOTS=1`` the screenshots also go to
+docs/img/ (what docs/workbench.md shows):
+
+    ROBCOMPOSE_DOCS_SCREENSHOTS=1 .venv/bin/python -m pytest -q tests/test_app_browser.py
+
+Skips when chromium, playwright or gradio are absent (never ``playwright install``: the
+browser comes from ``apt-get install chromium``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("gradio")
+sync_api = pytest.importorskip("playwright.sync_api")
+
+from app_harness import recording, served_app  # noqa: E402
+
+from robcompose.crops.library import CropLibrary  # noqa: E402
+from robcompose.geometry import heading_difference  # noqa: E402
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+DOCS_IMG = Path(__file__).resolve().parents[1] / "docs" / "img"
+TIMEOUT_MS = 60_000
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin"),
+]
+
+
+@pytest.fixture
+def page(tmp_path: Path) -> Iterator[Any]:
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS, headless=True)
+        try:
+            page = browser.new_page(viewport={"width": 1100, "height": 900})
+            page.set_default_timeout(TIMEOUT_MS)
+            yield page
+        finally:
+            browser.close()
+
+
+def _shot(page: Any, tmp_path: Path, name: str) -> Path:
+    path = tmp_path / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    if os.environ.get("ROBCOMPOSE_DOCS_SCREENSHOTS") == "1":
+        DOCS_IMG.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, DOCS_IMG / path.name)
+    return path
+
+
+def _wait_text(page: Any, selector: str, text: str) -> str:
+    """Wait until the element shows ``text``; fail with any error toast's text."""
+    page.wait_for_function(
+        "([sel, text]) => (document.querySelector(sel)?.innerText || '').includes(text)"
+        " || document.querySelector('.toast-body') !== null",
+        arg=[selector, text],
+    )
+    toast = page.locator(".toast-body")
+    if toast.count():
+        raise AssertionError(f"error toast: {toast.first.inner_text()}")
+    return str(page.locator(selector).inner_text())
+
+
+def _upload(page: Any, set_name: str, files: list[Path]) -> None:
+    page.locator("#frames-set-name textarea, #frames-set-name input").first.fill(set_name)
+    page.locator("#frames-files input[type=file]").set_input_files([str(f) for f in files])
+    # The upload finishes when the file list shows the last file's name.
+    page.locator("#frames-files").get_by_text(files[-1].stem, exact=True).first.wait_for()
+    page.locator("#frames-add").click()
+    _wait_text(page, "#frames-status", f"Added {len(files)} frames to {set_name}")
+
+
+def _pick(page: Any, dropdown_id: str, option: str) -> None:
+    page.locator(f"#{dropdown_id} input").click()
+    page.locator(f"#{dropdown_id}").get_by_role("option", name=option, exact=True).click()
+
+
+def _fill(page: Any, elem_id: str, value: str) -> None:
+    page.locator(f"#{elem_id} textarea, #{elem_id} input").first.fill(value)
+
+
+def test_workbench_in_a_browser(page: Any, tmp_path: Path) -> None:
+    frames = recording(tmp_path / "recording")
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        page.goto(url)
+        page.locator("#frames-add").wait_for()
+        _upload(page, "empty", frames["empty"])
+        _upload(page, "moving", frames["moving"])
+        _upload(page, "still", frames["still"])
+        for name in ("empty", "moving", "still"):
+            assert len(list((project / "uploads" / name).glob("*.png"))) == len(frames[name])
+
+        # Auto crop: segment the moving sequence; statuses appear per frame.
+        _pick(page, "auto-background", "empty")
+        _pick(page, "auto-frames", "moving")
+        _fill(page, "auto-type", "sphero")
+        _fill(page, "auto-identity", "red")
+        page.locator("#auto-run").click()
+        _wait_text(page, "#auto-status", "2 of 4 frames ok")
+        assert "several blobs" in page.locator("#auto-table").inner_text()
+        _shot(page, tmp_path, "workbench-auto-crop")
+
+        # Manual mask: paint one stroke over the robot of the still sequence, apply, save.
+        page.get_by_role("tab", name="Manual mask").click()
+        _pick(page, "manual-frames", "still")
+        page.locator("#manual-load").click()
+        canvas = page.locator("#manual-editor canvas").first
+        canvas.wait_for()
+        page.wait_for_timeout(1000)  # the editor draws the background after it loads
+        canvas.scroll_into_view_if_needed()
+        box = canvas.bounding_box()
+        # The frame is shown centred in the canvas; the robot sits at the frame's centre.
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.mouse.move(cx - 12, cy - 6)
+        page.mouse.down()
+        for dx, dy in ((-4, 0), (4, 4), (12, 6), (0, 10), (-10, 8)):
+            page.mouse.move(cx + dx, cy + dy, steps=3)
+        page.mouse.up()
+        _fill(page, "manual-type", "sphero")
+        _fill(page, "manual-identity", "blue")
+        _fill(page, "manual-heading", "120")
+        page.locator("#manual-apply").click()
+        _wait_text(page, "#manual-status", "1 of 3 frames flagged")
+        mask = cv2.imread(str(project / "masks" / "still" / "manual_mask.png"), 0) > 0
+        assert mask.shape == (120, 160)
+        ys, xs = np.nonzero(mask)
+        # The stroke covered the robot's middle (the robot is a 25 px disc at (80, 60)).
+        assert mask.sum() > 100
+        assert abs(xs.mean() + 0.5 - 80) < 8
+        assert abs(ys.mean() + 0.5 - 62) < 8
+        _shot(page, tmp_path, "workbench-manual-mask")
+        page.locator("#manual-save").click()
+        _wait_text(page, "#manual-status", "Saved 2 crops")
+        library = CropLibrary.open(project / "library")
+        ids = [r.id for r in library.select("sphero", "blue")]
+        assert len(ids) == 2
+
+        # Align: reload the library, click above the crop's centre (heading 90), keyboard
+        # next/previous, save.
+        page.get_by_role("tab", name="Align headings").click()
+        page.locator("#align-reload").click()
+        _wait_text(page, "#align-info", ids[0])
+        image = page.locator("#align-image img").first
+        image.wait_for()
+        page.wait_for_function(
+            "document.querySelector('#align-image img')?.complete"
+            " && document.querySelector('#align-image img').naturalWidth > 0"
+        )
+        image.scroll_into_view_if_needed()
+        ibox = image.bounding_box()
+        # Straight up from the centre: heading 90. The picture is shown at its natural size
+        # (object-fit: scale-down), centred in the element's box.
+        shown = page.evaluate(
+            "() => { const i = document.querySelector('#align-image img');"
+            " return Math.min(i.naturalHeight, i.clientHeight, i.naturalWidth, i.clientWidth); }"
+        )
+        image.click(position={"x": ibox["width"] / 2, "y": ibox["height"] / 2 - 0.3 * shown})
+        page.wait_for_function(
+            "Number(document.querySelector('#align-heading input[type=number]').value) > 45"
+        )
+        value = float(page.locator("#align-heading input[type=number]").input_value())
+        assert heading_difference(value % 360, 90.0) < 8.0
+        _shot(page, tmp_path, "workbench-align")
+        page.locator("#align-save").click()
+        _wait_text(page, "#align-status", f"Saved {ids[0]}")
+        after = CropLibrary.open(project / "library").get(ids[0])
+        assert heading_difference(after.source_heading_deg, (120.0 + value) % 360) < 1e-6
+        page.locator("body").click(position={"x": 5, "y": 5})  # focus off any field
+        page.keyboard.press("]")
+        _wait_text(page, "#align-info", ids[1])
+        page.keyboard.press("[")
+        _wait_text(page, "#align-info", ids[0])
+
+        # Recipe and preview: save the template (it uses this project), preview a sheet.
+        page.get_by_role("tab", name="Recipe and preview").click()
+        page.locator("#recipe-template").click()
+        page.locator("#recipe-yaml").get_by_text("sphero").first.wait_for()
+        page.locator("#recipe-save").click()
+        status = _wait_text(page, "#recipe-status", "saved")
+        assert "valid" in status, page.locator("#recipe-errors").inner_text()
+        page.locator("#recipe-preview").click()
+        _wait_text(page, "#recipe-status", "Preview written")
+        assert (project / "previews" / "recipe.png").is_file()
+        page.locator("#recipe-sheet img").first.wait_for()
+        _shot(page, tmp_path, "workbench-recipe")
+    assert (tmp_path / "workbench-align.png").stat().st_size > 10_000
