@@ -108,3 +108,23 @@ def test_import_never_overwrites_and_checks_the_set_name(tmp_path: Path) -> None
     with pytest.raises(InputError, match="plain name"):
         project.import_frames("../escape", [a])
     assert not (tmp_path / "escape").exists()
+
+
+def test_app_command_without_gradio_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import importlib.util
+
+    from robcompose.cli import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "gradio" else real(name, *a)
+    )
+    assert main(["app", "--project", str(tmp_path / "p")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "error: robcompose app: robcompose app needs the optional package 'gradio':"
+        " pip install 'robcompose[app]'"
+    )
+    assert not (tmp_path / "p").exists()  # nothing made before the check
