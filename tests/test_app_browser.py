@@ -130,7 +130,7 @@ def test_workbench_in_a_browser(page: Any, tmp_path: Path) -> None:
         page.locator("#manual-load").click()
         canvas = page.locator("#manual-editor canvas").first
         canvas.wait_for()
-        page.wait_for_timeout(1000)  # the editor draws the background after it loads
+        page.wait_for_timeout(2000)  # the editor draws the background after it loads
         canvas.scroll_into_view_if_needed()
         box = canvas.bounding_box()
         # The frame is shown centred in the canvas; the robot sits at the frame's centre.

@@ -8,6 +8,8 @@ previews, datasets) and at the images it returned, measured from their pixels.
 from __future__ import annotations
 
 import json
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -403,3 +405,23 @@ def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> N
     assert all(a["attributes"]["identity"] == "x" for a in coco["annotations"])
     with pytest.raises(AppError, match="exists"):
         client.predict("good", False, api_name="/recipe_generate")
+
+
+def test_serves_files_only_from_the_project(served: tuple[Any, Path, dict]) -> None:
+    client, project, frames = served
+    _upload(client, "served", frames["empty"][:1])
+    inside = project / "uploads" / "served" / frames["empty"][0].name
+    outside = frames["empty"][0]  # the same bytes, outside the project folder
+    base = client.src.rstrip("/") + "/gradio_api/file="
+
+    def status(path: Path | str) -> int:
+        try:
+            with urllib.request.urlopen(base + str(path), timeout=10) as response:
+                return int(response.status)
+        except urllib.error.HTTPError as exc:
+            return int(exc.code)
+
+    assert status(inside) == 200
+    assert status(outside) in (403, 404)
+    assert status("/etc/passwd") in (403, 404)
+    assert status(f"{project}/../{project.name}/../recording/empty/{outside.name}") in (403, 404)
