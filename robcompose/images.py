@@ -7,8 +7,10 @@ Arrays are ``uint8``; colour images are BGR (OpenCV order) ``(H, W, 3)``, with a
 from __future__ import annotations
 
 import os
+import struct
 import tempfile
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -21,14 +23,73 @@ Image = NDArray[np.uint8]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+MAX_IMAGE_PIXELS = 200_000_000
+"""Largest image (width x height) robcompose decodes: 200 megapixels, 600 MB as BGR. A
+larger one is refused from its header, before any pixel buffer is allocated."""
 
 
-def read_image(path: str | Path, *, mode: str = "color") -> Image:
-    """Read an image file.
+@dataclass(frozen=True)
+class ImageHeader:
+    """What a PNG or JPEG header says: size in pixels and whether it stores alpha
+    (PNG colour types 4 and 6, or a ``tRNS`` transparency chunk)."""
+
+    width: int
+    height: int
+    alpha: bool
+
+
+def read_header(data: bytes) -> ImageHeader | None:
+    """Parse the header at the start of a PNG or JPEG file (the first 64 KiB suffice);
+    None for other formats or when the size is not within ``data``."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 26:
+        width, height = struct.unpack(">II", data[16:24])
+        colour_type = data[25]
+        idat = data.find(b"IDAT")
+        trns = data.find(b"tRNS", 0, idat if idat >= 0 else len(data))
+        return ImageHeader(width, height, colour_type in (4, 6) or trns >= 0)
+    if data[:2] == b"\xff\xd8":
+        size = _jpeg_size(data)
+        return None if size is None else ImageHeader(size[0], size[1], False)
+    return None
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """Width and height from a JPEG's first SOF marker (None if not within ``data``)."""
+    i = 2
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        length = struct.unpack(">H", data[i + 2 : i + 4])[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+            return w, h
+        i += 2 + length
+    return None
+
+
+def check_pixel_limit(header: ImageHeader | None, where: str | Path) -> None:
+    """Refuse an image above :data:`MAX_IMAGE_PIXELS` (InputError naming ``where``)."""
+    if header is not None and header.width * header.height > MAX_IMAGE_PIXELS:
+        raise InputError(
+            f"image is {header.width}x{header.height} pixels, above the limit of "
+            f"{MAX_IMAGE_PIXELS // 1_000_000} megapixels (scale it down first)",
+            where=where,
+        )
+
+
+def read_image(path: str | Path, *, mode: str = "color", opaque: bool = False) -> Image:
+    """Read an image file (EXIF orientation applied in ``color``/``gray`` mode, 16-bit
+    scaled to 8).
 
     ``mode``: ``"color"`` -> BGR ``(H, W, 3)``; ``"unchanged"`` -> as stored (grey, BGR or
-    BGRA); ``"gray"`` -> ``(H, W)``. Raises :class:`InputError` naming the file when it is
-    missing, not a file, or cannot be decoded (truncated, corrupt, not an image).
+    BGRA); ``"gray"`` -> ``(H, W)``. With ``opaque`` an image whose alpha channel makes any
+    pixel transparent is refused (a camera frame or background has no such pixels). Raises
+    :class:`InputError` naming the file when it is missing, not a file, larger than
+    :data:`MAX_IMAGE_PIXELS`, or cannot be decoded (truncated, corrupt, not an image).
     """
     p = Path(path)
     if not p.exists():
@@ -41,7 +102,14 @@ def read_image(path: str | Path, *, mode: str = "color") -> Image:
         "gray": cv2.IMREAD_GRAYSCALE,
     }[mode]
     data = np.fromfile(str(p), dtype=np.uint8)
-    image = cv2.imdecode(data, flags) if data.size else None
+    header = read_header(data[: 1 << 16].tobytes())
+    check_pixel_limit(header, p)
+    if opaque and header is not None and header.alpha:
+        _check_opaque(p, data)
+    try:
+        image = cv2.imdecode(data, flags) if data.size else None
+    except cv2.error as exc:  # OpenCV's own size limits and decoder failures
+        raise InputError(f"cannot decode image: {exc.err or exc}", where=p) from exc
     if image is None:
         raise InputError("cannot decode image (corrupt, truncated or not an image)", where=p)
     if _is_truncated(p, data):
@@ -51,6 +119,18 @@ def read_image(path: str | Path, *, mode: str = "color") -> Image:
     elif image.dtype != np.uint8:
         raise InputError(f"unsupported pixel type {image.dtype}", where=p)
     return np.ascontiguousarray(image, dtype=np.uint8)
+
+
+def _check_opaque(path: Path, data: NDArray[np.uint8]) -> None:
+    stored = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if stored is not None and stored.ndim == 3 and stored.shape[2] == 4:
+        top = 65535 if stored.dtype == np.uint16 else 255
+        if int(stored[..., 3].min()) < top:
+            raise InputError(
+                "image has transparent pixels (alpha channel) where an opaque image is "
+                "expected: save it without alpha",
+                where=path,
+            )
 
 
 def _is_truncated(path: Path, data: NDArray[np.uint8]) -> bool:

@@ -1,44 +1,55 @@
-"""``generate()``: plan and render every image in worker processes, export, write the manifest.
+"""``generate()``: plan and render every image in shards, assemble the exports and manifest.
 
-Data flow: worker processes each open the recipe's assets once, then for image ``i`` draw
-its plan, render it, and write the encoded frame to ``images/<split>/`` themselves; they
-return only the small :class:`Sample` and the plan's JSON. The parent receives them in image
-order (ordered ``imap``), feeds the exporters (COCO always, then the recipe's ``exports``)
-and streams the plans to a temporary file, so its memory stays flat in ``count``.
+Data flow. The image indices ``0 .. count-1`` are cut into shards of consecutive indices
+(``shard_size``). An executor (:mod:`robcompose.executors`: local processes or Ray tasks)
+runs each shard: it opens the recipe's assets once per worker, draws and renders every
+image of the shard, and writes the shard into ``parts/<k>.tmp-*/`` (its encoded frames
+under ``images/<split>/`` and ``samples.jsonl``: one line per image with the labels and
+the plan), which it renames to ``parts/<k>/`` when complete: a shard is either wholly
+visible or absent. When every shard is there, the parent assembles the dataset in image
+order: it hard-links the frames into place, feeds the samples to the exporters (COCO
+always, then the recipe's ``exports``: they see exactly the samples an unsharded run gave
+them) and writes the manifest, streaming, so its memory stays flat in ``count``.
 
-Everything is built in a temporary sibling folder of the output and renamed into place at
-the end; an error leaves no partial dataset. The output is byte-identical for equal recipe
-and seed whatever ``workers`` is: image ``i`` depends on ``(seed, i)`` alone, ids follow
-image order, keys are sorted and nothing records the clock.
+Everything happens in ``.<name>.partial/`` beside the output, which holds ``run.json``
+(recipe, seed, robcompose version, shard size) and is renamed into place at the end.
+``resume=True`` continues an interrupted run from it: after checking ``run.json`` it runs
+only the shards that are missing, then assembles again from scratch. A bad input removes
+the partial folder (nothing half-written); a write failure (disk full, read-only folder)
+or a kill leaves it for ``--resume``. The output is byte-identical for equal recipe and
+seed whatever ``workers``, the executor, the shard size or the interruptions: image ``i``
+depends on ``(seed, i)`` alone, ids follow image order, keys are sorted and nothing
+records the clock.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
-import multiprocessing
+import math
 import os
 import shutil
-import tempfile
 from collections import Counter
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 from tqdm import tqdm
 
 from robcompose import __version__
 from robcompose.compose.assets import Assets
 from robcompose.compose.plan import ImagePlan, Planner
 from robcompose.compose.render import render
-from robcompose.errors import OutputError
+from robcompose.errors import OutputError, RecipeError, RobcomposeError
 from robcompose.export import get_exporter
 from robcompose.export.base import DatasetInfo, Exporter
 from robcompose.export.coco import MANIFEST_FORMAT, MANIFEST_NAME
 from robcompose.images import Image, encode_image, write_bytes_atomic
 from robcompose.recipe import Recipe, check_recipe_assets
-from robcompose.records import Sample
+from robcompose.records import Instance, Sample
 
 
 class Compositor:
@@ -80,60 +91,123 @@ def render_image(recipe: Recipe, index: int) -> tuple[Image, Sample]:
 
 
 # --------------------------------------------------------------------------------------------
-# Workers
+# Shards
 # --------------------------------------------------------------------------------------------
 
+DEFAULT_SHARD_SIZE = 256
+"""Images per shard when not chosen: small enough that a kill loses little work, large
+enough that per-shard overhead (a rename, one JSON-lines file) stays negligible."""
+RUN_RECORD = "run.json"
+RUN_FORMAT = "robcompose-partial-run/1"
+PARTS_DIR = "parts"
+SAMPLES_NAME = "samples.jsonl"
+ASSEMBLY_DIR = "dataset"
 
-class _Worker:
-    def __init__(self, recipe: Recipe, root: Path) -> None:
+
+@dataclass(frozen=True)
+class ShardSpec:
+    """Shard ``number``: image indices ``[start, stop)``."""
+
+    number: int
+    start: int
+    stop: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.number:06d}"
+
+
+def plan_shards(count: int, shard_size: int) -> list[ShardSpec]:
+    """Consecutive shards of ``shard_size`` images covering ``range(count)``."""
+    return [
+        ShardSpec(k, start, min(count, start + shard_size))
+        for k, start in enumerate(range(0, count, shard_size))
+    ]
+
+
+def sample_to_json(sample: Sample, plan: dict[str, Any]) -> str:
+    """One ``samples.jsonl`` line: every field of the sample and its instances, and the
+    plan (floats as ``repr``, which JSON reads back bit-exact)."""
+    data = {f.name: getattr(sample, f.name) for f in fields(Sample)}
+    data["instances"] = [
+        {f.name: getattr(inst, f.name) for f in fields(Instance)} for inst in sample.instances
+    ]
+    return json.dumps({"plan": plan, "sample": data}, sort_keys=True, default=_plain)
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return dict(value)
+    if isinstance(value, bytes):
+        return value.decode("ascii")
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    raise TypeError(f"cannot store {type(value).__name__} in a shard")
+
+
+def sample_from_json(line: str) -> tuple[Sample, dict[str, Any]]:
+    """Inverse of :func:`sample_to_json`."""
+    data = json.loads(line)
+    raw = data["sample"]
+    instances = []
+    for inst in raw.pop("instances"):
+        # JSON has lists where the records hold tuples (boxes, positions).
+        kwargs: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in inst.items()
+        }
+        instances.append(Instance(**kwargs))
+    return Sample(**raw, instances=tuple(instances)), data["plan"]
+
+
+class ShardWriter:
+    """Renders shards of a recipe into ``parts/``; one per worker (assets opened once)."""
+
+    def __init__(self, recipe: Recipe, partial: Path) -> None:
         self.compositor = Compositor(recipe)
-        self.root = root
+        self.parts = partial / PARTS_DIR
 
-    def run(self, index: int) -> tuple[Sample, dict[str, Any]]:
-        frame, sample, plan = self.compositor.render(index)
-        r = self.compositor.recipe
-        data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
-        write_bytes_atomic(self.root / "images" / sample.file_name, data)
-        return sample, plan.to_json()
-
-
-_WORKER: _Worker | Exception | None = None  # per worker process, set by _init_worker
-
-
-def _init_worker(recipe: Recipe, root: Path) -> None:
-    global _WORKER
-    import cv2
-
-    cv2.setNumThreads(1)  # parallelism comes from the processes
-    try:
-        _WORKER = _Worker(recipe, root)
-    except Exception as exc:
-        # A Pool restarts workers whose initializer raises, forever: keep the error and
-        # raise it from the first task instead, so the parent reports it.
-        _WORKER = exc
-
-
-def _work(index: int) -> tuple[Sample, dict[str, Any]]:
-    if isinstance(_WORKER, Exception):
-        raise _WORKER
-    if _WORKER is None:
-        raise RuntimeError("worker process not initialised")
-    return _WORKER.run(index)
+    def run(self, shard: ShardSpec) -> int:
+        """Write shard ``shard`` (atomically visible as ``parts/<name>/``); returns its
+        image count. OSError (disk full, read-only) becomes OutputError naming the file."""
+        final = self.parts / shard.name
+        tmp = self.parts / f"{shard.name}.tmp-{os.getpid()}"
+        try:
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
+            r = self.compositor.recipe
+            with (tmp / SAMPLES_NAME).open("w", encoding="utf-8") as out:
+                for index in range(shard.start, shard.stop):
+                    frame, sample, plan = self.compositor.render(index)
+                    data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
+                    target = tmp / "images" / sample.file_name
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    target.write_bytes(data)
+                    out.write(sample_to_json(sample, plan.to_json()) + "\n")
+                out.flush()
+                os.fsync(out.fileno())
+            os.replace(tmp, final)
+        except OSError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise _output_error(exc, tmp) from exc
+        return shard.stop - shard.start
 
 
-def _results(
-    recipe: Recipe, root: Path, count: int, workers: int
-) -> Iterator[tuple[Sample, dict[str, Any]]]:
-    if workers <= 1:
-        worker = _Worker(recipe, root)
-        for i in range(count):
-            yield worker.run(i)
-        return
-    # Not "fork": forking a parent whose OpenCV thread pool is running can deadlock children.
-    ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
-    chunk = max(1, min(16, count // (workers * 8)))
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(recipe, root)) as pool:
-        yield from pool.imap(_work, range(count), chunksize=chunk)
+def _output_error(exc: OSError, fallback: Path) -> OutputError:
+    where = exc.filename or fallback
+    reason = exc.strerror or str(exc)
+    hint = " (free space, then run again with --resume)" if exc.errno == errno.ENOSPC else ""
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        hint = " (the output folder is not writable)"
+    return OutputError(f"cannot write: {reason}{hint}", where=where)
+
+
+def shard_done(partial: Path, shard: ShardSpec) -> bool:
+    """Whether shard ``shard`` is complete (its folder renamed into place, all its lines)."""
+    samples = partial / PARTS_DIR / shard.name / SAMPLES_NAME
+    if not samples.is_file():
+        return False
+    with samples.open("rb") as f:
+        return sum(1 for _ in f) == shard.stop - shard.start
 
 
 # --------------------------------------------------------------------------------------------
@@ -185,6 +259,13 @@ class GenerateResult:
     out_dir: Path
     counts: Counts
     annotation_files: tuple[Path, ...]
+    shards_run: int = 0
+    """Shards rendered by this call (fewer than all after ``resume``)."""
+
+
+def partial_dir(out_dir: Path) -> Path:
+    """Where an unfinished run of ``out_dir`` lives: ``.<name>.partial`` beside it."""
+    return out_dir.parent / f".{out_dir.name}.partial"
 
 
 def _prepare_out(out_dir: Path, overwrite: bool) -> None:
@@ -196,12 +277,74 @@ def _prepare_out(out_dir: Path, overwrite: bool) -> None:
                 "output folder exists and is not empty (use --overwrite to replace it)",
                 where=out_dir,
             )
+    partial = partial_dir(out_dir)
+    if partial.exists() and not overwrite:
+        raise OutputError(
+            "an interrupted run of this output exists: continue it with --resume, or start "
+            "again with --overwrite",
+            where=partial,
+        )
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(
             f"cannot create the output's parent: {exc.strerror}", where=out_dir
         ) from exc
+
+
+def recipe_record(recipe: Recipe) -> dict[str, Any]:
+    """The recipe as the manifest and ``run.json`` record it: how the run is executed
+    (``executor``) is not part of the dataset, so it is left out."""
+    dump = getattr(recipe, "manifest_dump", None)
+    data: dict[str, Any] = dump() if callable(dump) else recipe.model_dump(mode="json")
+    data.pop("executor", None)
+    return data
+
+
+def _run_record(recipe: Recipe, shard_size: int) -> dict[str, Any]:
+    return {
+        "format": RUN_FORMAT,
+        "recipe": recipe_record(recipe),
+        "robcompose_version": __version__,
+        "seed": recipe.seed,
+        "shard_size": shard_size,
+    }
+
+
+def _check_resume(partial: Path, expected: dict[str, Any]) -> int:
+    """Compare ``run.json`` with this call's record; returns the recorded shard size."""
+    path = partial / RUN_RECORD
+    try:
+        got = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise OutputError(f"cannot read the interrupted run's record: {exc}", where=path) from exc
+    if not isinstance(got, dict) or got.get("format") != RUN_FORMAT:
+        raise OutputError("not a robcompose run record", where=path)
+    for key, what in (
+        ("robcompose_version", "robcompose version"),
+        ("seed", "seed"),
+        ("recipe", "recipe"),
+    ):
+        if got.get(key) != expected[key]:
+            detail = ""
+            if key == "recipe" and isinstance(got.get("recipe"), dict):
+                keys = sorted(
+                    k
+                    for k in set(got["recipe"]) | set(expected["recipe"])
+                    if got["recipe"].get(k) != expected["recipe"].get(k)
+                )
+                detail = f" (differs in: {', '.join(keys)})"
+            elif key != "recipe":
+                detail = f" (run: {got.get(key)!r}, now: {expected[key]!r})"
+            raise OutputError(
+                f"cannot resume: the {what} differs from the interrupted run's{detail}; "
+                "start again with --overwrite",
+                where=path,
+            )
+    size = got.get("shard_size")
+    if not isinstance(size, int) or size < 1:
+        raise OutputError("bad shard_size in the run record", where=path)
+    return size
 
 
 def generate(
@@ -213,12 +356,22 @@ def generate(
     workers: int | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    resume: bool = False,
+    executor: str | None = None,
+    ray_address: str | None = None,
+    shard_size: int | None = None,
 ) -> GenerateResult:
     """Generate the dataset of ``recipe`` into ``out_dir`` (see module docs).
 
-    ``count`` / ``seed`` override the recipe's; ``workers`` defaults to the CPU count.
-    Raises RobcomposeError subclasses for bad input; nothing is left at ``out_dir`` then.
+    ``count`` / ``seed`` override the recipe's; ``workers`` defaults to the CPU count;
+    ``executor`` (``local`` or ``ray``; default the recipe's ``executor``) runs the shards,
+    on the Ray cluster at ``ray_address`` (default: a local Ray instance). ``resume``
+    continues the interrupted run of ``out_dir``. Raises RobcomposeError subclasses for bad
+    input (nothing is left at ``out_dir`` then) and OutputError when writing fails (the
+    partial run is kept for ``resume``).
     """
+    from robcompose.executors import get_executor
+
     updates: dict[str, Any] = {}
     if count is not None:
         updates["count"] = count
@@ -230,44 +383,176 @@ def generate(
         raise OutputError("count must be at least 1", where="--count")
     if recipe.seed < 0:
         raise OutputError("seed must be >= 0", where="--seed")
+    if shard_size is not None and shard_size < 1:
+        raise OutputError("must be at least 1", where="--shard-size")
+    run_executor = get_executor(
+        executor if executor is not None else getattr(recipe, "executor", "local"),
+        address=ray_address,
+    )
     check_recipe_assets(recipe)
+    check_robots_fit(recipe)
     out = Path(out_dir).absolute()
-    _prepare_out(out, overwrite)
-    n_workers = max(1, min(workers if workers is not None else (os.cpu_count() or 1), n))
-
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
-        info = Compositor(recipe).dataset_info()
-        counts = Counts()
-        for split in recipe.splits:  # every split is listed, even one that got no image
-            counts.splits[split] += 0
-        plans_part = tmp / ".plans.jsonl.part"
-        with contextlib.ExitStack() as stack:
-            exporters: list[Exporter] = []
-            for name in recipe.exports:
-                cls = get_exporter(name)
-                exporter = cls(tmp, info, recipe.export_options_for(name))
-                exporters.append(stack.enter_context(exporter))
-            plans = stack.enter_context(plans_part.open("w", encoding="utf-8"))
-            bar = stack.enter_context(
-                tqdm(total=n, unit="img", desc="generate", disable=not progress, leave=False)
+    partial = partial_dir(out)
+    n_workers = max(1, workers if workers is not None else (os.cpu_count() or 1))
+    if resume:
+        if not (partial / RUN_RECORD).is_file():
+            raise OutputError(
+                "no interrupted run of this output to resume (run without --resume)",
+                where=partial,
             )
-            for sample, plan in _results(recipe, tmp, n, n_workers):
-                for exporter in exporters:
-                    exporter.add(sample)
-                plans.write(json.dumps(plan, sort_keys=True) + "\n")
-                counts.add(sample, plan)
-                bar.update(1)
-        _write_manifest(tmp, recipe, info, counts, plans_part)
-        plans_part.unlink()
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        size = _check_resume(partial, _run_record(recipe, 1))
+        if out.exists() and (out / MANIFEST_NAME).is_file():
+            # Killed after the finished dataset was renamed into place: only tidy up.
+            shutil.rmtree(partial, ignore_errors=True)
+            return _result(out, recipe, 0)
+    else:
+        _prepare_out(out, overwrite)
+        if overwrite:
+            shutil.rmtree(partial, ignore_errors=True)
+        size = shard_size or max(1, min(DEFAULT_SHARD_SIZE, math.ceil(n / (4 * n_workers))))
+        try:
+            (partial / PARTS_DIR).mkdir(parents=True)
+            write_bytes_atomic(
+                partial / RUN_RECORD,
+                (json.dumps(_run_record(recipe, size), sort_keys=True, indent=1) + "\n").encode(),
+            )
+        except OSError as exc:
+            shutil.rmtree(partial, ignore_errors=True)
+            raise _output_error(exc, partial) from exc
+
+    shards = plan_shards(n, size)
+    try:
+        _remove_stale_parts(partial)
+        todo = [s for s in shards if not shard_done(partial, s)]
+        with tqdm(total=n, unit="img", desc="generate", disable=not progress, leave=False) as bar:
+            bar.update(n - sum(s.stop - s.start for s in todo))
+            for done in run_executor.run(recipe, partial, todo, n_workers):
+                bar.update(done)
+        counts = _assemble(recipe, partial, shards, out, overwrite)
+    except OutputError:
+        raise  # the partial run stays for --resume
+    except OSError as exc:
+        raise _output_error(exc, partial) from exc
+    except RobcomposeError:
+        shutil.rmtree(partial, ignore_errors=True)  # bad input: nothing half-written
         raise
+    shutil.rmtree(partial, ignore_errors=True)
     files = tuple(out / "annotations" / f"instances_{s}.json" for s in recipe.splits)
-    return GenerateResult(out, counts, files)
+    return GenerateResult(out, counts, files, shards_run=len(todo))
+
+
+def _result(out: Path, recipe: Recipe, shards_run: int) -> GenerateResult:
+    from robcompose.export.coco import read_manifest
+
+    c = read_manifest(out).get("counts", {})
+    counts = Counts(
+        images=int(c.get("images", 0)),
+        instances=int(c.get("instances", 0)),
+        dropped=int(c.get("dropped_robots", 0)),
+    )
+    files = tuple(out / "annotations" / f"instances_{s}.json" for s in recipe.splits)
+    return GenerateResult(out, counts, files, shards_run=shards_run)
+
+
+def _remove_stale_parts(partial: Path) -> None:
+    """Temporary shard folders of killed workers (never renamed into place)."""
+    for p in (partial / PARTS_DIR).glob("*.tmp-*"):
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError as exc:
+        if exc.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP):
+            raise
+        shutil.copyfile(src, dst)  # a file system without hard links
+
+
+def _iter_shard_samples(
+    partial: Path, shards: list[ShardSpec]
+) -> Iterator[tuple[Sample, dict[str, Any]]]:
+    for shard in shards:
+        with (partial / PARTS_DIR / shard.name / SAMPLES_NAME).open(encoding="utf-8") as f:
+            for line in f:
+                yield sample_from_json(line)
+
+
+def _assemble(
+    recipe: Recipe, partial: Path, shards: list[ShardSpec], out: Path, overwrite: bool
+) -> Counts:
+    """Build the dataset in ``partial/dataset`` from the complete shards (image order) and
+    rename it to ``out``. Restartable: a previous attempt's folder is discarded first."""
+    root = partial / ASSEMBLY_DIR
+    shutil.rmtree(root, ignore_errors=True)
+    root.mkdir()
+    made: set[Path] = set()
+    for shard in shards:
+        images = partial / PARTS_DIR / shard.name / "images"
+        for src in sorted(images.glob("*/*")):
+            folder = root / "images" / src.parent.name
+            if folder not in made:
+                folder.mkdir(parents=True, exist_ok=True)
+                made.add(folder)
+            _link_or_copy(src, folder / src.name)
+    info = Compositor(recipe).dataset_info()
+    counts = Counts()
+    for split in recipe.splits:  # every split is listed, even one that got no image
+        counts.splits[split] += 0
+    plans_part = root / ".plans.jsonl.part"
+    with contextlib.ExitStack() as stack:
+        exporters: list[Exporter] = []
+        for name in recipe.exports:
+            cls = get_exporter(name)
+            exporters.append(stack.enter_context(cls(root, info, recipe.export_options_for(name))))
+        plans = stack.enter_context(plans_part.open("w", encoding="utf-8"))
+        for sample, plan in _iter_shard_samples(partial, shards):
+            for exporter in exporters:
+                exporter.add(sample)
+            plans.write(json.dumps(plan, sort_keys=True) + "\n")
+            counts.add(sample, plan)
+    _write_manifest(root, recipe, info, counts, plans_part)
+    plans_part.unlink()
+    if out.exists():
+        if not overwrite and any(out.iterdir()):
+            raise OutputError("output folder appeared while generating; not replaced", where=out)
+        shutil.rmtree(out)
+    root.rename(out)
+    return counts
+
+
+def check_robots_fit(recipe: Recipe) -> None:
+    """Refuse ``robots_per_image`` minimums that can never fit the frame.
+
+    Visible pixels of different robots are disjoint, and every placed robot keeps at least
+    ``v`` of its pixels visible (``min_visible_fraction``; without truncation also
+    ``1 - max_occlusion``). The smallest robot has ``fill * size_min**2`` pixels, ``fill``
+    the smallest mask-pixels / longest-side**2 over the type's crops. So ``min`` robots
+    need at least ``min * v * that`` frame pixels (a necessary condition only)."""
+    from robcompose.compose.assets import Assets
+
+    assets = Assets(recipe)
+    smallest = math.inf
+    for type_name, spec in recipe.robot_types.items():
+        fill = math.inf
+        for record in assets.library.select(robot_type=type_name):
+            if spec.identities and record.identity not in spec.identities:
+                continue
+            crop = assets.crop(record.id)
+            pixels = int(np.count_nonzero(crop.premultiplied[..., 3] > crop.alpha_threshold))
+            fill = min(fill, pixels / max(record.width, record.height) ** 2)
+        smallest = min(smallest, fill * spec.size_px[0] ** 2)
+    v = recipe.min_visible_fraction
+    if not recipe.allow_truncation:
+        v = max(v, 1.0 - recipe.max_occlusion)
+    need = recipe.robots_per_image[0] * v * smallest
+    width, height = recipe.image_size
+    if need > width * height:
+        raise RecipeError(
+            f"{recipe.robots_per_image[0]} robots per image need at least {need:.0f} visible "
+            f"pixels, more than the {width}x{height} frame has (fewer robots or smaller sizes)",
+            where="robots_per_image",
+        )
 
 
 def _write_manifest(
@@ -280,7 +565,7 @@ def _write_manifest(
         "format": MANIFEST_FORMAT,
     }
     tail: dict[str, Any] = {
-        "recipe": recipe.model_dump(mode="json"),
+        "recipe": recipe_record(recipe),
         "robcompose_version": __version__,
         "seed": recipe.seed,
     }

@@ -29,6 +29,7 @@ from pydantic import (
 )
 
 from robcompose.errors import InputError, RecipeError, RobcomposeError
+from robcompose.realism import BlendSpec, CameraSpec, DecoySpec, PhysicalSize, ShadowSpec
 
 BUILTIN_PREFIX = "builtin:"
 
@@ -63,6 +64,14 @@ class BackgroundSource(_Model):
     name: Name
     path: str = Field(description="Folder of images or one image; relative to the recipe.")
     weight: float = Field(1.0, gt=0, description="Share of images using this source.")
+    floor_mask: str | None = Field(
+        None,
+        description="Placement mask image (white = floor robots may stand on), same framing"
+        " as the source's images; relative to the recipe.",
+    )
+    camera: CameraSpec | None = Field(
+        None, description="Camera model of this source (perspective-aware robot sizes)."
+    )
 
 
 class RobotType(_Model):
@@ -76,6 +85,9 @@ class RobotType(_Model):
         None,
         description="Identities to use (default: every identity of this type in the library);"
         " balanced equally.",
+    )
+    physical: PhysicalSize | None = Field(
+        None, description="Physical size, used instead of size_px on sources with a camera."
     )
 
 
@@ -115,6 +127,14 @@ class Recipe(_Model):
     placement_attempts: int = Field(
         50, ge=1, description="Positions tried per robot before it is left out of the image."
     )
+    max_truncated_fraction: Fraction = Field(
+        1.0,
+        description="With allow_truncation: largest fraction of a robot's pixels the frame"
+        " border may cut (labels keep the visible part and a truncated flag).",
+    )
+    decoys: DecoySpec | None = Field(None, description="Unlabelled COCO decoy objects.")
+    blending: BlendSpec | None = Field(None, description="Blending and photometric match.")
+    shadows: ShadowSpec | None = Field(None, description="Synthetic cast shadows.")
 
     @field_validator("exports")
     @classmethod
@@ -179,6 +199,13 @@ class Recipe(_Model):
     def image_suffix(self) -> str:
         return f".{self.image_format}"
 
+    def manifest_dump(self) -> dict[str, Any]:
+        """The recipe as JSON for the manifest; realism options left at their defaults are
+        omitted, so recipes that use none of them record exactly what they did before."""
+        from robcompose.realism import strip_default_options
+
+        return strip_default_options(self.model_dump(mode="json"))
+
 
 class _FieldError(ValueError):
     """A cross-field check failing on a named field (pydantic keeps the message)."""
@@ -228,16 +255,30 @@ def _resolve(value: str, base: Path) -> str:
 
 
 def resolve_paths(recipe: Recipe, base_dir: Path) -> Recipe:
-    """The recipe with relative ``library`` and background paths made absolute."""
-    return recipe.model_copy(
-        update={
-            "library": _resolve(recipe.library, base_dir),
-            "backgrounds": [
-                b.model_copy(update={"path": _resolve(b.path, base_dir)})
-                for b in recipe.backgrounds
-            ],
-        }
-    )
+    """The recipe with relative ``library``, background, floor-mask and decoy paths made
+    absolute."""
+    update: dict[str, Any] = {
+        "library": _resolve(recipe.library, base_dir),
+        "backgrounds": [
+            b.model_copy(
+                update={
+                    "path": _resolve(b.path, base_dir),
+                    "floor_mask": None
+                    if b.floor_mask is None
+                    else _resolve(b.floor_mask, base_dir),
+                }
+            )
+            for b in recipe.backgrounds
+        ],
+    }
+    if recipe.decoys is not None:
+        update["decoys"] = recipe.decoys.model_copy(
+            update={
+                "annotations": _resolve(recipe.decoys.annotations, base_dir),
+                "images": _resolve(recipe.decoys.images, base_dir),
+            }
+        )
+    return recipe.model_copy(update=update)
 
 
 def load_recipe(path: str | Path, *, check_assets: bool = True) -> Recipe:
@@ -290,6 +331,9 @@ def check_recipe_assets(recipe: Recipe) -> None:
             if exc.where is None:
                 raise RecipeError(exc.message, where=f"backgrounds.{i}.path") from exc
             raise
+    from robcompose.realism import check_realism_assets
+
+    check_realism_assets(recipe)
 
 
 def recipe_schema() -> dict[str, Any]:

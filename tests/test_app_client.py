@@ -97,7 +97,8 @@ def test_upload_rejects_non_images_traversal_and_size(
 
 # -- auto crop -----------------------------------------------------------------------------
 
-SLIDERS = (4.0, 2, 0.35, 0.1, 150)  # noise_k, morph radius, shadow ratio, chroma, min area
+# track heading (no), then the sliders: noise_k, morph radius, shadow ratio, chroma, min area
+SETTINGS = (False, 4.0, 2, 0.35, 0.1, 150)
 
 
 def _magenta(overlay: np.ndarray, frame: np.ndarray) -> np.ndarray:
@@ -117,7 +118,7 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
         "red",
         30.0,
         "lighting=lab",
-        *SLIDERS,
+        *SETTINGS,
         api_name="/auto_segment",
     )
     shown = _gallery(items)
@@ -149,7 +150,7 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
         "red",
         30.0,
         "lighting=lab",
-        *SLIDERS,
+        *SETTINGS,
         api_name="/auto_save",
     )
     assert "Saved 2 crops" in message
@@ -178,7 +179,7 @@ def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dic
     _upload(client, "auto-bg2", frames["empty"])
     with pytest.raises(AppError, match="identity: must not be empty"):
         client.predict(
-            "auto-bg2", "auto-bg2", "sphero", "", 0.0, "", *SLIDERS, api_name="/auto_segment"
+            "auto-bg2", "auto-bg2", "sphero", "", 0.0, "", *SETTINGS, api_name="/auto_segment"
         )
     with pytest.raises(AppError, match="tags: expected key=value"):
         client.predict(
@@ -188,7 +189,7 @@ def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dic
             "red",
             0.0,
             "lighting",
-            *SLIDERS,
+            *SETTINGS,
             api_name="/auto_segment",
         )
 
@@ -261,7 +262,7 @@ def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict], tmp_pat
     _upload(client, "still-bg", frames["empty"])
     _upload(client, "still2", frames["still"])
     client.predict(
-        "still-bg", "still2", "sphero", "green", 120.0, "", *SLIDERS, api_name="/auto_save"
+        "still-bg", "still2", "sphero", "green", 120.0, "", *SETTINGS, api_name="/auto_save"
     )
     auto = cv2.imread(str(project / "masks" / "still2" / "still_000.png"), 0) > 0
     value = client.predict("still2", True, api_name="/manual_load")
@@ -425,3 +426,29 @@ def test_serves_files_only_from_the_project(served: tuple[Any, Path, dict]) -> N
     assert status(outside) in (403, 404)
     assert status("/etc/passwd") in (403, 404)
     assert status(f"{project}/../{project.name}/../recording/empty/{outside.name}") in (403, 404)
+
+
+def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_path: Path) -> None:
+    client, project, frames = served
+    s = scene()
+    rng = np.random.default_rng(np.random.SeedSequence(11))
+    turning = [
+        s.render([RobotSpec("small", h, (50.0 + 30 * k, 60.0))], rng).image
+        for k, h in enumerate((30.0, 75.0, 140.0))
+    ]
+    paths = []
+    for k, image in enumerate(turning):
+        paths.append(tmp_path / f"turn_{k:03d}.png")
+        cv2.imwrite(str(paths[-1]), image)
+    _upload(client, "turn-bg", frames["empty"])
+    _upload(client, "turn", paths)
+    settings = (True, *SETTINGS[1:])
+    message = client.predict(
+        "turn-bg", "turn", "sphero", "turning", 30.0, "", *settings, api_name="/auto_save"
+    )
+    assert "Saved 3 crops" in message
+    library = CropLibrary.open(project / "library")
+    records = library.select("sphero", "turning")
+    for record, truth in zip(records, (30.0, 75.0, 140.0), strict=True):
+        assert heading_difference(record.source_heading_deg, truth) < 6.0
+        assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0

@@ -10,6 +10,7 @@ import pytest
 
 from apps.workbench.project import SUBFOLDERS, Project, clean_upload_name, safe_name
 from robcompose.errors import InputError
+from robcompose.images import read_image
 
 
 def _png(path: Path, value: int = 100, size: tuple[int, int] = (32, 24)) -> Path:
@@ -104,7 +105,7 @@ def test_import_never_overwrites_and_checks_the_set_name(tmp_path: Path) -> None
     _png(tmp_path / "a.png", 2)
     with pytest.raises(InputError, match="already in the set"):
         project.import_frames("seq", [a])
-    assert cv2.imread(str(project.uploads / "seq" / "a.png"))[0, 0, 0] == 1
+    assert read_image(project.uploads / "seq" / "a.png")[0, 0, 0] == 1
     with pytest.raises(InputError, match="plain name"):
         project.import_frames("../escape", [a])
     assert not (tmp_path / "escape").exists()

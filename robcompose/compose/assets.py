@@ -8,6 +8,7 @@ import struct
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -18,6 +19,9 @@ from robcompose.errors import InputError
 from robcompose.images import IMAGE_SUFFIXES, Image, read_image
 from robcompose.recipe import BUILTIN_PREFIX, Recipe
 from robcompose.records import CropRecord
+
+if TYPE_CHECKING:
+    from robcompose.compose.decoys import DecoySet
 
 DEFAULT_MASK_THRESHOLD = 0.5
 """Alpha (0..1) above which a crop pixel belongs to the robot when its record has none."""
@@ -136,6 +140,11 @@ class Assets:
         self._bg_cache: OrderedDict[tuple[str, str], Image] = OrderedDict()
         self._bg_bytes = 0
         self._bg_budget = background_budget
+        self.decoys: DecoySet | None = None
+        if recipe.decoys is not None:
+            from robcompose.compose.decoys import open_decoys
+
+            self.decoys = open_decoys(recipe.decoys)
 
     def crop(self, crop_id: str) -> PreparedCrop:
         got = self._crops.get(crop_id)

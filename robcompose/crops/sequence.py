@@ -107,7 +107,8 @@ def open_frames(
                 where=option,
             )
         seen[f.stem] = f
-    return FrameSequence(names, [str(f) for f in files], lambda: map(read_image, files))
+    sources = [str(f) for f in files]
+    return FrameSequence(names, sources, lambda: (read_image(f, opaque=True) for f in files))
 
 
 def frames_from_images(
@@ -136,7 +137,7 @@ def load_backgrounds(paths: Sequence[str | Path], *, option: str = "--background
     if video.suffix.lower() in VIDEO_SUFFIXES:  # open_frames allows one video only
         images = list(iter_video_frames(video, keep))
     else:
-        images = [read_image(s) for s in sources]
+        images = [read_image(s, opaque=True) for s in sources]
     for image, source in zip(images[1:], sources[1:], strict=True):
         if image.shape != images[0].shape:
             raise InputError(

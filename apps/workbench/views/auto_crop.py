@@ -71,6 +71,7 @@ def run_auto(
     heading_deg: float | None,
     tags: str,
     params: AutoCropParams,
+    track: bool = False,
 ) -> CropRun:
     """``crop auto`` over the sets of the project (nothing is written)."""
     backgrounds = load_backgrounds(_frames(project, background_set, "empty-scene set"))
@@ -81,7 +82,8 @@ def run_auto(
         frames,
         robot_type=need(robot_type, "type"),
         identity=need(identity, "identity"),
-        headings=HeadingPlan(heading_deg=heading),
+        # track: the heading is the first crop's; later frames are registered against it.
+        headings=HeadingPlan(heading_deg=heading, track=bool(track)),
         params=params,
         tags=parse_tags(split_tags(tags), option="tags"),
     )
@@ -138,6 +140,9 @@ def build(project: Project, panel: FramesPanel) -> None:
             0, label="Heading in the frames (°, CCW, 0 = +x)", elem_id="auto-heading"
         )
         tags = gr.Textbox(label="Tags", placeholder="lighting=dim, floor=grey", elem_id="auto-tags")
+        track = gr.Checkbox(
+            False, label="Robot turns: track the heading from the first crop", elem_id="auto-track"
+        )
     with gr.Row():
         sliders = [
             gr.Slider(
@@ -170,19 +175,19 @@ def build(project: Project, panel: FramesPanel) -> None:
     status = gr.Markdown(elem_classes=["wb-status"], elem_id="auto-status")
 
     @user_errors
-    def on_run(b: str, f: str, t: str, i: str, h: float, g: str, *values: float) -> Any:
-        run = run_auto(project, b, f, t, i, h, g, params_from(*values))
+    def on_run(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: float) -> Any:
+        run = run_auto(project, b, f, t, i, h, g, params_from(*values), k)
         items, rows = gallery(project, run)
         summary = run.summary()
         lines = [f"{summary['crops']} of {summary['frames']} frames ok (only those are saved)."]
         return items, rows, "\n\n".join(lines + list(run.warnings))
 
     @user_errors
-    def on_save(b: str, f: str, t: str, i: str, h: float, g: str, *values: float) -> str:
-        run = run_auto(project, b, f, t, i, h, g, params_from(*values))
+    def on_save(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: float) -> str:
+        run = run_auto(project, b, f, t, i, h, g, params_from(*values), k)
         return save(project, f, run)
 
-    run_inputs = [background_set, frame_set, robot_type, identity, heading, tags, *sliders]
+    run_inputs = [background_set, frame_set, robot_type, identity, heading, tags, track, *sliders]
     run_button.click(on_run, run_inputs, [frames_out, table, status], api_name="auto_segment")
     for slider in sliders:
         slider.release(on_run, run_inputs, [frames_out, table, status])
