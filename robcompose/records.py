@@ -110,6 +110,11 @@ class Instance:
     the visible mask as a pycocotools RLE dict (``counts`` as str) of the frame's size;
     ``area`` its pixel count. ``visible_fraction`` = visible pixels / pasted crop pixels
     (including pixels cut off by the frame border).
+
+    Realism options (None when not used, and then not exported): ``truncated`` (the frame
+    border cuts the robot; set when the recipe allows truncation), ``floor_position_cm``
+    ``(X, Y, altitude)`` and ``floor_heading_deg`` (degrees from floor +X towards +Y) on
+    sources with a camera model.
     """
 
     robot_type: str
@@ -121,6 +126,9 @@ class Instance:
     segmentation: Mapping[str, Any]
     visible_fraction: float
     crop_id: str
+    truncated: bool | None = None
+    floor_position_cm: tuple[float, float, float] | None = None
+    floor_heading_deg: float | None = None
 
     def __post_init__(self) -> None:
         _check_heading("Instance.heading_deg", self.heading_deg)

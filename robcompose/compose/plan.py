@@ -25,13 +25,21 @@ such position is left out of the image and counted in the plan's ``dropped``. Wi
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
 from robcompose.compose.assets import Assets, PreparedCrop
+from robcompose.compose.camera import (
+    apply_homography,
+    floor_heading,
+    height_factor,
+    lift,
+    pixels_per_cm,
+)
+from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD
 from robcompose.compose.functional import (
     BoolMask,
     inside_frame,
@@ -39,7 +47,10 @@ from robcompose.compose.functional import (
     placement_roi,
     warp_to_roi,
 )
+from robcompose.compose.placement import FrameContext, FrameContexts, draw_point
+from robcompose.errors import RecipeError
 from robcompose.geometry import rotated_bounds
+from robcompose.realism import BlendSpec, PhysicalSize, ShadowSpec
 from robcompose.records import CropRecord
 from robcompose.rng import Stream, image_rng, schedule_rng
 
@@ -127,10 +138,57 @@ def cycle_pick(seed: int, name: str, rank: int, n: int) -> int:
 
 
 @dataclass(frozen=True)
+class RobotEffects:
+    """Blending and photometric choices for one pasted robot (see docs/realism.md):
+    ``mode`` alpha/feather/poisson/motion with its values (pixels, degrees counter-clockwise
+    on screen), ``match_sharpness``, Lab ``colour`` strength, jitter ``brightness`` offset
+    (fraction of 255), ``contrast`` and ``saturation`` gains."""
+
+    mode: str = "alpha"
+    feather_px: float = 0.0
+    motion_px: float = 0.0
+    motion_deg: float = 0.0
+    match_sharpness: bool = False
+    colour: float = 0.0
+    brightness: float = 0.0
+    contrast: float = 1.0
+    saturation: float = 1.0
+
+    def to_json(self) -> list[Any]:
+        return [
+            self.mode,
+            self.feather_px,
+            self.motion_px,
+            self.motion_deg,
+            self.match_sharpness,
+            self.colour,
+            self.brightness,
+            self.contrast,
+            self.saturation,
+        ]
+
+    @classmethod
+    def from_json(cls, data: Sequence[Any]) -> RobotEffects:
+        m, f, mp, md, ms, c, b, ct, sat = data
+        return cls(
+            str(m),
+            float(f),
+            float(mp),
+            float(md),
+            bool(ms),
+            float(c),
+            float(b),
+            float(ct),
+            float(sat),
+        )
+
+
+@dataclass(frozen=True)
 class RobotPlacement:
     """One robot to paste: crop, scale (crop px -> frame px), rotation counter-clockwise on
     screen in degrees (= its heading, crops being aligned), centre in frame pixels
-    (pixel-corner frame)."""
+    (pixel-corner frame). With realism options: its blending ``effects``, and ``floor`` =
+    ``(X_cm, Y_cm, altitude_cm, floor_heading_deg)`` where the source has a camera."""
 
     crop_id: str
     robot_type: str
@@ -139,9 +197,11 @@ class RobotPlacement:
     rotation_deg: float
     center_x: float
     center_y: float
+    effects: RobotEffects | None = None
+    floor: tuple[float, float, float, float] | None = None
 
     def to_json(self) -> list[Any]:
-        return [
+        out: list[Any] = [
             self.crop_id,
             self.robot_type,
             self.identity,
@@ -150,11 +210,80 @@ class RobotPlacement:
             self.center_x,
             self.center_y,
         ]
+        extra: dict[str, Any] = {}
+        if self.effects is not None:
+            extra["fx"] = self.effects.to_json()
+        if self.floor is not None:
+            extra["floor"] = list(self.floor)
+        if extra:  # plans without realism options keep their old 7-item form
+            out.append(extra)
+        return out
 
     @classmethod
     def from_json(cls, data: Sequence[Any]) -> RobotPlacement:
-        c, t, ident, s, r, x, y = data
-        return cls(str(c), str(t), str(ident), float(s), float(r), float(x), float(y))
+        c, t, ident, s, r, x, y = data[:7]
+        extra: Mapping[str, Any] = data[7] if len(data) > 7 else {}
+        fx = extra.get("fx")
+        floor = extra.get("floor")
+        return cls(
+            str(c),
+            str(t),
+            str(ident),
+            float(s),
+            float(r),
+            float(x),
+            float(y),
+            effects=None if fx is None else RobotEffects.from_json(fx),
+            floor=None if floor is None else tuple(float(v) for v in floor),  # type: ignore[arg-type]
+        )
+
+
+@dataclass(frozen=True)
+class DecoyPlacement:
+    """One decoy to paste (as a robot: scale, rotation, centre in frame px), ``above`` the
+    robots or beneath them."""
+
+    decoy_id: str
+    scale: float
+    rotation_deg: float
+    center_x: float
+    center_y: float
+    above: bool
+
+    def to_json(self) -> list[Any]:
+        return [
+            self.decoy_id,
+            self.scale,
+            self.rotation_deg,
+            self.center_x,
+            self.center_y,
+            self.above,
+        ]
+
+    @classmethod
+    def from_json(cls, data: Sequence[Any]) -> DecoyPlacement:
+        d, s, r, x, y, a = data
+        return cls(str(d), float(s), float(r), float(x), float(y), bool(a))
+
+
+@dataclass(frozen=True)
+class ShadowPlan:
+    """The image's one light: shadows fall along ``direction_deg`` (counter-clockwise on
+    screen from +x), ``offset`` and ``blur`` (sigma) as fractions of each robot's pasted
+    size, ``strength`` the darkening under a full shadow."""
+
+    direction_deg: float
+    offset: float
+    blur: float
+    strength: float
+
+    def to_json(self) -> list[float]:
+        return [self.direction_deg, self.offset, self.blur, self.strength]
+
+    @classmethod
+    def from_json(cls, data: Sequence[Any]) -> ShadowPlan:
+        d, o, b, s = data
+        return cls(float(d), float(o), float(b), float(s))
 
 
 @dataclass(frozen=True)
@@ -171,10 +300,12 @@ class ImagePlan:
     window_y: float
     robots: tuple[RobotPlacement, ...]
     dropped: int = 0
+    decoys: tuple[DecoyPlacement, ...] = ()
+    shadow: ShadowPlan | None = None
 
     def to_json(self) -> dict[str, Any]:
         """Compact JSON form (one line of the manifest)."""
-        return {
+        out: dict[str, Any] = {
             "index": self.index,
             "split": self.split,
             "background": [
@@ -186,6 +317,12 @@ class ImagePlan:
             "robots": [r.to_json() for r in self.robots],
             "dropped": self.dropped,
         }
+        # Realism keys only when used: plans without them keep their old bytes.
+        if self.decoys:
+            out["decoys"] = [d.to_json() for d in self.decoys]
+        if self.shadow is not None:
+            out["shadow"] = self.shadow.to_json()
+        return out
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> ImagePlan:
@@ -199,6 +336,8 @@ class ImagePlan:
             window_y=float(wy),
             robots=tuple(RobotPlacement.from_json(r) for r in data["robots"]),
             dropped=int(data.get("dropped", 0)),
+            decoys=tuple(DecoyPlacement.from_json(d) for d in data.get("decoys", ())),
+            shadow=None if data.get("shadow") is None else ShadowPlan.from_json(data["shadow"]),
         )
 
 
@@ -295,6 +434,8 @@ class Planner:
                     [1.0] * len(groups), seed, f"tags:{t}/{ident}"
                 )
 
+        self.contexts = FrameContexts(assets)
+
     def identities_of(self) -> dict[str, tuple[str, ...]]:
         return {t: tuple(v) for t, v in self.identities.items()}
 
@@ -325,6 +466,7 @@ class Planner:
         wx, wy = (float(v) for v in bg_rng.uniform(0.0, 1.0, size=2))
 
         rng = image_rng(seed, index, Stream.PLAN)
+        ctx = self.contexts.get(source, bg_file, wx, wy) if self.contexts.used else None
         first_slot = self.counts.offset(index)
         placed: list[_Placed] = []
         robots: list[RobotPlacement] = []
@@ -332,21 +474,58 @@ class Planner:
         for slot in range(first_slot, first_slot + self.counts.value(index)):
             record = self._crop_for_slot(slot)
             crop = self.assets.crop(record.id)
-            lo, hi = r.robot_types[record.robot_type].size_px
-            scale = float(rng.uniform(lo, hi)) / max(record.width, record.height)
+            spec = r.robot_types[record.robot_type]
+            pose: _Physical | None = None
+            if ctx is not None and ctx.camera is not None and spec.physical is not None:
+                pose = self._physical(rng, record.robot_type, spec.physical, ctx)
+                scale = 1.0  # set per position by the camera
+            else:
+                lo, hi = spec.size_px
+                scale = float(rng.uniform(lo, hi)) / max(record.width, record.height)
             rotation = float(rng.uniform(0.0, 360.0))
-            found = self._place(rng, crop, scale, rotation, placed)
+            found = self._place(rng, crop, scale, rotation, placed, ctx, pose)
             if found is None:
                 dropped += 1
                 continue
-            cx, cy, new = found
+            cx, cy, new, floor = found
             placed.append(new)
             robots.append(
                 RobotPlacement(
-                    record.id, record.robot_type, record.identity, scale, rotation, cx, cy
+                    record.id,
+                    record.robot_type,
+                    record.identity,
+                    new.scale,
+                    rotation,
+                    cx,
+                    cy,
+                    floor=floor,
                 )
             )
-        return ImagePlan(index, split, source, bg_file, wx, wy, tuple(robots), dropped)
+        decoys: tuple[DecoyPlacement, ...] = ()
+        if r.decoys is not None:
+            decoys = self._plan_decoys(index, placed)
+        shadow = None
+        if r.blending is not None or r.shadows is not None:
+            photo = image_rng(seed, index, Stream.PHOTOMETRIC)
+            if r.shadows is not None:
+                shadow = draw_shadow(photo, r.shadows)
+            if r.blending is not None:
+                robots = [replace(rb, effects=draw_effects(photo, r.blending)) for rb in robots]
+        return ImagePlan(
+            index, split, source, bg_file, wx, wy, tuple(robots), dropped, decoys, shadow
+        )
+
+    def _physical(
+        self, rng: np.random.Generator, type_name: str, spec: PhysicalSize, ctx: FrameContext
+    ) -> _Physical:
+        size_cm = float(rng.uniform(*spec.size_cm))
+        altitude = 0.0 if spec.altitude_cm is None else float(rng.uniform(*spec.altitude_cm))
+        assert ctx.camera is not None
+        try:
+            factor = height_factor(ctx.camera.height_cm, altitude + spec.height_cm)
+        except ValueError as exc:
+            raise RecipeError(str(exc), where=f"robot_types.{type_name}.physical") from None
+        return _Physical(size_cm, altitude, factor)
 
     def _place(
         self,
@@ -355,17 +534,47 @@ class Planner:
         scale: float,
         rotation: float,
         placed: list[_Placed],
-    ) -> tuple[float, float, _Placed] | None:
+        ctx: FrameContext | None = None,
+        pose: _Physical | None = None,
+    ) -> tuple[float, float, _Placed, tuple[float, float, float, float] | None] | None:
         r = self.recipe
         width, height = r.image_size
         w, h = crop.record.width, crop.record.height
         bw, bh = rotated_bounds(w, h, rotation, scale)
+        allowed = None if ctx is None else ctx.allowed
         for _ in range(r.placement_attempts):
-            if r.allow_truncation:
-                cx, cy = float(rng.uniform(0.0, width)), float(rng.uniform(0.0, height))
+            floor: tuple[float, float, float, float] | None = None
+            if pose is not None and ctx is not None and ctx.camera is not None:
+                # The base point stands on the floor (mask); the crop shows the robot's top,
+                # seen larger and further from the nadir by the height factor.
+                base = draw_point(rng, allowed, width, (0.0, width, 0.0, height))
+                if base is None:
+                    continue
+                cam = ctx.camera
+                fx, fy = apply_homography(cam.h_inv, *base)
+                px = pose.size_cm * pixels_per_cm(cam.h, fx, fy) * pose.factor
+                scale = px / max(w, h)
+                cx, cy = lift(base, cam.nadir, pose.factor)
+                bw, bh = rotated_bounds(w, h, rotation, scale)
+                if not r.allow_truncation and not (
+                    bw / 2.0 <= cx <= width - bw / 2.0 and bh / 2.0 <= cy <= height - bh / 2.0
+                ):
+                    continue
+                floor = (fx, fy, pose.altitude_cm, floor_heading(cam.h_inv, base, rotation))
             else:
-                cx = float(rng.uniform(bw / 2.0, max(bw / 2.0, width - bw / 2.0)))
-                cy = float(rng.uniform(bh / 2.0, max(bh / 2.0, height - bh / 2.0)))
+                if r.allow_truncation:
+                    bounds = (0.0, float(width), 0.0, float(height))
+                else:
+                    bounds = (
+                        bw / 2.0,
+                        max(bw / 2.0, width - bw / 2.0),
+                        bh / 2.0,
+                        max(bh / 2.0, height - bh / 2.0),
+                    )
+                point = draw_point(rng, allowed, width, bounds)
+                if point is None:
+                    continue
+                cx, cy = point
             new = _Placed(crop, scale, rotation, (cx, cy))
             met = [p for p in placed if p.meets(new)]
             if not new.inside(width, height):
@@ -375,6 +584,8 @@ class Planner:
                 in_frame = int(inside_frame(new.x0, new.y0, new.mask, width, height).sum())
                 if in_frame < r.min_visible_fraction * total:
                     continue
+                if total - in_frame > r.max_truncated_fraction * total:
+                    continue
             if met and not self._occlusion_ok(new, met):
                 continue
             for p in met:
@@ -382,7 +593,7 @@ class Planner:
                 if ov is not None:
                     pa, pb = ov
                     p.covered[pa] |= new.mask[pb]
-            return cx, cy, new
+            return cx, cy, new, floor
         return None
 
     def _occlusion_ok(self, new: _Placed, met: list[_Placed]) -> bool:
@@ -403,3 +614,101 @@ class Planner:
             if visible < r.min_visible_fraction * total:
                 return False
         return True
+
+    def _plan_decoys(self, index: int, placed: list[_Placed]) -> tuple[DecoyPlacement, ...]:
+        """Decoys from the image's DECOY stream. One above the robots is kept only if,
+        with the decoys above before it, no robot has more than ``max_robot_cover`` of its
+        pixels covered by decoys or falls below ``min_visible_fraction`` visible; after
+        ``placement_attempts`` failures it is pasted beneath the robots instead."""
+        r = self.recipe
+        spec = r.decoys
+        decoys = self.assets.decoys
+        assert spec is not None
+        assert decoys is not None
+        width, height = r.image_size
+        rng = image_rng(r.seed, index, Stream.DECOY)
+        n = int(rng.integers(spec.per_image[0], spec.per_image[1] + 1))
+        cover = [np.zeros_like(p.mask) for p in placed]  # robot pixels under decoys
+        out = []
+        for _ in range(n):
+            record = decoys.records[int(rng.integers(len(decoys)))]
+            scale = float(rng.uniform(*spec.size_px)) / max(record.width, record.height)
+            rotation = float(rng.uniform(0.0, 360.0))
+            above = bool(rng.random() < spec.above_probability)
+            cx, cy = float(rng.uniform(0.0, width)), float(rng.uniform(0.0, height))
+            if above and placed:
+                alpha = decoys.premultiplied(record.id)[..., 3]
+                above = False
+                for attempt in range(spec.placement_attempts):
+                    if attempt:
+                        cx, cy = float(rng.uniform(0.0, width)), float(rng.uniform(0.0, height))
+                    x0, y0, local = warp_to_roi(alpha, scale, rotation, (cx, cy))
+                    mask = local > DECOY_ALPHA_THRESHOLD
+                    trial = [c.copy() for c in cover]
+                    ok = True
+                    for p, c in zip(placed, trial, strict=True):
+                        ov = overlap((p.x0, p.y0, c), (x0, y0, mask))
+                        if ov is None:
+                            continue
+                        pa, pb = ov
+                        c[pa] |= mask[pb] & p.mask[pa]
+                        total = p.total
+                        if int(c.sum()) > spec.max_robot_cover * total:
+                            ok = False
+                            break
+                        seen = p.mask & ~p.covered & ~c
+                        visible = int(inside_frame(p.x0, p.y0, seen, width, height).sum())
+                        if visible < r.min_visible_fraction * total:
+                            ok = False
+                            break
+                    if ok:
+                        cover, above = trial, True
+                        break
+            out.append(DecoyPlacement(record.id, scale, rotation, cx, cy, above))
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class _Physical:
+    """A robot's physical draw on a camera source: size, altitude, height factor."""
+
+    size_cm: float
+    altitude_cm: float
+    factor: float
+
+
+def _weighted(rng: np.random.Generator, weights: Mapping[Any, float]) -> str:
+    names = list(weights)
+    w = np.asarray([weights[n] for n in names], np.float64)
+    return names[int(np.searchsorted(np.cumsum(w / w.sum()), rng.random(), side="right"))]
+
+
+def draw_effects(rng: np.random.Generator, spec: BlendSpec) -> RobotEffects:
+    """One robot's blending choices; always the same number of draws, whatever the mode, so
+    one option's values do not shift another's."""
+    mode = _weighted(rng, spec.modes)
+    feather_px = float(rng.uniform(*spec.feather_px))
+    motion_px = float(rng.uniform(*spec.motion_px))
+    motion_deg = float(rng.uniform(0.0, 180.0))  # a line kernel is symmetric
+    colour = float(rng.uniform(*spec.colour_match))
+    j = spec.jitter
+    b, c, s = (float(v) for v in rng.uniform(-1.0, 1.0, size=3))
+    return RobotEffects(
+        mode=mode,
+        feather_px=feather_px if mode == "feather" else 0.0,
+        motion_px=motion_px if mode == "motion" else 0.0,
+        motion_deg=motion_deg if mode == "motion" else 0.0,
+        match_sharpness=spec.match_sharpness,
+        colour=colour,
+        brightness=b * j.brightness,
+        contrast=1.0 + c * j.contrast,
+        saturation=1.0 + s * j.saturation,
+    )
+
+
+def draw_shadow(rng: np.random.Generator, spec: ShadowSpec) -> ShadowPlan | None:
+    """The image's light, or None for an image without shadows (by ``probability``)."""
+    on = rng.random() < spec.probability
+    d = float(rng.uniform(*spec.direction_deg))
+    o, b, s = (float(rng.uniform(*v)) for v in (spec.offset, spec.blur, spec.strength))
+    return ShadowPlan(d % 360.0, o, b, s) if on else None

@@ -7,20 +7,40 @@ pixel count, ``segmentation`` its RLE, ``visible_fraction`` = visible pixels / a
 the pasted robot (including any cut off by the frame), ``amodal_bbox`` the box of the whole
 pasted robot clipped to the frame, ``heading_deg`` = rotation mod 360 (crops are aligned,
 front along +x). A robot with no visible pixel left gets no label.
+
+Realism options (docs/realism.md) change pixels, never labels: decoys beneath the robots
+are pasted first; each robot's cast shadow darkens the frame just before the robot is
+pasted; blending and photometric steps act on the robot's warped ROI after its mask was
+taken; decoys above the robots are pasted last and subtract from the robots' visible masks.
 """
 
 from __future__ import annotations
 
+import math
+
 from robcompose.compose.assets import Assets
+from robcompose.compose.blend import (
+    colour_match,
+    darken,
+    feather,
+    gaussian_blur,
+    jitter,
+    matched_sigma,
+    motion_blur,
+    poisson_paste,
+    shadow_layer,
+)
+from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD
 from robcompose.compose.functional import (
     BoolMask,
+    clip_roi,
     composite_premultiplied,
     inside_frame,
     overlap,
     roi_mask_to_rle,
     warp_to_roi,
 )
-from robcompose.compose.plan import ImagePlan
+from robcompose.compose.plan import DecoyPlacement, ImagePlan, RobotEffects, ShadowPlan
 from robcompose.geometry import mask_to_box, normalize_heading
 from robcompose.images import Image
 from robcompose.records import Instance, Sample
@@ -38,21 +58,34 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
     frame = assets.background_frame(
         plan.background_source, plan.background_file, plan.window_x, plan.window_y
     )
+    for decoy in plan.decoys:
+        if not decoy.above:
+            _paste_decoy(frame, decoy, assets)
     pasted: list[tuple[int, int, BoolMask]] = []
     for robot in plan.robots:
         crop = assets.crop(robot.crop_id)
         x0, y0, local = warp_to_roi(
             crop.premultiplied, robot.scale, robot.rotation_deg, (robot.center_x, robot.center_y)
         )
-        composite_premultiplied(frame, x0, y0, local)
+        # The label mask, from the robot's own warped alpha before any effect.
         pasted.append((x0, y0, local[..., 3] > crop.alpha_threshold))
+        if plan.shadow is not None:
+            size = robot.scale * max(crop.record.width, crop.record.height)
+            _cast_shadow(frame, x0, y0, local, plan.shadow, size)
+        if robot.effects is None:
+            composite_premultiplied(frame, x0, y0, local)
+        else:
+            _paste_with_effects(frame, x0, y0, local, robot.effects, crop.alpha_threshold)
+    covers: list[tuple[int, int, BoolMask]] = [
+        _paste_decoy(frame, d, assets) for d in plan.decoys if d.above
+    ]
 
     instances = []
     for k, (robot, (x0, y0, mask)) in enumerate(zip(plan.robots, pasted, strict=True)):
         total = int(mask.sum())
         whole = inside_frame(x0, y0, mask, width, height)
         visible = whole.copy()
-        for later in pasted[k + 1 :]:
+        for later in [*pasted[k + 1 :], *covers]:
             ov = overlap((x0, y0, visible), later)
             if ov is not None:
                 mine, theirs = ov
@@ -73,6 +106,9 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
                 segmentation=roi_mask_to_rle(x0, y0, visible, width, height),
                 visible_fraction=min(1.0, area / total),
                 crop_id=robot.crop_id,
+                truncated=bool(int(whole.sum()) < total) if recipe.allow_truncation else None,
+                floor_position_cm=None if robot.floor is None else robot.floor[:3],
+                floor_heading_deg=None if robot.floor is None else robot.floor[3],
             )
         )
     sample = Sample(
@@ -86,3 +122,53 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
         instances=tuple(instances),
     )
     return frame, sample
+
+
+def _paste_decoy(frame: Image, decoy: DecoyPlacement, assets: Assets) -> tuple[int, int, BoolMask]:
+    """Paste one decoy (plain alpha); returns its covering mask ``(x0, y0, mask)``."""
+    assert assets.decoys is not None
+    pixels = assets.decoys.premultiplied(decoy.decoy_id)
+    x0, y0, local = warp_to_roi(
+        pixels, decoy.scale, decoy.rotation_deg, (decoy.center_x, decoy.center_y)
+    )
+    composite_premultiplied(frame, x0, y0, local)
+    return x0, y0, local[..., 3] > DECOY_ALPHA_THRESHOLD
+
+
+def _cast_shadow(
+    frame: Image, x0: int, y0: int, local: Image, shadow: ShadowPlan, size_px: float
+) -> None:
+    """Darken the frame under the robot's alpha moved along the light direction."""
+    rad = math.radians(shadow.direction_deg)
+    dx, dy = shadow.offset * size_px * math.cos(rad), -shadow.offset * size_px * math.sin(rad)
+    margin, layer = shadow_layer(local[..., 3], dx, dy, shadow.blur * size_px)
+    darken(frame, x0 - margin, y0 - margin, layer, shadow.strength)
+
+
+def _paste_with_effects(
+    frame: Image, x0: int, y0: int, local: Image, fx: RobotEffects, threshold: int
+) -> None:
+    """Photometric steps on the robot's own pixels, then its blend mode; all within its ROI."""
+    h, w = local.shape[:2]
+    sl = clip_roi(x0, y0, w, h, frame.shape[1], frame.shape[0])
+    if sl is None:
+        return
+    # The background around the paste site: the frame under the ROI, read before writing.
+    under = frame[sl[0], sl[1]]
+    if fx.colour > 0:
+        local = colour_match(local, under, threshold, fx.colour)
+    local = jitter(local, fx.brightness, fx.contrast, fx.saturation)
+    if fx.match_sharpness:
+        sigma = matched_sigma(local, under, threshold)
+        if sigma > 0:
+            margin, local = gaussian_blur(local, sigma)
+            x0, y0 = x0 - margin, y0 - margin
+    if fx.mode == "feather":
+        local = feather(local, fx.feather_px)
+    elif fx.mode == "motion":
+        margin, local = motion_blur(local, fx.motion_px, fx.motion_deg)
+        x0, y0 = x0 - margin, y0 - margin
+    elif fx.mode == "poisson":
+        poisson_paste(frame, x0, y0, local, threshold)
+        return
+    composite_premultiplied(frame, x0, y0, local)

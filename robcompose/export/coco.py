@@ -119,6 +119,7 @@ class COCOExporter(Exporter):
                 "amodal_bbox": _box(inst.amodal_bbox),
                 "crop_id": inst.crop_id,
             }
+            _realism_attributes(ann["attributes"], inst)  # type: ignore[arg-type]
             out.write(_dumps(ann) + "\n")
             self._next_annotation_id += 1
 
@@ -218,6 +219,16 @@ class SplitSamples:
         return len(_load_json(self.path).get("images", []))
 
 
+def _realism_attributes(attrs: dict[str, Any], inst: Instance) -> None:
+    """Add the realism attributes an instance has (none without those options)."""
+    if inst.truncated is not None:
+        attrs["truncated"] = bool(inst.truncated)
+    if inst.floor_position_cm is not None:
+        attrs["floor_position_cm"] = [float(v) for v in inst.floor_position_cm]
+    if inst.floor_heading_deg is not None:
+        attrs["floor_heading_deg"] = float(inst.floor_heading_deg)
+
+
 def _sample_from_coco(
     image: Mapping[str, Any],
     anns: list[dict[str, Any]],
@@ -241,6 +252,15 @@ def _sample_from_coco(
                 segmentation={"size": [int(v) for v in seg["size"]], "counts": seg["counts"]},
                 visible_fraction=float(attrs["visible_fraction"]),
                 crop_id=str(ann.get("crop_id", "")),
+                truncated=None if "truncated" not in attrs else bool(attrs["truncated"]),
+                floor_position_cm=(
+                    None
+                    if "floor_position_cm" not in attrs
+                    else tuple(float(v) for v in attrs["floor_position_cm"])  # type: ignore[arg-type]
+                ),
+                floor_heading_deg=(
+                    None if "floor_heading_deg" not in attrs else float(attrs["floor_heading_deg"])
+                ),
             )
         )
     return Sample(

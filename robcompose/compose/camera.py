@@ -1,0 +1,118 @@
+"""The camera model of perspective-aware placement: a floor homography plus the camera
+height. Pure numpy; no randomness.
+
+Frames: image points are pixels in the pixel-corner frame of CONVENTIONS.md (of the
+background source, or of the output frame after :func:`window_transform`); floor points are
+centimetres ``(X, Y)`` in the floor frame the user marked. ``H`` maps floor -> image
+(homogeneous, 3x3). A point at height ``z`` cm over floor point ``(X, Y)`` appears at
+``nadir + (H(X, Y) - nadir) * k`` with ``k = height_cm / (height_cm - z)``: the pinhole
+picture of a camera looking straight down, which a ceiling camera nearly is.
+
+The floor heading of a robot is the direction of its front on the floor: the image heading
+vector (CONVENTIONS.md) at its base point mapped through ``H^-1``, as degrees from floor +X
+towards floor +Y, in [0, 360).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robcompose.errors import RecipeError
+from robcompose.geometry import heading_to_vector, normalize_heading
+from robcompose.realism import CameraSpec
+
+Matrix = NDArray[np.float64]
+
+
+def homography_from_points(
+    image_px: Sequence[tuple[float, float]], floor_cm: Sequence[tuple[float, float]]
+) -> Matrix:
+    """3x3 floor cm -> image px from >= 4 point pairs (least squares for more than four).
+    Raises ValueError when the points are degenerate (three collinear, repeated)."""
+    src = np.asarray(floor_cm, np.float64).reshape(-1, 2)
+    dst = np.asarray(image_px, np.float64).reshape(-1, 2)
+    if len(src) < 4 or len(src) != len(dst):
+        raise ValueError(f"need at least 4 point pairs, got {len(src)}")
+    for pts, name in ((src, "floor"), (dst, "image")):
+        for i in range(len(pts)):
+            for j in range(i + 1, len(pts)):
+                for k in range(j + 1, len(pts)):
+                    a, b, c = pts[i], pts[j], pts[k]
+                    cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+                    scale = max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]), 1e-9) ** 2
+                    if abs(cross) < 1e-6 * scale:
+                        raise ValueError(f"{name} points {i}, {j}, {k} are collinear")
+    h, _ = cv2.findHomography(src, dst, 0)
+    if h is None or not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-12:
+        raise ValueError("the points give no invertible homography")
+    return np.asarray(h / h[2, 2], np.float64)
+
+
+def camera_homography(spec: CameraSpec, *, where: str) -> Matrix:
+    """The spec's floor -> image homography; RecipeError naming ``where`` if unusable."""
+    if spec.points is not None:
+        try:
+            return homography_from_points([p[0] for p in spec.points], [p[1] for p in spec.points])
+        except ValueError as exc:
+            raise RecipeError(str(exc), where=f"{where}.points") from None
+    assert spec.homography is not None  # the model checks one of them is given
+    h = np.asarray(spec.homography, np.float64)
+    if not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-12:
+        raise RecipeError("homography is not invertible", where=f"{where}.homography")
+    return h
+
+
+def apply_homography(h: Matrix, x: float, y: float) -> tuple[float, float]:
+    v = h @ np.array([x, y, 1.0])
+    return float(v[0] / v[2]), float(v[1] / v[2])
+
+
+def pixels_per_cm(h: Matrix, floor_x: float, floor_y: float) -> float:
+    """Image pixels per floor centimetre at a floor point: ``sqrt(|det J|)`` of the floor ->
+    image map's Jacobian there (the geometric mean of its two local scales)."""
+    v = h @ np.array([floor_x, floor_y, 1.0])
+    w = v[2]
+    u = v[:2] / w
+    # d(u)/d(X, Y) = (H[:2, :2] - u * H[2, :2]) / w
+    jac = (h[:2, :2] - np.outer(u, h[2, :2])) / w
+    return float(math.sqrt(abs(np.linalg.det(jac))))
+
+
+def window_transform(sx: float, sy: float, ox: float, oy: float) -> Matrix:
+    """Source image px -> output frame px for a background scaled by ``(sx, sy)`` then cut
+    at offset ``(ox, oy)`` (corner frame: a resize maps corners to corners)."""
+    return np.array([[sx, 0.0, -ox], [0.0, sy, -oy], [0.0, 0.0, 1.0]])
+
+
+def height_factor(camera_height_cm: float, z_cm: float) -> float:
+    """How much larger (and further from the nadir) a point at height ``z`` appears than
+    on the floor. Raises ValueError at or above the camera."""
+    if z_cm >= camera_height_cm:
+        raise ValueError(f"height {z_cm} cm is not below the camera ({camera_height_cm} cm)")
+    return camera_height_cm / (camera_height_cm - z_cm)
+
+
+def lift(
+    base_xy: tuple[float, float], nadir_xy: tuple[float, float], factor: float
+) -> tuple[float, float]:
+    """Image point of the point ``factor`` (see :func:`height_factor`) above the floor
+    point seen at ``base_xy``."""
+    return (
+        nadir_xy[0] + (base_xy[0] - nadir_xy[0]) * factor,
+        nadir_xy[1] + (base_xy[1] - nadir_xy[1]) * factor,
+    )
+
+
+def floor_heading(h_inv: Matrix, base_xy: tuple[float, float], heading_deg: float) -> float:
+    """Floor heading (degrees from floor +X towards +Y, [0, 360)) of a robot whose image
+    heading is ``heading_deg`` at image point ``base_xy``; ``h_inv`` maps image -> floor."""
+    dx, dy = heading_to_vector(heading_deg)
+    step = 0.5  # pixels: small against the homography's curvature, large against rounding
+    x0, y0 = apply_homography(h_inv, *base_xy)
+    x1, y1 = apply_homography(h_inv, base_xy[0] + step * dx, base_xy[1] + step * dy)
+    return float(normalize_heading(math.degrees(math.atan2(y1 - y0, x1 - x0))))

@@ -1,0 +1,269 @@
+"""Recipe models of the realism options (issue 7): decoys, blending and photometric match,
+cast shadows, floor masks and the camera model. Every option is off by default; with all of
+them off, plans and datasets are byte-identical to those made before they existed.
+
+These are plain pydantic models (``extra="forbid"``) that :mod:`robcompose.recipe` nests;
+the kernels live in :mod:`robcompose.compose.blend`, :mod:`robcompose.compose.decoys` and
+:mod:`robcompose.compose.camera`. See docs/realism.md for every key.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+
+from robcompose.errors import InputError, RecipeError
+
+if TYPE_CHECKING:
+    from robcompose.recipe import Recipe
+
+
+def _check_range(value: tuple[float, float]) -> tuple[float, float]:
+    if value[0] > value[1]:
+        raise ValueError(f"range [min, max] needs min <= max, got [{value[0]}, {value[1]}]")
+    return value
+
+
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+NonNegRange = Annotated[
+    tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]],
+    AfterValidator(_check_range),
+]
+"""Inclusive ``[min, max]`` of floats >= 0 (sampled uniformly)."""
+PositiveRange = Annotated[
+    tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]],
+    AfterValidator(_check_range),
+]
+FractionRange = Annotated[tuple[Fraction, Fraction], AfterValidator(_check_range)]
+AngleRange = Annotated[
+    tuple[Annotated[float, Field(ge=-360, le=720)], Annotated[float, Field(ge=-360, le=720)]],
+    AfterValidator(_check_range),
+]
+CountRange0 = Annotated[
+    tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]],
+    AfterValidator(_check_range),
+]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Decoys
+# --------------------------------------------------------------------------------------------
+
+
+class DecoySpec(_Model):
+    """Unlabelled distractors: COCO instances cut out by their masks (as in the paper)."""
+
+    annotations: str = Field(description="COCO instances JSON (relative to the recipe).")
+    images: str = Field(
+        description="Folder the JSON's file_name entries are relative to (relative to the recipe)."
+    )
+    per_image: CountRange0 = Field((0, 3), description="Inclusive [min, max] decoys per frame.")
+    size_px: PositiveRange = Field(
+        (30.0, 120.0), description="Longest side of a pasted decoy, pixels, [min, max]."
+    )
+    min_area_px: int = Field(
+        400, ge=1, description="Instances with fewer mask pixels in their image are skipped."
+    )
+    min_fill: Fraction = Field(
+        0.2,
+        description="Visibility filter: smallest mask pixels / box pixels of an instance"
+        " (drops thin slivers and mostly occluded parts).",
+    )
+    skip_cut: bool = Field(
+        True, description="Skip instances touching their image border (cut objects)."
+    )
+    categories: list[str] | None = Field(
+        None, description="COCO category names to use (default: all)."
+    )
+    exclude_categories: list[str] = Field(
+        default_factory=list, description="COCO category names never used."
+    )
+    above_probability: Fraction = Field(
+        0.5, description="Chance that a decoy is pasted above the robots (else beneath)."
+    )
+    max_robot_cover: Fraction = Field(
+        0.2,
+        description="Largest fraction of any robot's pixels that decoys above it may cover;"
+        " a decoy breaking this is resampled, then pasted beneath instead.",
+    )
+    placement_attempts: int = Field(20, ge=1)
+    label: bool = Field(False, description="Also label decoys, as category 'decoy' (for analysis).")
+
+
+# --------------------------------------------------------------------------------------------
+# Blending and photometric match
+# --------------------------------------------------------------------------------------------
+
+BlendMode = Literal["alpha", "feather", "poisson", "motion"]
+
+
+class JitterSpec(_Model):
+    """Random photometric jitter of each pasted crop (its own pixels only)."""
+
+    brightness: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.0, description="Offset up to +-this x 255 added to every channel."
+    )
+    contrast: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.0, description="Gain in [1 - c, 1 + c] about the crop's mean."
+    )
+    saturation: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.0, description="Chroma gain in [1 - s, 1 + s] (Lab a, b about neutral)."
+    )
+
+
+class BlendSpec(_Model):
+    """How each crop is blended in; a mode per instance by weight, then photometric steps."""
+
+    modes: dict[BlendMode, Annotated[float, Field(ge=0)]] = Field(
+        default_factory=lambda: {"alpha": 1.0},  # type: ignore[arg-type]
+        description="Blend mode -> weight: alpha (plain), feather (alpha erosion + Gaussian),"
+        " poisson (OpenCV seamlessClone inside the crop's ROI), motion (motion blur along a"
+        " random direction).",
+    )
+    feather_px: PositiveRange = Field(
+        (1.0, 2.5), description="Feather: alpha erosion radius and Gaussian sigma, pixels."
+    )
+    motion_px: PositiveRange = Field(
+        (3.0, 9.0), description="Motion: blur length, pixels (direction uniform)."
+    )
+    match_sharpness: bool = Field(
+        False,
+        description="Blur each crop with the Gaussian that brings its sharpness (mean"
+        " gradient magnitude) down to the background's around the paste site.",
+    )
+    colour_match: FractionRange = Field(
+        (0.0, 0.0),
+        description="Strength range of Lab mean/std matching to the local background"
+        " (0 = none, 1 = full transfer).",
+    )
+    jitter: JitterSpec = Field(default_factory=JitterSpec)  # type: ignore[arg-type]
+
+    @model_validator(mode="after")
+    def _some_weight(self) -> BlendSpec:
+        if not self.modes or sum(self.modes.values()) <= 0:
+            raise ValueError("modes needs at least one positive weight")
+        return self
+
+
+class ShadowSpec(_Model):
+    """Synthetic cast shadows: each robot's alpha, offset along the light direction, blurred,
+    darkening the background. One light per image."""
+
+    probability: Fraction = Field(1.0, description="Share of images with shadows.")
+    direction_deg: AngleRange = Field(
+        (0.0, 360.0),
+        description="Direction the shadows fall, degrees counter-clockwise on screen from +x.",
+    )
+    offset: NonNegRange = Field(
+        (0.05, 0.15), description="Shadow offset as a fraction of the robot's pasted size."
+    )
+    blur: NonNegRange = Field(
+        (0.03, 0.08), description="Gaussian sigma as a fraction of the robot's pasted size."
+    )
+    strength: FractionRange = Field(
+        (0.3, 0.6), description="Darkening under a full shadow (0 none, 1 black)."
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Camera model (per background source)
+# --------------------------------------------------------------------------------------------
+
+Point2 = tuple[float, float]
+
+
+class CameraSpec(_Model):
+    """A fixed camera over a floor plane, in the background source's own pixels.
+
+    Give ``homography`` (3x3, floor cm -> source image px) or four (or more) ``points``
+    pairs; ``height_cm`` is the camera's height over the floor and ``nadir_px`` the image
+    point straight below it (default: the image centre), so a robot's top at height ``z``
+    appears ``height_cm / (height_cm - z)`` times larger and displaced away from the nadir.
+    """
+
+    homography: (
+        tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+        | None
+    ) = Field(None, description="3x3 floor cm -> image px, row-major.")
+    points: list[tuple[Point2, Point2]] | None = Field(
+        None,
+        description="Pairs [[u, v], [X, Y]]: image px <-> floor cm, at least four, no three"
+        " collinear.",
+    )
+    height_cm: float = Field(gt=0, description="Camera height over the floor, cm.")
+    nadir_px: Point2 | None = Field(
+        None, description="Image point below the camera (default: the image centre)."
+    )
+
+    @model_validator(mode="after")
+    def _one_source(self) -> CameraSpec:
+        if (self.homography is None) == (self.points is None):
+            raise ValueError("give exactly one of homography or points")
+        if self.points is not None and len(self.points) < 4:
+            raise ValueError(f"points needs at least 4 pairs, got {len(self.points)}")
+        return self
+
+
+class PhysicalSize(_Model):
+    """Per robot type, for sources with a camera: physical size instead of pixels."""
+
+    size_cm: PositiveRange = Field(description="Longest side of the robot, cm, [min, max].")
+    height_cm: float = Field(
+        0.0, ge=0, description="Height of the robot's top (the part the crop shows), cm."
+    )
+    altitude_cm: NonNegRange | None = Field(
+        None, description="Flying robots: altitude range of the base over the floor, cm."
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Manifest form and asset checks
+# --------------------------------------------------------------------------------------------
+
+_TOP_DEFAULTS: dict[str, object] = {
+    "decoys": None,
+    "blending": None,
+    "shadows": None,
+    "max_truncated_fraction": 1.0,
+}
+
+
+def strip_default_options(dumped: dict[str, Any]) -> dict[str, Any]:
+    """Drop the realism keys still at their defaults from a recipe's ``model_dump`` (so a
+    recipe without them records exactly the manifest it did before they existed)."""
+    out = {k: v for k, v in dumped.items() if not (k in _TOP_DEFAULTS and v == _TOP_DEFAULTS[k])}
+    out["backgrounds"] = [
+        {k: v for k, v in b.items() if not (k in ("floor_mask", "camera") and v is None)}
+        for b in dumped["backgrounds"]
+    ]
+    out["robot_types"] = {
+        name: {k: v for k, v in t.items() if not (k == "physical" and v is None)}
+        for name, t in dumped["robot_types"].items()
+    }
+    return out
+
+
+def check_realism_assets(recipe: Recipe) -> None:
+    """Check the files and cameras the realism options name, before any work: floor masks
+    decode, decoy annotations parse (and yield decoys), homographies are invertible.
+    Raises RecipeError naming the field."""
+    from robcompose.compose.camera import camera_homography
+    from robcompose.images import read_image
+
+    for i, source in enumerate(recipe.backgrounds):
+        if source.floor_mask is not None:
+            try:
+                read_image(source.floor_mask)
+            except InputError as exc:
+                raise RecipeError(exc.message, where=f"backgrounds.{i}.floor_mask") from exc
+        if source.camera is not None:
+            camera_homography(source.camera, where=f"backgrounds.{i}.camera")
+    if recipe.decoys is not None:
+        from robcompose.compose.decoys import open_decoys
+
+        open_decoys(recipe.decoys, where="decoys")
