@@ -55,7 +55,8 @@ Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9._-]+$")]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and infinity are never a meaningful size, weight or fraction.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class BackgroundSource(_Model):
@@ -126,6 +127,11 @@ class Recipe(_Model):
     allow_truncation: bool = Field(False, description="Let robots be cut by the frame border.")
     placement_attempts: int = Field(
         50, ge=1, description="Positions tried per robot before it is left out of the image."
+    )
+    executor: Literal["local", "ray"] = Field(
+        "local",
+        description="What runs the shards: local processes or Ray tasks (--executor"
+        " overrides; not recorded in the manifest, the dataset does not depend on it).",
     )
     max_truncated_fraction: Fraction = Field(
         1.0,

@@ -4,7 +4,6 @@ within a byte budget)."""
 
 from __future__ import annotations
 
-import struct
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,13 @@ import numpy as np
 from robcompose.compose.functional import premultiply, resize_cover, window
 from robcompose.crops.library import CropLibrary, load_library
 from robcompose.errors import InputError
-from robcompose.images import IMAGE_SUFFIXES, Image, read_image
+from robcompose.images import (
+    IMAGE_SUFFIXES,
+    Image,
+    check_pixel_limit,
+    read_header,
+    read_image,
+)
 from robcompose.recipe import BUILTIN_PREFIX, Recipe
 from robcompose.records import CropRecord
 
@@ -73,8 +78,10 @@ def list_backgrounds(path: str, *, check: bool = False) -> tuple[Path, ...]:
 
 
 def probe_image_size(path: Path) -> tuple[int, int]:
-    """``(width, height)`` of an image from its header, checking a JPEG/PNG is complete.
-    Other formats are decoded in full. Raises InputError naming the file."""
+    """``(width, height)`` of a background image from its header, checking a JPEG/PNG is
+    complete, within :data:`~robcompose.images.MAX_IMAGE_PIXELS` and opaque (a PNG with
+    alpha is decoded to check it has no transparent pixel). Other formats are decoded in
+    full. Raises InputError naming the file."""
     try:
         with path.open("rb") as f:
             head = f.read(1 << 16)
@@ -84,37 +91,17 @@ def probe_image_size(path: Path) -> tuple[int, int]:
             tail = f.read()
     except OSError as exc:
         raise InputError(f"cannot read image: {exc.strerror}", where=path) from exc
-    wh: tuple[int, int] | None = None
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24:
-        wh = struct.unpack(">II", head[16:24])
-        if b"IEND" not in tail:
-            raise InputError("image file is truncated", where=path)
-    elif head[:2] == b"\xff\xd8":
-        wh = _jpeg_size(head)
-        if b"\xff\xd9" not in tail:
-            raise InputError("image file is truncated", where=path)
-    if wh is None or wh[0] <= 0 or wh[1] <= 0:
-        image = read_image(path)
+    header = read_header(head)
+    check_pixel_limit(header, path)
+    end = b"IEND" if head[:1] == b"\x89" else b"\xff\xd9"
+    if header is not None and end not in tail:
+        raise InputError("image file is truncated", where=path)
+    if header is not None and header.alpha:
+        read_image(path, opaque=True)  # only transparent pixels are refused: decode to see
+    if header is None or header.width <= 0 or header.height <= 0:
+        image = read_image(path, opaque=True)
         return image.shape[1], image.shape[0]
-    return wh
-
-
-def _jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """Width and height from a JPEG's first SOF marker (None if not within ``data``)."""
-    i = 2
-    while i + 9 < len(data):
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        length = struct.unpack(">H", data[i + 2 : i + 4])[0]
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-            return w, h
-        i += 2 + length
-    return None
+    return header.width, header.height
 
 
 @dataclass(frozen=True)
@@ -213,4 +200,4 @@ def decode_for_size(path: Path, out_w: int, out_h: int) -> Image:
                 if image is None:
                     raise InputError("cannot decode image", where=path)
                 return np.ascontiguousarray(image)
-    return read_image(path)
+    return read_image(path, opaque=True)
