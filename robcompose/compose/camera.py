@@ -116,3 +116,81 @@ def floor_heading(h_inv: Matrix, base_xy: tuple[float, float], heading_deg: floa
     x0, y0 = apply_homography(h_inv, *base_xy)
     x1, y1 = apply_homography(h_inv, base_xy[0] + step * dx, base_xy[1] + step * dy)
     return float(normalize_heading(math.degrees(math.atan2(y1 - y0, x1 - x0))))
+
+
+def floor_position(
+    h_inv: Matrix,
+    image_xy: tuple[float, float],
+    nadir_xy: tuple[float, float],
+    camera_height_cm: float,
+    z_cm: float = 0.0,
+) -> tuple[float, float]:
+    """The floor point ``(X, Y)`` cm below an object whose visible top (e.g. its box
+    centre) is seen at ``image_xy`` and lies ``z_cm`` over the floor: undo the height
+    factor towards the nadir, then map through ``h_inv`` (image -> floor). With ``z_cm``
+    this gives the paper's 3D position ``(X, Y, z)``."""
+    k = height_factor(camera_height_cm, z_cm)
+    base = lift(image_xy, nadir_xy, 1.0 / k)
+    return apply_homography(h_inv, *base)
+
+
+def parse_point_pair(text: str) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``"u,v=X,Y"`` (image px = floor cm) -> ``((u, v), (X, Y))``; ValueError if malformed."""
+    try:
+        left, right = text.split("=")
+        u, v = (float(t) for t in left.split(","))
+        x, y = (float(t) for t in right.split(","))
+    except ValueError:
+        raise ValueError(f"expected U,V=X,Y (image px = floor cm), got {text!r}") from None
+    if not all(math.isfinite(t) for t in (u, v, x, y)):
+        raise ValueError(f"point pair must be finite numbers, got {text!r}")
+    return (u, v), (x, y)
+
+
+def reprojection_errors(
+    h: Matrix, image_px: Sequence[tuple[float, float]], floor_cm: Sequence[tuple[float, float]]
+) -> list[float]:
+    """Per pair, the distance in image px between the marked point and ``H(floor point)``."""
+    out = []
+    for (u, v), (x, y) in zip(image_px, floor_cm, strict=True):
+        pu, pv = apply_homography(h, x, y)
+        out.append(math.hypot(pu - u, pv - v))
+    return out
+
+
+def draw_floor_grid(
+    image: NDArray[np.uint8],
+    h: Matrix,
+    floor_cm: Sequence[tuple[float, float]],
+    image_px: Sequence[tuple[float, float]],
+    step_cm: float,
+) -> NDArray[np.uint8]:
+    """A copy of ``image`` (BGR) with the floor grid every ``step_cm`` over the marked
+    points' floor span (green) and the marked points (red rings) drawn on it."""
+    out = image.copy()
+    xs = [p[0] for p in floor_cm]
+    ys = [p[1] for p in floor_cm]
+    x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
+
+    def seg(a: tuple[float, float], b: tuple[float, float]) -> None:
+        pa = apply_homography(h, *a)
+        pb = apply_homography(h, *b)
+        cv2.line(
+            out,
+            (round(pa[0] * 16), round(pa[1] * 16)),
+            (round(pb[0] * 16), round(pb[1] * 16)),
+            (0, 220, 0),
+            1,
+            cv2.LINE_AA,
+            shift=4,
+        )
+
+    n_x = math.floor((x1 - x0) / step_cm) + 1
+    n_y = math.floor((y1 - y0) / step_cm) + 1
+    for i in range(n_x):
+        seg((x0 + i * step_cm, y0), (x0 + i * step_cm, y1))
+    for j in range(n_y):
+        seg((x0, y0 + j * step_cm), (x1, y0 + j * step_cm))
+    for u, v in image_px:
+        cv2.circle(out, (round(u), round(v)), 6, (0, 0, 255), 2, cv2.LINE_AA)
+    return out
