@@ -129,3 +129,16 @@ def test_app_command_without_gradio_is_one_line(
         " pip install 'robcompose[app]'"
     )
     assert not (tmp_path / "p").exists()  # nothing made before the check
+
+
+def test_gallery_frames_are_shrunk_only_when_wide() -> None:
+    from apps.workbench.display import fit_width
+
+    small = np.zeros((120, 160, 3), np.uint8)
+    assert fit_width(small) is small
+    wide = np.zeros((1200, 1600, 3), np.uint8)
+    wide[:, 800:] = 200  # right half bright: stays the right half after shrinking
+    out = fit_width(wide)
+    assert out.shape == (600, 800, 3)
+    assert out[:, :399].max() == 0
+    assert out[:, 401:].min() == 200

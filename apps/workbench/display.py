@@ -64,3 +64,13 @@ def crop_with_arrow(rgba: Image, heading_deg: float, scale: int = 4) -> Image:
     tip = (round(cx + dx * length), round(cy + dy * length))
     cv2.arrowedLine(out, (round(cx), round(cy)), tip, ARROW_BGR, 2, cv2.LINE_AA, tipLength=0.25)
     return np.ascontiguousarray(out)
+
+
+def fit_width(image: Image, max_width: int = 800) -> Image:
+    """``image`` shrunk (area interpolation) to at most ``max_width`` pixels wide, for the
+    per-frame galleries: full 1600x1200 PNGs per frame would make long sequences slow."""
+    h, w = image.shape[:2]
+    if w <= max_width:
+        return image
+    size = (max_width, max(1, round(h * max_width / w)))
+    return np.ascontiguousarray(cv2.resize(image, size, interpolation=cv2.INTER_AREA))

@@ -13,7 +13,7 @@ from typing import Any
 
 import gradio as gr
 
-from apps.workbench.display import tint_mask, to_rgb
+from apps.workbench.display import fit_width, tint_mask, to_rgb
 from apps.workbench.project import Project
 from apps.workbench.views.common import need, split_tags, user_errors
 from apps.workbench.views.frames import FramesPanel
@@ -96,7 +96,7 @@ def gallery(project: Project, run: CropRun) -> tuple[list[tuple[Any, str]], list
     for result in run.results:
         frame = read_image(result.source)
         status = result.status.replace("_", " ")
-        items.append((to_rgb(tint_mask(frame, result.mask)), f"{result.name}: {status}"))
+        items.append((to_rgb(fit_width(tint_mask(frame, result.mask))), f"{result.name}: {status}"))
         rows.append([result.name, status, result.message])
     return items, rows
 

@@ -17,7 +17,7 @@ import gradio as gr
 import numpy as np
 from numpy.typing import NDArray
 
-from apps.workbench.display import tint_mask, to_rgb
+from apps.workbench.display import fit_width, tint_mask, to_rgb
 from apps.workbench.project import Project
 from apps.workbench.views.common import need, split_tags, user_errors
 from apps.workbench.views.frames import FramesPanel
@@ -141,7 +141,9 @@ def results(run: CropRun) -> tuple[list[tuple[Any, str]], list[list[str]]]:
     items, rows = [], []
     for result in run.results:
         frame = read_image(result.source)
-        items.append((to_rgb(tint_mask(frame, result.mask)), f"{result.name}: {result.status}"))
+        items.append(
+            (to_rgb(fit_width(tint_mask(frame, result.mask))), f"{result.name}: {result.status}")
+        )
         rows.append([result.name, result.status, result.message])
     return items, rows
 
