@@ -207,4 +207,7 @@ def test_workbench_in_a_browser(page: Any, tmp_path: Path) -> None:
         assert (project / "previews" / "recipe.png").is_file()
         page.locator("#recipe-sheet img").first.wait_for()
         _shot(page, tmp_path, "workbench-recipe")
+        page.locator("#recipe-generate").click()
+        _wait_text(page, "#recipe-status", "Dataset of 20 images written")
+        assert (project / "datasets" / "recipe" / "annotations" / "instances_train.json").is_file()
     assert (tmp_path / "workbench-align.png").stat().st_size > 10_000
