@@ -411,6 +411,29 @@ def crop_list_command(library_path: Path) -> None:
     help="Worker processes (default: the CPU count). Output does not depend on it.",
 )
 @click.option("--overwrite", is_flag=True, help="Replace an existing non-empty output folder.")
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue the interrupted run of --out (same recipe, seed and version).",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "ray"]),
+    default=None,
+    help="What runs the shards (default: the recipe's executor, else local processes).",
+)
+@click.option(
+    "--ray-address",
+    default=None,
+    metavar="ADDRESS",
+    help="Ray cluster to run on (default: start a local Ray instance).",
+)
+@click.option(
+    "--shard-size",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Images per shard (default: up to 256). Output does not depend on it.",
+)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 def generate_command(
     recipe_path: Path,
@@ -419,6 +442,10 @@ def generate_command(
     seed: int | None,
     workers: int | None,
     overwrite: bool,
+    resume: bool,
+    executor: str | None,
+    ray_address: str | None,
+    shard_size: int | None,
     no_progress: bool,
 ) -> None:
     """Generate the dataset of RECIPE (YAML): images, COCO annotations, manifest.json."""
@@ -435,6 +462,10 @@ def generate_command(
         workers=workers,
         overwrite=overwrite,
         progress=not no_progress,
+        resume=resume,
+        executor=executor,
+        ray_address=ray_address,
+        shard_size=shard_size,
     )
     c = result.counts
     click.echo(

@@ -185,7 +185,12 @@ class ShardWriter:
                     out.write(sample_to_json(sample, plan.to_json()) + "\n")
                 out.flush()
                 os.fsync(out.fileno())
-            os.replace(tmp, final)
+            if final.exists():
+                # Another writer finished this shard meanwhile (a worker of a killed run
+                # still draining): the bytes are equal, keep the first.
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                os.replace(tmp, final)
         except OSError as exc:
             shutil.rmtree(tmp, ignore_errors=True)
             raise _output_error(exc, tmp) from exc
@@ -197,7 +202,7 @@ def _output_error(exc: OSError, fallback: Path) -> OutputError:
     reason = exc.strerror or str(exc)
     hint = " (free space, then run again with --resume)" if exc.errno == errno.ENOSPC else ""
     if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-        hint = " (the output folder is not writable)"
+        hint = " (make the output folder writable, then run again; --resume if it started)"
     return OutputError(f"cannot write: {reason}{hint}", where=where)
 
 
