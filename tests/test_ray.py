@@ -1,0 +1,73 @@
+"""The Ray executor: a local Ray instance (2 worker CPUs, loopback only) started in the
+test gives a dataset byte-identical to the local executor's. Skips without ray
+(``pip install 'robcompose[ray]'``)."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from composekit import base_recipe, recipe_from, write_recipe
+
+from robcompose.cli import main
+from robcompose.pipeline import generate
+
+ray = pytest.importorskip("ray")
+
+
+def hashes(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def local_ray() -> Iterator[Any]:
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        _node_ip_address="127.0.0.1",  # loopback only
+    )
+    yield ray
+    ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_executor_equals_local(local_ray: Any, tmp_path: Path) -> None:
+    data = base_recipe(tmp_path, count=9, exports=["coco", "tfrecord", "yolo"])
+    recipe = recipe_from(tmp_path, data)
+    generate(recipe, tmp_path / "local", workers=1, progress=False)
+    result = generate(
+        recipe, tmp_path / "ray", workers=2, progress=False, executor="ray", shard_size=2
+    )
+    assert result.shards_run == 5
+    assert hashes(tmp_path / "ray") == hashes(tmp_path / "local")
+
+
+@pytest.mark.slow
+def test_recipe_executor_key_and_worker_errors(
+    local_ray: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``executor: ray`` in the recipe; a background that fails only when a Ray worker
+    decodes it still gives one line naming the file, and nothing is left behind."""
+    data = base_recipe(
+        tmp_path, count=4, executor="ray", backgrounds=[{"name": "noise", "path": "bg_noise"}]
+    )
+    path = write_recipe(tmp_path, data)
+    for bg in (tmp_path / "bg_noise").iterdir():
+        raw = bytearray(bg.read_bytes())
+        raw[100:-100] = bytes(len(raw) - 200)  # header and end marker intact, data zeroed
+        bg.write_bytes(bytes(raw))
+    out = tmp_path / "out" / "ds"
+    code = main(["generate", str(path), "--out", str(out), "--workers", "2", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert err.count("\n") == 1, err
+    assert "bg_noise/bg_" in err
+    assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
