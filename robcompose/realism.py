@@ -91,8 +91,9 @@ class DecoySpec(_Model):
         description="Largest fraction of any robot's pixels that decoys above it may cover;"
         " a decoy breaking this is resampled, then pasted beneath instead.",
     )
-    placement_attempts: int = Field(20, ge=1)
-    label: bool = Field(False, description="Also label decoys, as category 'decoy' (for analysis).")
+    placement_attempts: int = Field(
+        20, ge=1, description="Positions tried for a decoy above the robots."
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,841 @@
+"""Realism options (issue 7): labels measured from pixels under every option, determinism,
+decoys from code-made and real COCO files, floor masks, truncation and the camera model."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from composekit import base_recipe, make_backgrounds, recipe_from
+from pycocotools import mask as mask_utils
+
+from robcompose.cli import main
+from robcompose.compose import blend
+from robcompose.compose.assets import Assets
+from robcompose.compose.camera import (
+    apply_homography,
+    floor_heading,
+    floor_position,
+    homography_from_points,
+    pixels_per_cm,
+)
+from robcompose.compose.decoys import open_decoys
+from robcompose.compose.plan import ImagePlan, Planner
+from robcompose.compose.render import render
+from robcompose.errors import RecipeError
+from robcompose.images import write_image
+from robcompose.realism import DecoySpec
+from robcompose.recipe import check_recipe_assets, parse_recipe
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+COCO_REAL = REALDATA / "coco2017-ccby"
+GREEN = (0, 255, 0)
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ROBCOMPOSE_CACHE", str(tmp_path / "cache"))
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers: a tiny COCO file made in code, pixel measurements
+# --------------------------------------------------------------------------------------------
+
+
+def make_coco(root: Path) -> Path:
+    """Two 80x60 images of pure green objects on grey: a polygon square (id 1), an
+    uncompressed-RLE disc (id 2), a crowd region (id 3, skipped), a 3x3 speck (id 4, below
+    the size filter), an object cut by the border (id 5), a 'cat' polygon (id 6)."""
+    (root / "imgs").mkdir(parents=True, exist_ok=True)
+    masks: dict[int, np.ndarray] = {}
+    img0 = np.full((60, 80, 3), 90, np.uint8)
+    img1 = np.full((60, 80, 3), 90, np.uint8)
+    sq = np.zeros((60, 80), np.uint8)
+    sq[10:40, 5:35] = 1
+    disc = np.zeros((60, 80), np.uint8)
+    cv2.circle(disc, (58, 30), 14, 1, -1)
+    crowd = np.zeros((60, 80), np.uint8)
+    crowd[45:58, 40:70] = 1
+    speck = np.zeros((60, 80), np.uint8)
+    speck[50:53, 5:8] = 1
+    cut = np.zeros((60, 80), np.uint8)
+    cut[0:20, 50:80] = 1
+    cat = np.zeros((60, 80), np.uint8)
+    cat[20:50, 20:50] = 1
+    for m in (sq, disc, crowd, speck):
+        img0[m > 0] = GREEN
+    for m in (cut, cat):
+        img1[m > 0] = (0, 0, 255)
+    masks = {1: sq, 2: disc, 3: crowd, 4: speck, 5: cut, 6: cat}
+    write_image(root / "imgs" / "a.png", img0)
+    write_image(root / "imgs" / "b.png", img1)
+
+    def rle_counts(m: np.ndarray) -> list[int]:
+        flat = m.T.ravel()  # COCO runs are column-major
+        counts, cur, run = [], 0, 0
+        for v in flat:
+            if v != cur:
+                counts.append(run)
+                cur, run = v, 0
+            run += 1
+        counts.append(run)
+        return counts
+
+    anns: list[dict[str, Any]] = [
+        {
+            "id": 1,
+            "image_id": 1,
+            "category_id": 1,
+            "iscrowd": 0,
+            "segmentation": [[5, 10, 35, 10, 35, 40, 5, 40]],
+        },
+        {
+            "id": 2,
+            "image_id": 1,
+            "category_id": 1,
+            "iscrowd": 0,
+            "segmentation": {"size": [60, 80], "counts": rle_counts(disc)},
+        },
+        {
+            "id": 3,
+            "image_id": 1,
+            "category_id": 1,
+            "iscrowd": 1,
+            "segmentation": {"size": [60, 80], "counts": rle_counts(crowd)},
+        },
+        {
+            "id": 4,
+            "image_id": 1,
+            "category_id": 1,
+            "iscrowd": 0,
+            "segmentation": {"size": [60, 80], "counts": rle_counts(speck)},
+        },
+        {
+            "id": 5,
+            "image_id": 2,
+            "category_id": 1,
+            "iscrowd": 0,
+            "segmentation": [[50, 0, 80, 0, 80, 20, 50, 20]],
+        },
+        {
+            "id": 6,
+            "image_id": 2,
+            "category_id": 2,
+            "iscrowd": 0,
+            "segmentation": [[20, 20, 50, 20, 50, 50, 20, 50]],
+        },
+    ]
+    coco = {
+        "images": [
+            {"id": 1, "file_name": "a.png", "width": 80, "height": 60},
+            {"id": 2, "file_name": "b.png", "width": 80, "height": 60},
+        ],
+        "categories": [{"id": 1, "name": "thing"}, {"id": 2, "name": "cat"}],
+        "annotations": anns,
+    }
+    path = root / "instances.json"
+    path.write_text(json.dumps(coco))
+    del masks
+    return path
+
+
+def decoy_spec(**kw: Any) -> DecoySpec:
+    return DecoySpec.model_validate(kw)
+
+
+def robot_pixels(frame: np.ndarray) -> np.ndarray:
+    """Arrow pixels on black: one channel of every opaque arrow pixel is 255, so on black
+    that channel equals the warped alpha and ``max(B, R) > 128`` is the label's ``alpha >
+    round(0.5 * 255)`` mask (green decoys have B = R = 0)."""
+    return np.maximum(frame[..., 0], frame[..., 2]) > 128
+
+
+def decoded(inst: Any) -> np.ndarray:
+    seg = dict(inst.segmentation)
+    return mask_utils.decode({"size": seg["size"], "counts": seg["counts"].encode()}).astype(bool)
+
+
+def box_of(mask: np.ndarray) -> tuple[float, float, float, float]:
+    ys, xs = np.nonzero(mask)
+    return (
+        float(xs.min()),
+        float(ys.min()),
+        float(xs.max() + 1 - xs.min()),
+        float(ys.max() + 1 - ys.min()),
+    )
+
+
+def measured_heading(frame: np.ndarray, mask: np.ndarray) -> float:
+    """Blue tail -> red head centroid direction of an arrow, from pixels under ``mask``."""
+    f = frame.astype(np.float64)
+    red = np.clip(f[..., 2] - f[..., 1], 0, None) * mask
+    blue = np.clip(f[..., 0] - f[..., 1], 0, None) * mask
+    rows, cols = np.indices(mask.shape)
+
+    def c(w: np.ndarray) -> tuple[float, float]:
+        return float((cols * w).sum() / w.sum()), float((rows * w).sum() / w.sum())
+
+    (rx, ry), (bx, by) = c(red), c(blue)
+    return math.degrees(math.atan2(-(ry - by), rx - bx)) % 360.0
+
+
+def angle_diff(a: float, b: float) -> float:
+    d = abs(a - b) % 360.0
+    return min(d, 360.0 - d)
+
+
+def arrow_recipe(tmp: Path, **kw: Any) -> dict[str, Any]:
+    base: dict[str, Any] = {
+        "image_size": [200, 160],
+        "backgrounds": [{"name": "black", "path": "bg_black"}],
+        "robots_per_image": [1, 2],
+        "robot_types": {"arrow": {"size_px": [60, 90]}},
+    }
+    return base_recipe(tmp, **{**base, **kw})
+
+
+# --------------------------------------------------------------------------------------------
+# Defaults: nothing changes
+# --------------------------------------------------------------------------------------------
+
+
+def test_options_off_leave_manifest_recipe_and_plans_as_before(tmp_path: Path) -> None:
+    recipe = recipe_from(tmp_path, base_recipe(tmp_path))
+    dumped = recipe.manifest_dump()
+    for key in ("decoys", "blending", "shadows", "max_truncated_fraction"):
+        assert key not in dumped
+    assert all("floor_mask" not in b and "camera" not in b for b in dumped["backgrounds"])
+    assert all("physical" not in t for t in dumped["robot_types"].values())
+    plan = Planner(Assets(recipe)).plan(0).to_json()
+    assert set(plan) == {"index", "split", "background", "robots", "dropped"}
+    assert all(len(r) == 7 for r in plan["robots"])
+
+
+def test_plan_json_round_trip_with_every_option(tmp_path: Path) -> None:
+    coco = make_coco(tmp_path / "coco")
+    data = arrow_recipe(
+        tmp_path,
+        decoys={
+            "annotations": str(coco),
+            "images": str(tmp_path / "coco" / "imgs"),
+            "per_image": [2, 2],
+            "min_area_px": 50,
+        },
+        blending={"modes": {"feather": 1, "motion": 1}, "colour_match": [0.2, 0.4]},
+        shadows={},
+    )
+    planner = Planner(Assets(recipe_from(tmp_path, data)))
+    for i in range(4):
+        plan = planner.plan(i)
+        assert ImagePlan.from_json(json.loads(json.dumps(plan.to_json()))) == plan
+
+
+# --------------------------------------------------------------------------------------------
+# Decoys
+# --------------------------------------------------------------------------------------------
+
+
+def test_decoys_cut_by_their_masks_with_filters(tmp_path: Path) -> None:
+    coco = make_coco(tmp_path / "coco")
+    spec = decoy_spec(annotations=str(coco), images=str(tmp_path / "coco" / "imgs"), min_area_px=20)
+    decoys = open_decoys(spec)
+    ids = sorted(r.id for r in decoys.records)
+    # crowd (3), speck (4, 9 px) and the border-cut object (5) are skipped.
+    assert ids == ["1-1", "1-2", "2-6"]
+    sq = decoys.premultiplied("1-1")
+    assert sq.shape == (30, 30, 4)  # polygon [5, 35) x [10, 40): 30 x 30 pixels, tight
+    assert (sq[..., 3] == 255).all()
+    assert (sq[..., 1] == 255).all()
+    disc = decoys.premultiplied("1-2")
+    ref = np.zeros((60, 80), np.uint8)
+    cv2.circle(ref, (58, 30), 14, 1, -1)
+    ys, xs = np.nonzero(ref)
+    assert np.array_equal(
+        disc[..., 3] > 0, ref[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] > 0
+    )
+    # Category filters.
+    only = open_decoys(spec.model_copy(update={"categories": ["cat"]}))
+    assert [r.id for r in only.records] == ["2-6"]
+    without = open_decoys(spec.model_copy(update={"exclude_categories": ["cat"]}))
+    assert sorted(r.id for r in without.records) == ["1-1", "1-2"]
+    kept_cut = open_decoys(spec.model_copy(update={"skip_cut": False}))
+    assert "2-5" in {r.id for r in kept_cut.records}
+    # Cached: a second open reads the same folder without rebuilding.
+    index = decoys.folder / "index.json"
+    mtime = index.stat().st_mtime_ns
+    assert open_decoys(spec).folder == decoys.folder
+    assert index.stat().st_mtime_ns == mtime
+
+
+def test_decoy_errors_name_the_field(tmp_path: Path) -> None:
+    coco = make_coco(tmp_path / "coco")
+    imgs = str(tmp_path / "coco" / "imgs")
+    with pytest.raises(RecipeError) as err:
+        open_decoys(decoy_spec(annotations=str(coco), images=imgs, categories=["dog"]))
+    assert err.value.where == "decoys.categories.0"
+    with pytest.raises(RecipeError) as err:
+        open_decoys(decoy_spec(annotations=str(coco), images=imgs, min_area_px=10**6))
+    assert "no instance passes" in err.value.message
+    bad = tmp_path / "bad.json"
+    bad.write_text("[1, 2]")
+    with pytest.raises(RecipeError) as err:
+        open_decoys(decoy_spec(annotations=str(bad), images=imgs))
+    assert err.value.where == "decoys.annotations"
+    data = arrow_recipe(tmp_path, decoys={"annotations": "missing.json", "images": "x"})
+    with pytest.raises(RecipeError) as err:
+        check_recipe_assets(recipe_from(tmp_path, data))
+    assert err.value.where == "decoys.annotations"
+
+
+def test_decoys_unlabelled_and_cover_limit_measured(tmp_path: Path) -> None:
+    coco = make_coco(tmp_path / "coco")
+    data = arrow_recipe(
+        tmp_path,
+        decoys={
+            "annotations": str(coco),
+            "images": str(tmp_path / "coco" / "imgs"),
+            "per_image": [4, 6],
+            "size_px": [40, 70],
+            "min_area_px": 50,
+            "categories": ["thing"],
+            "above_probability": 1.0,
+            "max_robot_cover": 0.15,
+        },
+        min_visible_fraction=0.5,
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    above = 0
+    for i in range(25):
+        plan = planner.plan(i)
+        frame, sample = render(plan, assets)
+        _bare, bare_sample = render(replace(plan, decoys=()), assets)
+        assert len(sample.instances) == len(plan.robots)  # decoys carry no label
+        above += sum(d.above for d in plan.decoys)
+        decoy_px = (frame[..., 1] > 127) & (np.maximum(frame[..., 0], frame[..., 2]) < 128)
+        for inst, plain in zip(sample.instances, bare_sample.instances, strict=True):
+            whole = decoded(plain)
+            covered = whole & decoy_px
+            # Measured: decoys cover at most the limit (plus their anti-aliased rim).
+            assert covered.sum() <= 0.15 * whole.sum() + 2 * math.sqrt(whole.sum()) + 4
+            # The label is the robot's pixels minus what decoys hide, measured.
+            visible = decoded(inst)
+            seen = robot_pixels(frame) & whole
+            assert (visible ^ seen).sum() <= 0.05 * whole.sum() + 8
+            assert not (visible & decoy_px).any() or (visible & decoy_px).sum() <= 4
+    assert above > 10
+
+
+def test_decoys_beneath_never_change_labels(tmp_path: Path) -> None:
+    coco = make_coco(tmp_path / "coco")
+    data = arrow_recipe(
+        tmp_path,
+        decoys={
+            "annotations": str(coco),
+            "images": str(tmp_path / "coco" / "imgs"),
+            "per_image": [3, 3],
+            "min_area_px": 50,
+            "above_probability": 0.0,
+        },
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    for i in range(8):
+        plan = planner.plan(i)
+        assert all(not d.above for d in plan.decoys)
+        _, sample = render(plan, assets)
+        _, bare = render(replace(plan, decoys=()), assets)
+        assert sample.instances == bare.instances
+
+
+@pytest.mark.skipif(not COCO_REAL.is_dir(), reason="no ../shared/realdata")
+def test_real_coco_decoys_match_their_masks(tmp_path: Path) -> None:
+    spec = decoy_spec(annotations=str(COCO_REAL / "instances_subset.json"), images=str(COCO_REAL))
+    decoys = open_decoys(spec)
+    coco = json.loads((COCO_REAL / "instances_subset.json").read_text())
+    anns = {a["id"]: a for a in coco["annotations"]}
+    images = {im["id"]: im for im in coco["images"]}
+    assert 100 < len(decoys) < len(anns)
+    for rec in decoys.records[:: max(1, len(decoys) // 12)]:
+        image_id, ann_id = (int(v) for v in rec.id.split("-"))
+        ann = anns[ann_id]
+        assert not ann["iscrowd"]
+        im = images[image_id]
+        seg = ann["segmentation"]
+        h, w = im["height"], im["width"]
+        rle = (
+            mask_utils.merge(mask_utils.frPyObjects(seg, h, w))
+            if isinstance(seg, list)
+            else mask_utils.frPyObjects(seg, h, w)
+        )
+        mask = mask_utils.decode(rle).astype(bool)
+        assert mask.sum() >= spec.min_area_px
+        ys, xs = np.nonzero(mask)
+        alpha = decoys.premultiplied(rec.id)[..., 3]
+        assert np.array_equal(alpha > 0, mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1])
+
+
+# --------------------------------------------------------------------------------------------
+# Blending and photometric match: labels stay the robot's own, measured
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["alpha", "feather", "poisson", "motion"])
+def test_blend_modes_keep_exact_labels(tmp_path: Path, mode: str) -> None:
+    data = arrow_recipe(
+        tmp_path,
+        blending={
+            "modes": {mode: 1},
+            "feather_px": [2, 3],
+            "motion_px": [6, 10],
+            "colour_match": [0.3, 0.6],
+            "jitter": {"brightness": 0.1, "contrast": 0.2},
+        },
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    for i in range(6):
+        plan = planner.plan(i)
+        assert all(r.effects is not None and r.effects.mode == mode for r in plan.robots)
+        frame, sample = render(plan, assets)
+        plain_plan = replace(plan, robots=tuple(replace(r, effects=None) for r in plan.robots))
+        plain, plain_sample = render(plain_plan, assets)
+        # Labels equal those of plain pasting...
+        assert sample.instances == plain_sample.instances
+        # ...which are measured from the plain pixels: mask, box and heading.
+        for inst in plain_sample.instances:
+            mask = decoded(inst)
+            if inst.visible_fraction == 1.0 and len(plain_sample.instances) == 1:
+                # Soft edge pixels of the code-drawn arrow are darker than its alpha: the
+                # pixel measure may miss a thin rim, nothing else.
+                seen = robot_pixels(plain)
+                assert (mask ^ seen).sum() <= 0.04 * mask.sum()
+                assert not (seen & ~mask).any()
+                assert np.abs(np.subtract(inst.bbox, box_of(seen))).max() <= 1.0
+                assert angle_diff(measured_heading(plain, mask), inst.heading_deg) < 3.0
+        # And the effect really changed pixels (within the robots' neighbourhood only).
+        assert not np.array_equal(frame, plain)
+
+
+def test_feather_only_softens_inside_the_robot() -> None:
+    local = np.zeros((40, 60, 4), np.uint8)
+    local[10:30, 10:50] = (255, 0, 0, 255)
+    out = blend.feather(local, 2.0)
+    assert (out[..., 3] <= local[..., 3]).all()  # never grows beyond the robot
+    assert out[20, 30, 3] == 255
+    assert out[10, 10, 3] < 128
+    # Straight colour kept where visible.
+    vis = out[..., 3] > 0
+    assert (np.abs(out[..., 0][vis].astype(int) - out[..., 3][vis].astype(int)) <= 1).all()
+
+
+def test_poisson_changes_only_the_crop_roi() -> None:
+    rng = np.random.default_rng(np.random.SeedSequence(7))
+    frame = rng.integers(60, 200, (80, 100, 3), dtype=np.uint8)
+    before = frame.copy()
+    local = np.zeros((20, 30, 4), np.uint8)
+    local[3:17, 4:26] = (0, 0, 255, 255)
+    blend.poisson_paste(frame, 40, 30, local, 127)
+    changed = np.argwhere((frame != before).any(axis=2))
+    assert changed.size > 0
+    assert changed[:, 0].min() >= 30
+    assert changed[:, 0].max() < 50
+    assert changed[:, 1].min() >= 40
+    assert changed[:, 1].max() < 70
+    # The clone sits where the crop is (no shift): changed pixels are inside its mask.
+    assert changed[:, 0].min() >= 33
+    assert changed[:, 1].min() >= 44
+
+
+def test_colour_match_moves_lab_mean_towards_background() -> None:
+    local = np.zeros((30, 30, 4), np.uint8)
+    local[5:25, 5:25] = (40, 40, 220, 255)  # red
+    bg = np.full((30, 30, 3), (200, 120, 60), np.uint8)  # blue-ish
+    lab = lambda bgr: cv2.cvtColor(bgr.reshape(1, -1, 3), cv2.COLOR_BGR2Lab).reshape(-1, 3)  # noqa: E731
+    m = local[..., 3] > 127
+    before = lab(local[..., :3][m]).astype(float).mean(0)
+    target = lab(bg).astype(float).mean(0)
+    for s in (0.25, 0.5, 1.0):
+        out = blend.colour_match(local, bg, 127, s)
+        after = lab(out[..., :3][m]).astype(float).mean(0)
+        assert np.allclose(after, before + s * (target - before), atol=3.0)
+    assert np.array_equal(blend.colour_match(local, bg, 127, 0.0), local)
+
+
+def test_sharpness_match_blurs_a_sharp_crop_to_a_soft_background() -> None:
+    rng = np.random.default_rng(np.random.SeedSequence(3))
+    texture = rng.integers(0, 256, (40, 40, 3), dtype=np.uint8)
+    local = np.dstack([texture, np.full((40, 40), 255, np.uint8)])
+    noise = rng.integers(0, 256, (40, 40, 3), dtype=np.uint8)
+    soft = np.asarray(cv2.GaussianBlur(noise, (0, 0), 2.0), np.uint8)
+    sigma = blend.matched_sigma(local, soft, 127)
+    assert sigma > 0
+    # Measured on the interior (away from the crop's edge): blurred texture is no sharper
+    # than the background, and a clearly smaller sigma would not have been enough.
+    gray = cv2.cvtColor(texture, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    target = blend.sharpness(np.asarray(cv2.cvtColor(soft, cv2.COLOR_BGR2GRAY), np.uint8))
+
+    def inner(sig: float) -> float:
+        g = cv2.GaussianBlur(gray, (0, 0), sig)[8:-8, 8:-8]
+        return float(np.hypot(*np.gradient(g)).mean()) * 4.0  # Sobel ~ 4x central diff
+
+    assert inner(sigma) <= target * 1.25
+    assert inner(sigma * 0.5) > target * 0.8
+    assert blend.matched_sigma(local, texture, 127) == 0.0  # as sharp as it is: no blur
+
+
+def test_motion_kernel_points_along_its_direction() -> None:
+    for angle in (0.0, 30.0, 90.0, 135.0):
+        k = blend.motion_kernel(9.0, angle)
+        assert math.isclose(float(k.sum()), 1.0, rel_tol=1e-5)
+        ys, xs = np.nonzero(k > 0.5 * k.max())
+        c = k.shape[0] / 2.0
+        # Principal direction of the kernel's mass, measured.
+        cov = np.cov(np.stack([xs + 0.5 - c, -(ys + 0.5 - c)]))
+        _w, v = np.linalg.eigh(cov)
+        got = math.degrees(math.atan2(v[1, -1], v[0, -1])) % 180.0
+        assert min(abs(got - angle % 180), 180 - abs(got - angle % 180)) < 8.0
+
+
+# --------------------------------------------------------------------------------------------
+# Shadows
+# --------------------------------------------------------------------------------------------
+
+
+def test_shadows_fall_along_the_light_and_never_enter_labels(tmp_path: Path) -> None:
+    make_backgrounds(tmp_path / "bg_white", "black", 1, (200, 160))
+    write_image(tmp_path / "bg_white" / "bg_0.png", np.full((160, 200, 3), 255, np.uint8))
+    data = arrow_recipe(
+        tmp_path,
+        backgrounds=[{"name": "white", "path": "bg_white"}],
+        robots_per_image=[1, 1],
+        shadows={
+            "direction_deg": [0, 360],
+            "offset": [0.15, 0.2],
+            "blur": [0.02, 0.04],
+            "strength": [0.5, 0.6],
+        },
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    for i in range(8):
+        plan = planner.plan(i)
+        assert plan.shadow is not None
+        frame, sample = render(plan, assets)
+        plain, plain_sample = render(replace(plan, shadow=None), assets)
+        assert sample.instances == plain_sample.instances
+        robot = decoded(sample.instances[0])
+        # Shadow pixels: darkened white background outside the robot.
+        dark = (frame.astype(int).sum(axis=2) < 3 * 240) & ~cv2.dilate(
+            robot.astype(np.uint8), np.ones((5, 5), np.uint8)
+        ).astype(bool)
+        assert dark.sum() > 20
+        # The robot itself is untouched (its opaque interior; soft rims show what is below).
+        core = cv2.erode(robot.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        assert core.sum() > 100
+        assert np.array_equal(frame[core], plain[core])
+        rows, cols = np.nonzero(dark)
+        rr, rc = np.nonzero(robot)
+        dx, dy = cols.mean() - rc.mean(), rows.mean() - rr.mean()
+        measured = math.degrees(math.atan2(-dy, dx)) % 360.0
+        assert angle_diff(measured, plan.shadow.direction_deg) < 25.0
+
+
+# --------------------------------------------------------------------------------------------
+# Determinism of every option together
+# --------------------------------------------------------------------------------------------
+
+
+def _all_options(tmp_path: Path, seed: int = 5) -> dict[str, Any]:
+    coco = make_coco(tmp_path / "coco")
+    return arrow_recipe(
+        tmp_path,
+        seed=seed,
+        backgrounds=[{"name": "noise", "path": "bg_noise"}],
+        decoys={
+            "annotations": str(coco),
+            "images": str(tmp_path / "coco" / "imgs"),
+            "per_image": [1, 3],
+            "min_area_px": 50,
+        },
+        blending={
+            "modes": {"alpha": 1, "feather": 1, "poisson": 1, "motion": 1},
+            "match_sharpness": True,
+            "colour_match": [0.2, 0.5],
+            "jitter": {"brightness": 0.1, "contrast": 0.1, "saturation": 0.1},
+        },
+        shadows={},
+        allow_truncation=True,
+        max_truncated_fraction=0.4,
+    )
+
+
+def test_every_option_deterministic_and_seeded(tmp_path: Path) -> None:
+    data = _all_options(tmp_path)
+    a = Assets(recipe_from(tmp_path, data))
+    b = Assets(recipe_from(tmp_path, data))
+    pa, pb = Planner(a), Planner(b)
+    for i in (0, 3, 7):
+        plan = pa.plan(i)
+        assert plan == pb.plan(i)
+        fa, sa = render(plan, a)
+        fb, sb = render(pb.plan(i), b)
+        assert np.array_equal(fa, fb)
+        assert sa == sb
+    # Image 7 alone equals image 7 after others; another seed gives other images.
+    assert Planner(a).plan(7) == pa.plan(7)
+    other = Assets(recipe_from(tmp_path, _all_options(tmp_path, seed=6)))
+    assert Planner(other).plan(3).to_json() != pa.plan(3).to_json()
+    # Turning blending on does not move robots (its draws have their own stream).
+    plain = {k: v for k, v in data.items() if k != "blending"}
+    pp = Planner(Assets(recipe_from(tmp_path, plain)))
+    for i in range(4):
+        with_fx, without = pa.plan(i), pp.plan(i)
+        assert [r.to_json()[:7] for r in with_fx.robots] == [
+            r.to_json()[:7] for r in without.robots
+        ]
+        assert with_fx.decoys == without.decoys
+        assert with_fx.shadow == without.shadow
+
+
+# --------------------------------------------------------------------------------------------
+# Truncation and floor masks
+# --------------------------------------------------------------------------------------------
+
+
+def test_truncation_flag_and_limit_measured(tmp_path: Path) -> None:
+    data = arrow_recipe(
+        tmp_path,
+        robots_per_image=[1, 1],
+        allow_truncation=True,
+        max_truncated_fraction=0.25,
+        min_visible_fraction=0.1,
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    truncated = 0
+    for i in range(60):
+        plan = planner.plan(i)
+        if not plan.robots:
+            continue
+        frame, sample = render(plan, assets)
+        inst = sample.instances[0]
+        seen = robot_pixels(frame)
+        mask = decoded(inst)
+        assert not (seen & ~mask).any()
+        assert (mask ^ seen).sum() <= 0.04 * mask.sum()
+        x, y, w, h = inst.bbox
+        touches = x == 0 or y == 0 or x + w == 200 or y + h == 160
+        assert inst.truncated == (inst.visible_fraction < 1.0)
+        if inst.truncated:
+            truncated += 1
+            assert touches
+            assert inst.visible_fraction >= 0.75 - 1e-9
+    assert truncated > 5
+    # The flag is exported (and only with allow_truncation).
+    assert Planner(Assets(recipe_from(tmp_path, arrow_recipe(tmp_path)))).plan(0)
+    plain = render(*_first(tmp_path))[1]
+    assert all(i.truncated is None for i in plain.instances)
+
+
+def _first(tmp_path: Path) -> tuple[ImagePlan, Assets]:
+    assets = Assets(recipe_from(tmp_path, arrow_recipe(tmp_path)))
+    return Planner(assets).plan(0), assets
+
+
+def test_floor_mask_restricts_placement_through_the_window(tmp_path: Path) -> None:
+    # A 300x200 source: allowed region is a band, marked white in the background itself,
+    # so the robot's centre can be checked against the windowed frame's pixels.
+    folder = tmp_path / "bg_band"
+    folder.mkdir()
+    bg = np.zeros((200, 300, 3), np.uint8)
+    bg[60:140, 30:270] = 255
+    write_image(folder / "band.png", bg)
+    write_image(tmp_path / "band_mask.png", bg[..., 0])
+    data = arrow_recipe(
+        tmp_path,
+        backgrounds=[{"name": "band", "path": "bg_band", "floor_mask": "band_mask.png"}],
+        robot_types={"arrow": {"size_px": [20, 30]}},
+        robots_per_image=[2, 3],
+    )
+    recipe = recipe_from(tmp_path, data)
+    check_recipe_assets(recipe)
+    assets = Assets(recipe)
+    planner = Planner(assets)
+    for i in range(15):
+        plan = planner.plan(i)
+        floor = assets.background_frame(
+            plan.background_source, plan.background_file, plan.window_x, plan.window_y
+        )
+        for r in plan.robots:
+            assert floor[int(r.center_y), int(r.center_x), 0] == 255
+
+
+# --------------------------------------------------------------------------------------------
+# Camera model
+# --------------------------------------------------------------------------------------------
+
+
+def _perspective_h() -> np.ndarray:
+    """A tilted camera: floor cm -> image px with a real perspective term."""
+    return np.array([[2.0, 0.3, 20.0], [0.1, 1.6, 15.0], [0.0005, 0.0015, 1.0]])
+
+
+def test_homography_from_points_recovers_a_known_camera() -> None:
+    h = _perspective_h()
+    floor = [(0.0, 0.0), (100.0, 0.0), (100.0, 80.0), (0.0, 80.0), (30.0, 60.0)]
+    image = [apply_homography(h, *p) for p in floor]
+    got = homography_from_points(image, floor)
+    for p in [(10.0, 70.0), (90.0, 5.0)]:
+        assert np.allclose(apply_homography(got, *p), apply_homography(h, *p), atol=1e-6)
+    with pytest.raises(ValueError, match="collinear"):
+        homography_from_points([*image[:3], (0.0, 0.0)], [(0, 0), (1, 1), (2, 2), (0, 5)])
+
+
+def test_pixels_per_cm_matches_measured_square() -> None:
+    h = _perspective_h()
+    for x, y in [(10.0, 10.0), (80.0, 60.0)]:
+        # A 1 cm square's image area, measured by the shoelace formula.
+        q = [
+            apply_homography(h, x + dx, y + dy)
+            for dx, dy in [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]
+        ]
+        area = 0.5 * abs(
+            sum(q[i][0] * q[(i + 1) % 4][1] - q[(i + 1) % 4][0] * q[i][1] for i in range(4))
+        )
+        assert math.isclose(pixels_per_cm(h, x, y), math.sqrt(area), rel_tol=1e-3)
+
+
+def test_floor_heading_follows_the_floor_axes() -> None:
+    # Floor X to the right, Y up the image: floor heading == image heading.
+    up = np.array([[10.0, 0.0, 0.0], [0.0, -10.0, 500.0], [0.0, 0.0, 1.0]])
+    # Floor X down the image, Y to the right (a swap): heading maps to atan2(cos, -sin).
+    swap = np.array([[0.0, 10.0, 0.0], [10.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    for hd in (0.0, 30.0, 90.0, 200.0, 315.0):
+        assert angle_diff(floor_heading(np.linalg.inv(up), (100, 100), hd), hd) < 1e-6
+        r = math.radians(hd)
+        want = math.degrees(math.atan2(math.cos(r), -math.sin(r))) % 360
+        assert angle_diff(floor_heading(np.linalg.inv(swap), (100, 100), hd), want) < 1e-6
+
+
+def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
+    h = _perspective_h()
+    floor = [(0.0, 0.0), (80.0, 0.0), (80.0, 70.0), (0.0, 70.0)]
+    points = [[list(apply_homography(h, *p)), list(p)] for p in floor]
+    make_backgrounds(tmp_path / "bg_cam", "black", 1, (200, 160))
+    data = arrow_recipe(
+        tmp_path,
+        backgrounds=[
+            {"name": "cam", "path": "bg_cam", "camera": {"points": points, "height_cm": 300.0}}
+        ],
+        robot_types={
+            "arrow": {"size_px": [60, 90], "physical": {"size_cm": [20, 30], "height_cm": 30.0}}
+        },
+        robots_per_image=[1, 1],
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    checked = 0
+    for i in range(12):
+        plan = planner.plan(i)
+        if not plan.robots:
+            continue
+        robot = plan.robots[0]
+        assert robot.floor is not None
+        fx, fy, alt, fh = robot.floor
+        frame, sample = render(plan, assets)
+        inst = sample.instances[0]
+        assert inst.floor_position_cm == (fx, fy, alt)
+        mask = decoded(inst)
+        # Pasted length measured from pixels along the measured heading.
+        hd = math.radians(measured_heading(frame, mask))
+        ys, xs = np.nonzero(mask)
+        along = (xs + 0.5) * math.cos(hd) - (ys + 0.5) * math.sin(hd)
+        length = float(along.max() - along.min() + 1)
+        # Expected: size_cm * (px per cm at the floor point, measured on H) * the height factor.
+        q = [
+            apply_homography(h, fx + dx, fy + dy)
+            for dx, dy in [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]
+        ]
+        area = 0.5 * abs(
+            sum(q[k][0] * q[(k + 1) % 4][1] - q[(k + 1) % 4][0] * q[k][1] for k in range(4))
+        )
+        factor = 300.0 / (300.0 - 30.0)
+        # The crop is the arrow's full 120 px length: size_cm is its longest side.
+        size_cm = robot.scale * 120.0 / (math.sqrt(area) * factor)
+        assert 20.0 - 1e-6 <= size_cm <= 30.0 + 1e-6
+        assert math.isclose(length, robot.scale * 120.0, abs_tol=2.5)
+        # The box centre maps back to the floor position (the paper's 3D position).
+        x, y, w, hh = inst.bbox
+        back = floor_position(
+            np.linalg.inv(h), (robot.center_x, robot.center_y), (100.0, 80.0), 300.0, 30.0
+        )
+        assert np.allclose(back, (fx, fy), atol=1e-6)
+        # (the arrow is not symmetric end to end: its box centre is near, not on, the crop's)
+        near = 0.1 * robot.scale * 120.0 + 1.0
+        assert abs((x + w / 2) - robot.center_x) < near
+        assert abs((y + hh / 2) - robot.center_y) < near
+        assert (
+            angle_diff(fh, floor_heading(np.linalg.inv(h), back_px(h, fx, fy), inst.heading_deg))
+            < 1e-3
+        )
+        checked += 1
+    assert checked >= 6
+
+
+def back_px(h: np.ndarray, fx: float, fy: float) -> tuple[float, float]:
+    return apply_homography(h, fx, fy)
+
+
+def test_camera_recipe_errors_name_the_field(tmp_path: Path) -> None:
+    data = arrow_recipe(
+        tmp_path,
+        backgrounds=[
+            {
+                "name": "black",
+                "path": "bg_black",
+                "camera": {"points": [[[0, 0], [0, 0]]] * 3, "height_cm": 200},
+            }
+        ],
+    )
+    with pytest.raises(RecipeError) as err:
+        parse_recipe(data)
+    assert err.value.where == "backgrounds.0.camera"
+    collinear = [[[0, 0], [0, 0]], [[1, 1], [1, 1]], [[2, 2], [2, 2]], [[0, 5], [0, 5]]]
+    data["backgrounds"][0]["camera"]["points"] = collinear
+    with pytest.raises(RecipeError) as err:
+        check_recipe_assets(recipe_from(tmp_path, data))
+    assert err.value.where == "backgrounds.0.camera.points"
+
+
+def test_calibrate_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    h = _perspective_h()
+    floor = [(0.0, 0.0), (80.0, 0.0), (80.0, 70.0), (0.0, 70.0)]
+    args = ["calibrate", "--height-cm", "250"]
+    for p in floor:
+        u, v = apply_homography(h, *p)
+        args += ["--point", f"{u:.6f},{v:.6f}={p[0]},{p[1]}"]
+    image = tmp_path / "bg.png"
+    write_image(image, np.zeros((160, 200, 3), np.uint8))
+    check = tmp_path / "check.png"
+    assert main([*args, "--image", str(image), "--out", str(check), "--grid-cm", "10"]) == 0
+    out = capsys.readouterr().out
+    import yaml
+
+    camera = yaml.safe_load(out)["camera"]
+    assert camera["height_cm"] == 250
+    got = np.asarray(camera["homography"])
+    assert np.allclose(
+        apply_homography(got, 40.0, 35.0), apply_homography(h, 40.0, 35.0), atol=1e-3
+    )
+    grid = cv2.imread(str(check))
+    assert grid is not None
+    assert (grid[..., 1] > 100).sum() > 100
+    assert main(["calibrate", "--point", "1,2=3"]) == 1
+    assert "error: --point #1: expected U,V=X,Y" in capsys.readouterr().err
