@@ -21,6 +21,9 @@ from robcompose.errors import InputError, OutputError
 
 Image = NDArray[np.uint8]
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)  # reading the umask needs setting it; restored at once
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 MAX_IMAGE_PIXELS = 200_000_000
@@ -165,6 +168,8 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+        # mkstemp creates 0600 files; give the final file the usual umask-derived mode.
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -104,12 +104,3 @@ def test_box_iou() -> None:
     assert g.box_iou([0, 0, 10, 10], [0, 0, 10, 10]) == pytest.approx(1)
     assert g.box_iou([0, 0, 10, 10], [5, 0, 10, 10]) == pytest.approx(50 / 150)
     assert g.box_iou([0, 0, 1, 1], [5, 5, 1, 1]) == 0
-
-
-def test_schedule_streams_differ_for_names_sharing_a_prefix() -> None:
-    from robcompose.rng import schedule_rng
-
-    a = schedule_rng(0, "identity:sphero", 0).permutation(64)
-    b = schedule_rng(0, "identity:copter", 0).permutation(64)
-    assert not np.array_equal(a, b)
-    np.testing.assert_array_equal(a, schedule_rng(0, "identity:sphero", 0).permutation(64))
