@@ -24,12 +24,14 @@ such position is left out of the image and counted in the plan's ``dropped``. Wi
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from robcompose.compose.assets import Assets, PreparedCrop
 from robcompose.compose.camera import (
@@ -63,6 +65,10 @@ class Schedule:
 
     ``item(j)`` is the item at position ``j``; ``rank(j)`` how often that item occurs before
     ``j``. Grown lazily block by block and cached; depends on ``(seed, name)`` only.
+
+    Memory stays small in ``j`` (a worker rendering image 990,000 grows every schedule that
+    far): items are kept as one byte (or four) each, and ranks are not stored but counted
+    from a per-block snapshot of the item counts.
     """
 
     def __init__(self, weights: Sequence[float], seed: int, name: str) -> None:
@@ -73,24 +79,32 @@ class Schedule:
         self.seed = seed
         self.key = name
         self.block = max(SCHEDULE_BLOCK, 2 * w.size)
-        self._items: list[int] = []
-        self._ranks: list[int] = []
-        self._dealt = np.zeros(w.size, dtype=np.int64)  # counts dealt so far
-        self._seen = np.zeros(w.size, dtype=np.int64)  # counts in _items so far
+        self._items = array("B" if w.size <= 256 else "i")
+        self._block_seen = array("q")  # item counts before each block, block after block
+        # Python floats: the same IEEE operations as numpy's, faster for a few items.
+        self._shares = [float(v) for v in self.shares]
+        self._dealt = [0] * w.size  # counts dealt so far
+        self._seen = [0] * w.size  # counts in _items so far
 
     def _grow(self, upto: int) -> None:
+        shares, dealt = self._shares, self._dealt
         while len(self._items) <= upto:
             start = len(self._items)
             block: list[int] = []
             for t in range(start + 1, start + self.block + 1):
                 # Deal to the item furthest below its share at position t (ties: lowest).
-                k = int(np.argmax(self.shares * t - self._dealt))
-                self._dealt[k] += 1
+                k, best = 0, shares[0] * t - dealt[0]
+                for m in range(1, len(shares)):
+                    gap = shares[m] * t - dealt[m]
+                    if gap > best:
+                        k, best = m, gap
+                dealt[k] += 1
                 block.append(k)
             order = schedule_rng(self.seed, self.key, start // self.block).permutation(len(block))
-            for k in (block[o] for o in order):
+            self._block_seen.extend(self._seen)
+            for o in order:
+                k = block[o]
                 self._items.append(k)
-                self._ranks.append(int(self._seen[k]))
                 self._seen[k] += 1
 
     def item(self, j: int) -> int:
@@ -99,7 +113,10 @@ class Schedule:
 
     def rank(self, j: int) -> int:
         self._grow(j)
-        return self._ranks[j]
+        k = self._items[j]
+        b = j // self.block
+        start = b * self.block
+        return self._block_seen[b * len(self._seen) + k] + self._items[start:j].count(k)
 
 
 class CountSchedule:
@@ -108,7 +125,7 @@ class CountSchedule:
     def __init__(self, lo: int, hi: int, seed: int, name: str) -> None:
         self.lo = lo
         self.schedule = Schedule([1.0] * (hi - lo + 1), seed, name)
-        self._offsets = [0]
+        self._offsets = array("q", [0])  # 8 bytes per image, not a Python int each
 
     def value(self, i: int) -> int:
         return self.lo + self.schedule.item(i)
@@ -122,14 +139,15 @@ class CountSchedule:
 
 
 @lru_cache(maxsize=4096)
-def _permutation(seed: int, key: str, epoch: int, n: int) -> tuple[int, ...]:
-    return tuple(int(v) for v in schedule_rng(seed, key, epoch).permutation(n))
+def _permutation(seed: int, key: str, epoch: int, n: int) -> NDArray[np.int64]:
+    # An array, not a tuple of ints: a million-file background source costs 8 MB, not 36.
+    return schedule_rng(seed, key, epoch).permutation(n)
 
 
 def cycle_pick(seed: int, name: str, rank: int, n: int) -> int:
     """The ``rank``-th pick from ``n`` equal items: each run of ``n`` picks is a fresh
     permutation, so every item is used equally often (within one)."""
-    return _permutation(seed, name, rank // n, n)[rank % n]
+    return int(_permutation(seed, name, rank // n, n)[rank % n])
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,195 @@
+"""Scale figures of ``robcompose generate``, each measured in one run of this script:
+
+1. Peak memory vs ``count``: peak RSS (max over the generating process and its workers) of
+   1,000 vs 10,000 images of a small frame; flat means within 10 %.
+2. Peak memory vs the number of background files: 10 vs 10,000 files in one source.
+3. Throughput: images per second of the local executor with 1 worker (and its images per
+   CPU-second) and with ``--workers``, and of the Ray executor (when ray is importable)
+   with ``--workers``, on the same recipe; wall time includes start-up (Ray's: seconds).
+
+Every run is a fresh subprocess (``ru_maxrss`` of itself and its waited-for children), on
+the built-in demo crops and code-generated backgrounds. Run:
+
+    .venv/bin/python benchmarks/scale.py [--small 1000] [--large 10000] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robcompose.demo import demo_root
+from robcompose.images import write_image
+
+CHILD = """
+import json, os, resource, sys, threading, time
+from robcompose.pipeline import generate
+from robcompose.recipe import parse_recipe
+
+# Peak RSS of the workers: forkserver / Ray workers are not children this process waits
+# for, so poll VmHWM (the kernel's peak RSS) of every descendant until the end.
+peaks = {}
+done = threading.Event()
+
+def descendants():
+    parent_of = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    parent_of[int(d)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                pass
+    me, out = os.getpid(), []
+    for pid in parent_of:
+        p = pid
+        while p in parent_of and p != me and p > 1:
+            p = parent_of[p]
+        if p == me and pid != me:
+            out.append(pid)
+    return out
+
+def poll():
+    while not done.is_set():
+        for pid in descendants():
+            try:
+                with open(f"/proc/{pid}/status") as f:
+                    for line in f:
+                        if line.startswith("VmHWM:"):
+                            peaks[pid] = max(peaks.get(pid, 0), int(line.split()[1]))
+            except OSError:
+                pass
+        done.wait(0.05)
+
+threading.Thread(target=poll, daemon=True).start()
+recipe = parse_recipe(json.loads(sys.argv[1]))
+t0 = time.perf_counter()
+cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+generate(recipe, sys.argv[2], workers=int(sys.argv[3]), executor=sys.argv[4], progress=False)
+wall = time.perf_counter() - t0
+done.set()
+me = resource.getrusage(resource.RUSAGE_SELF)
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+cpu = me.ru_utime + me.ru_stime - cpu0.ru_utime - cpu0.ru_stime + kids.ru_utime + kids.ru_stime
+print(json.dumps({"wall_s": wall, "cpu_s": cpu, "rss_parent_kb": me.ru_maxrss,
+                  "rss_children_kb": max(peaks.values(), default=0)}))
+"""
+
+
+def backgrounds(folder: Path, n: int, size: tuple[int, int] = (80, 60)) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        rng = np.random.default_rng(np.random.SeedSequence(7, spawn_key=(i,)))
+        image = rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+        write_image(folder / f"bg_{i:06d}.png", image)
+    return folder
+
+
+def recipe(count: int, bg: Path, executor: str = "local", size: int = 64) -> dict[str, Any]:
+    return {
+        "seed": 3,
+        "count": count,
+        "image_size": [size, size * 3 // 4],
+        "library": str(demo_root() / "crops"),
+        "backgrounds": [{"name": "noise", "path": str(bg)}],
+        "robots_per_image": [1, 2],
+        "robot_types": {t: {"size_px": [12, 16]} for t in ("sphero", "copter", "youbot")},
+        "image_format": "jpg",
+        "executor": executor,
+    }
+
+
+def run(data: dict[str, Any], out: Path, workers: int, executor: str) -> dict[str, float]:
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD, json.dumps(data), str(out), str(workers), executor],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if proc.returncode != 0:
+        raise SystemExit(proc.stderr)
+    result: dict[str, float] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return result
+
+
+def peak_mb(r: dict[str, float]) -> float:
+    return max(r["rss_parent_kb"], r["rss_children_kb"]) / 1024
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--small", type=int, default=1000)
+    parser.add_argument("--large", type=int, default=10000)
+    parser.add_argument("--many-backgrounds", type=int, default=10000)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--speed-count", type=int, default=600)
+    parser.add_argument("--speed-size", type=int, default=320, help="frame width, pixels")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        few = backgrounds(tmp / "bg_few", 10)
+        many = backgrounds(tmp / "bg_many", args.many_backgrounds)
+
+        print(f"1. peak RSS vs count ({args.workers} workers, 64x48 JPEG frames)")
+        rows = {}
+        for n in (args.small, args.large):
+            rows[n] = run(recipe(n, few), tmp / f"count_{n}", args.workers, "local")
+            r = rows[n]
+            print(
+                f"   count {n:>7}: parent {r['rss_parent_kb'] / 1024:6.1f} MB, largest worker "
+                f"{r['rss_children_kb'] / 1024:6.1f} MB, {n / r['wall_s']:7.1f} images/s"
+            )
+        ratio = peak_mb(rows[args.large]) / peak_mb(rows[args.small])
+        print(f"   peak ratio {args.large} / {args.small} images: {ratio:.3f}")
+
+        print(f"2. peak RSS vs background files ({args.small} images)")
+        rows_bg = {}
+        for name, folder, k in (("few", few, 10), ("many", many, args.many_backgrounds)):
+            rows_bg[name] = run(
+                recipe(args.small, folder), tmp / f"ds_bg_{name}", args.workers, "local"
+            )
+            r = rows_bg[name]
+            print(
+                f"   {k:>7} files: parent {r['rss_parent_kb'] / 1024:6.1f} MB, largest worker "
+                f"{r['rss_children_kb'] / 1024:6.1f} MB"
+            )
+        ratio = peak_mb(rows_bg["many"]) / peak_mb(rows_bg["few"])
+        print(f"   peak ratio {args.many_backgrounds} / 10 files: {ratio:.3f}")
+
+        w = args.speed_size
+        print(
+            f"3. throughput, {args.speed_count} images {w}x{w * 3 // 4} JPEG, "
+            f"{args.workers} workers"
+        )
+        executors = ["local"]
+        try:
+            import ray  # noqa: F401
+
+            executors.append("ray")
+        except ImportError:
+            print("   (ray not installed: pip install 'robcompose[ray]')")
+        speed = {}
+        for ex, workers in [("local", 1)] + [(ex, args.workers) for ex in executors]:
+            data = recipe(args.speed_count, few, ex, size=w)
+            r = run(data, tmp / f"speed_{ex}_{workers}", workers, ex)
+            speed[ex, workers] = args.speed_count / r["wall_s"]
+            line = f"   {ex:>5}, {workers} worker(s): {speed[ex, workers]:6.1f} images/s"
+            if workers == 1:  # in-process: the CPU time is all this process's
+                line += f" ({args.speed_count / r['cpu_s']:.1f} images per CPU-second)"
+            print(line + f", {r['wall_s']:.1f} s wall incl. start-up")
+        local = speed["local", args.workers]
+        print(f"   local {args.workers} / 1 worker(s): {local / speed['local', 1]:.2f}")
+        if ("ray", args.workers) in speed:
+            ratio = speed["ray", args.workers] / local
+            print(f"   ray / local at {args.workers} workers: {ratio:.2f}")
+
+
+if __name__ == "__main__":
+    main()
