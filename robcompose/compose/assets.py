@@ -4,10 +4,14 @@ within a byte budget)."""
 
 from __future__ import annotations
 
+import os
+from array import array
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, overload
 
 import cv2
 import numpy as np
@@ -47,28 +51,74 @@ def open_recipe_library(recipe: Recipe) -> CropLibrary:
     return load_library(resolve_asset(recipe.library))
 
 
-def list_backgrounds(path: str, *, check: bool = False) -> tuple[Path, ...]:
+class BackgroundFiles(Sequence[Path]):
+    """The image files of one background source, sorted by name, stored compactly: the
+    names' UTF-8 bytes in one buffer plus their offsets (about name length + 8 bytes per
+    file, not a ``Path`` object of several hundred bytes each), so a source of a million
+    files costs tens of MB per worker. ``files[i]`` is a ``Path``."""
+
+    def __init__(self, folder: Path, names: Sequence[str]) -> None:
+        self.folder = folder
+        encoded = [n.encode("utf-8") for n in names]
+        self._blob = b"".join(encoded)
+        self._ends = array("q", accumulate(len(e) for e in encoded))
+
+    def __len__(self) -> int:
+        return len(self._ends)
+
+    def name(self, i: int) -> str:
+        start = self._ends[i - 1] if i > 0 else 0
+        return self._blob[start : self._ends[i]].decode("utf-8")
+
+    @overload
+    def __getitem__(self, i: int) -> Path: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[Path]: ...
+    def __getitem__(self, i: int | slice) -> Path | list[Path]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self.folder / self.name(i)
+
+    def index_of(self, name: str) -> int | None:
+        """Position of the file called ``name`` (binary search), None if absent."""
+        lo, hi = 0, len(self)
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if self.name(mid) < name:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo if lo < len(self) and self.name(lo) == name else None
+
+
+def list_backgrounds(path: str, *, check: bool = False) -> BackgroundFiles:
     """Image files of a background source (a folder, non-recursive, sorted by name; or one
-    file). With ``check``, each file's header and end marker are verified (cheap, no full
-    decode), so a broken file fails before any work starts. Raises InputError naming it."""
+    file), listed with ``os.scandir`` (no per-file ``stat``). With ``check``, each file's
+    header and end marker are verified (cheap, no full decode), so a broken file fails
+    before any work starts. Raises InputError naming it."""
     p = resolve_asset(path)
     if p.is_file():
-        files: tuple[Path, ...] = (p,)
+        files = BackgroundFiles(p.parent, [p.name])
     elif p.is_dir():
         try:
-            files = tuple(
-                sorted(
-                    f
-                    for f in p.iterdir()
-                    if f.suffix.lower() in IMAGE_SUFFIXES
-                    and not f.name.startswith(".")
-                    and f.is_file()
+            with os.scandir(p) as entries:
+                names = sorted(
+                    e.name
+                    for e in entries
+                    if os.path.splitext(e.name)[1].lower() in IMAGE_SUFFIXES
+                    and not e.name.startswith(".")
+                    and e.is_file()
                 )
-            )
         except OSError as exc:
             raise InputError(f"cannot list background folder: {exc.strerror}", where=p) from exc
-        if not files:
+        if not names:
             raise InputError("background folder holds no image files", where=p)
+        files = BackgroundFiles(p, names)
+        del names
     else:
         raise InputError("background folder or file not found", where=p)
     if check:
@@ -120,9 +170,6 @@ class Assets:
         self.recipe = recipe
         self.library = open_recipe_library(recipe)
         self.backgrounds = {b.name: list_backgrounds(b.path) for b in recipe.backgrounds}
-        self._bg_by_name = {
-            (source, f.name): f for source, files in self.backgrounds.items() for f in files
-        }
         self._crops: dict[str, PreparedCrop] = {}
         self._bg_cache: OrderedDict[tuple[str, str], Image] = OrderedDict()
         self._bg_bytes = 0
@@ -146,10 +193,11 @@ class Assets:
         return got
 
     def background_path(self, source: str, file_name: str) -> Path:
-        try:
-            return self._bg_by_name[(source, file_name)]
-        except KeyError:
-            raise InputError(f"no background {file_name!r} in source {source!r}") from None
+        files = self.backgrounds.get(source)
+        at = None if files is None else files.index_of(file_name)
+        if files is None or at is None:
+            raise InputError(f"no background {file_name!r} in source {source!r}")
+        return files[at]
 
     def background(self, source: str, file_name: str) -> tuple[Image, bool]:
         """The background scaled to cover the output size (BGR uint8), and whether it is
