@@ -11,6 +11,12 @@ masks, RLE labels) + JPEG encode, in one process, OpenCV single-threaded, with
 Prints images per CPU-second for each and the ratios to the floor. Run:
 
     .venv/bin/python benchmarks/compose.py [--images 40] [--rounds 3]
+
+With ``--options`` it measures instead the cost of each realism option (docs/realism.md)
+relative to plain alpha pasting, all in the same run with interleaved rounds, both for plan +
+render alone and for plan + render + JPEG encode (cached backgrounds):
+
+    .venv/bin/python benchmarks/compose.py --options [--images 30] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -64,7 +71,7 @@ def _floor(paths: list[Path], n: int) -> float:
 class _Compositor:
     """Plan + render + encode, with assets opened and crops decoded before timing."""
 
-    def __init__(self, folder: Path, budget: int) -> None:
+    def __init__(self, folder: Path, budget: int, **options: Any) -> None:
         recipe = parse_recipe(
             {
                 "seed": 1,
@@ -74,6 +81,7 @@ class _Compositor:
                 "robots_per_image": [1, 4],
                 "robot_types": {t: {"size_px": [100, 200]} for t in ("sphero", "copter", "youbot")},
                 "jpeg_quality": QUALITY,
+                **options,
             }
         )
         self.assets = Assets(recipe, background_budget=budget)
@@ -84,16 +92,79 @@ class _Compositor:
         self.robots = 0
         self.images = 0
 
-    def run(self, n: int) -> float:
+    def run(self, n: int, *, encode: bool = True, start: int | None = None) -> float:
+        """Images per CPU-second over ``n`` images (from ``start``, else the next ones)."""
+        first = self.next if start is None else start
         t0 = time.process_time()
-        for i in range(self.next, self.next + n):
+        for i in range(first, first + n):
             frame, sample = render(self.planner.plan(i), self.assets)
-            encode_image(frame, ".jpg", jpeg_quality=QUALITY)
+            if encode:
+                encode_image(frame, ".jpg", jpeg_quality=QUALITY)
             self.robots += len(sample.instances)
         rate = n / (time.process_time() - t0)
-        self.next += n
+        if start is None:
+            self.next += n
         self.images += n
         return rate
+
+
+REALDATA_COCO = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "coco2017-ccby"
+
+OPTIONS: dict[str, dict[str, Any]] = {
+    "plain alpha pasting": {},
+    "feather": {"blending": {"modes": {"feather": 1}}},
+    "shadows": {"shadows": {}},
+    "colour match (Lab)": {"blending": {"colour_match": [0.3, 0.7]}},
+    "feather + shadows + colour": {
+        "blending": {"modes": {"feather": 1}, "colour_match": [0.3, 0.7]},
+        "shadows": {},
+    },
+    "jitter": {"blending": {"jitter": {"brightness": 0.1, "contrast": 0.2, "saturation": 0.2}}},
+    "sharpness match": {"blending": {"match_sharpness": True}},
+    "motion blur": {"blending": {"modes": {"motion": 1}}},
+    "poisson (ROI only)": {"blending": {"modes": {"poisson": 1}}},
+}
+
+
+def _options_main(args: argparse.Namespace) -> None:
+    """Cost of each realism option relative to plain pasting, same images, same run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "bg"
+        _backgrounds(folder, args.backgrounds)
+        options = dict(OPTIONS)
+        if REALDATA_COCO.is_dir():
+            options["decoys (0-3 COCO, real data)"] = {
+                "decoys": {
+                    "annotations": str(REALDATA_COCO / "instances_subset.json"),
+                    "images": str(REALDATA_COCO),
+                    "size_px": [60, 200],
+                }
+            }
+        runs = {name: _Compositor(folder, 1 << 30, **opt) for name, opt in options.items()}
+        for c in runs.values():
+            c.run(args.backgrounds, start=0)  # warm-up: caches filled, decoys loaded
+        render_rates: dict[str, list[float]] = {name: [] for name in runs}
+        full_rates: dict[str, list[float]] = {name: [] for name in runs}
+        for _ in range(args.rounds):
+            # Every option renders the same image indices (same plans, same robots).
+            for name, c in runs.items():
+                render_rates[name].append(c.run(args.images, encode=False, start=100))
+                full_rates[name].append(c.run(args.images, encode=True, start=100))
+    base_r = float(np.median(render_rates["plain alpha pasting"]))
+    base_f = float(np.median(full_rates["plain alpha pasting"]))
+    print(
+        f"{args.rounds} rounds x {args.images} images at {W}x{H}, 1-4 robots of 100-200 px,"
+        " cached backgrounds; medians. Extra cost vs plain alpha pasting:"
+    )
+    print(f"{'option':34s} {'plan+render':>12s} {'+ JPEG encode':>14s}")
+    for name in runs:
+        r = float(np.median(render_rates[name]))
+        f = float(np.median(full_rates[name]))
+        print(f"{name:34s} {base_r / r - 1:+11.0%} {base_f / f - 1:+13.0%}")
+    print(
+        f"(plain: {base_r:.1f} images/CPU-s plan+render, {base_f:.1f} with encode;"
+        " target: feather + shadows + colour < +30 %)"
+    )
 
 
 def main() -> None:
@@ -101,8 +172,12 @@ def main() -> None:
     parser.add_argument("--images", type=int, default=40, help="images per round and mode")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--backgrounds", type=int, default=8)
+    parser.add_argument("--options", action="store_true", help="cost of each realism option")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    if args.options:
+        _options_main(args)
+        return
     floors, cached, uncached = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "bg"

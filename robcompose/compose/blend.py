@@ -23,43 +23,52 @@ from robcompose.images import Image
 FloatImage = NDArray[np.float32]
 
 
-def _straight(local: Image) -> tuple[FloatImage, FloatImage]:
-    """Premultiplied BGRA uint8 -> (straight BGR float32 in [0, 1], alpha float32 [0, 1])."""
-    alpha = local[..., 3].astype(np.float32) * (1.0 / 255.0)
-    colour = local[..., :3].astype(np.float32) * (1.0 / 255.0)
-    safe = np.where(alpha > 0, alpha, 1.0)[..., None]
-    return np.clip(colour / safe, 0.0, 1.0), alpha
-
-
-def _premultiplied(colour: FloatImage, alpha: FloatImage) -> Image:
-    """Straight BGR float [0, 1] + alpha float [0, 1] -> premultiplied BGRA uint8."""
-    out = np.empty((*alpha.shape, 4), np.uint8)
-    out[..., :3] = np.clip(colour * alpha[..., None] * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    out[..., 3] = np.clip(alpha * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return out
-
-
 def _odd(n: float) -> int:
     k = max(1, math.ceil(n))
     return k if k % 2 == 1 else k + 1
 
 
+def _straight_u8(local: Image) -> Image:
+    """Premultiplied BGRA -> straight BGR uint8 (0 where alpha is 0); SIMD, no floats."""
+    alpha3 = cv2.cvtColor(cv2.extractChannel(local, 3), cv2.COLOR_GRAY2BGR)
+    return np.asarray(
+        cv2.divide(cv2.cvtColor(local, cv2.COLOR_BGRA2BGR), alpha3, scale=255.0), np.uint8
+    )
+
+
+def _with_alpha(straight: Image, alpha: Image) -> Image:
+    """Straight BGR uint8 + alpha ``(h, w)`` uint8 -> premultiplied BGRA uint8 (rounded)."""
+    colour = cv2.multiply(straight, cv2.cvtColor(alpha, cv2.COLOR_GRAY2BGR), scale=1.0 / 255.0)
+    return np.asarray(cv2.merge([colour, alpha]), np.uint8)
+
+
+def split_straight(local: Image) -> tuple[Image, Image]:
+    """Premultiplied BGRA -> (straight BGR, alpha), both uint8: the form colour and edge
+    steps share, so a chain of them converts once each way."""
+    return _straight_u8(local), np.ascontiguousarray(local[..., 3])
+
+
+def merge_straight(straight: Image, alpha: Image) -> Image:
+    """Inverse of :func:`split_straight` (premultiplied BGRA uint8, rounded)."""
+    return _with_alpha(straight, alpha)
+
+
 def feather(local: Image, radius_px: float) -> Image:
-    """Soften the crop's edge: alpha eroded by ``radius_px`` then Gaussian-blurred with sigma
-    ``radius_px``, never above the original alpha (the crop does not grow). Colour keeps its
-    straight value, so only coverage changes."""
-    alpha = local[..., 3]
+    """Soften the crop's edge (see :func:`feather_alpha`); colour keeps its straight value,
+    so only coverage changes."""
+    straight, alpha = split_straight(local)
+    return merge_straight(straight, feather_alpha(alpha, radius_px))
+
+
+def feather_alpha(alpha: Image, radius_px: float) -> Image:
+    """Alpha ``(h, w)`` uint8 eroded by ``radius_px`` then blurred with standard deviation
+    ``radius_px``, never above the original (the crop does not grow)."""
     r = max(1, round(radius_px))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     eroded = cv2.erode(alpha, kernel)
-    soft = cv2.GaussianBlur(eroded, (0, 0), radius_px)
-    new = np.minimum(soft, alpha)
-    # Scale premultiplied colour by new / old alpha (exact where old alpha is > 0).
-    ratio = np.where(alpha > 0, new.astype(np.float32) / np.maximum(alpha, 1), 0.0)
-    out = np.empty_like(local)
-    out[..., :3] = np.clip(local[..., :3] * ratio[..., None] + 0.5, 0, 255).astype(np.uint8)
-    out[..., 3] = new
-    return out
+    # A stack blur of the same standard deviation: a Gaussian look-alike at half the cost.
+    soft = cv2.stackBlur(eroded, (_stack_size(radius_px),) * 2)
+    return np.asarray(cv2.min(soft, alpha), np.uint8)
 
 
 def motion_kernel(length_px: float, angle_deg: float) -> FloatImage:
@@ -103,18 +112,22 @@ def gaussian_blur(local: Image, sigma: float) -> tuple[int, Image]:
 
 
 def sharpness(gray: Image, mask: NDArray[np.bool_] | None = None) -> float:
-    """Mean gradient magnitude (Sobel, grey levels per pixel) of ``gray`` ``(h, w)`` uint8,
-    over ``mask`` (eroded by one pixel so a crop's own outline does not count) or all."""
-    g = gray.astype(np.float32)
-    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
-    mag = cv2.magnitude(gx, gy)
-    if mask is not None:
-        inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        if not inner.any():
-            return 0.0
-        return float(mag[inner].mean())
-    return float(mag[1:-1, 1:-1].mean()) if min(g.shape) > 2 else 0.0
+    """Mean gradient magnitude (3x3 Sobel, L1 norm ``|gx| + |gy|``) of ``gray`` ``(h, w)``
+    uint8, over ``mask`` (eroded by one pixel so a crop's own outline does not count) or
+    over all but the border pixels."""
+    if min(gray.shape) < 3:
+        return 0.0
+    gx = cv2.convertScaleAbs(cv2.Sobel(gray, cv2.CV_16S, 1, 0, ksize=3), alpha=0.25)
+    gy = cv2.convertScaleAbs(cv2.Sobel(gray, cv2.CV_16S, 0, 1, ksize=3), alpha=0.25)
+    mag = cv2.add(gx, gy)  # quarter-scale so uint8 holds it; undone below
+    if mask is None:
+        inner: Image = np.zeros(gray.shape, np.uint8)
+        inner[1:-1, 1:-1] = 1
+    else:
+        inner = np.asarray(cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)), np.uint8)
+    if not inner.any():
+        return 0.0
+    return 4.0 * float(cv2.mean(mag, mask=inner)[0])
 
 
 SHARPNESS_SIGMAS = (0.5, 0.8, 1.1, 1.5, 2.0, 2.6, 3.3)
@@ -126,8 +139,7 @@ def matched_sigma(local: Image, background: Image, threshold: int) -> float:
     the background's (``background``: the frame ROI under the crop, BGR); 0 if the crop is
     not sharper. Pure: the same pixels give the same sigma."""
     mask = local[..., 3] > threshold
-    colour, _ = _straight(local)
-    gray = np.asarray(cv2.cvtColor((colour * 255).astype(np.uint8), cv2.COLOR_BGR2GRAY), np.uint8)
+    gray = np.asarray(cv2.cvtColor(_straight_u8(local), cv2.COLOR_BGR2GRAY), np.uint8)
     target = sharpness(np.asarray(cv2.cvtColor(background, cv2.COLOR_BGR2GRAY), np.uint8))
     if sharpness(gray, mask) <= target:
         return 0.0
@@ -137,39 +149,108 @@ def matched_sigma(local: Image, background: Image, threshold: int) -> float:
     return SHARPNESS_SIGMAS[-1]
 
 
-def colour_match(local: Image, background: Image, threshold: int, strength: float) -> Image:
-    """Move the crop's Lab mean and std (over its mask) towards the background's (the frame
-    ROI under the crop, BGR ``(h, w, 3)``) by ``strength`` in [0, 1]: ``x' = (x - m_c) *
-    (s_b / s_c) ** strength + m_c + strength * (m_b - m_c)`` per channel."""
-    mask = local[..., 3] > threshold
-    if strength <= 0 or not mask.any():
+COLOUR_GAIN_LIMITS = (0.5, 2.0)
+"""Clamp of the brightness-contrast gain of colour matching (flat crops or floors have a
+near-zero std; their ratio means nothing)."""
+_GREY = np.array([0.114, 0.587, 0.299])  # BGR luma weights
+
+
+_LAB8_SCALE = np.array([100.0 / 255.0, 1.0, 1.0])
+_LAB8_OFFSET = np.array([0.0, -128.0, -128.0])
+
+
+def _lab_stats(
+    bgr: Image, mask: Image | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Lab mean and std (L in 0..100, a and b about 0) of a BGR uint8 image ``(h, w, 3)``
+    (over ``mask`` ``(h, w)`` uint8 when given), from OpenCV's 8-bit Lab."""
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr), cv2.COLOR_BGR2Lab)
+    mean, std = cv2.meanStdDev(lab, mask=mask)
+    return mean.ravel() * _LAB8_SCALE + _LAB8_OFFSET, std.ravel() * _LAB8_SCALE
+
+
+def _lab_to_bgr(lab: NDArray[np.float64]) -> NDArray[np.float64]:
+    px = np.asarray(lab, np.float32).reshape(1, 1, 3)
+    return cv2.cvtColor(px, cv2.COLOR_Lab2BGR).reshape(3).astype(np.float64) * 255.0
+
+
+def colour_map(
+    local: Image,
+    background: Image | None,
+    threshold: int,
+    strength: float,
+    brightness: float = 0.0,
+    contrast: float = 1.0,
+    saturation: float = 1.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The crop's colour change as one affine map of straight BGR, ``x' = A x + b``.
+
+    Colour matching (``strength`` in [0, 1], against ``background``, the frame ROI under the
+    crop): Lab mean and std of the crop's opaque pixels and of the background are measured
+    (on a sample); the crop's mean moves to ``m_c + strength * (m_b - m_c)`` in Lab and its
+    contrast is scaled by ``(std_b / std_c) ** strength`` of L (clamped to
+    :data:`COLOUR_GAIN_LIMITS`), applied about its mean colour. Then the jitter: ``contrast``
+    gain about the mean grey, ``saturation`` gain about each pixel's grey, ``brightness``
+    offset (fraction of 255)."""
+    a = np.eye(3)
+    b = np.zeros(3)
+    # Statistics from a 1-in-3 pixel grid: thousands of samples, a tenth of the cost.
+    grid = np.asarray(
+        cv2.cvtColor(np.ascontiguousarray(local[::3, ::3]), cv2.COLOR_BGRA2BGR), np.uint8
+    )
+    opaque = np.asarray(local[::3, ::3, 3] >= 250, np.uint8)  # straight == premultiplied
+    has_opaque = bool(opaque.any())
+    if (strength > 0 and background is not None and background.size) and has_opaque:
+        mc, sc = _lab_stats(grid, opaque)
+        mb, sb = _lab_stats(background[::3, ::3])
+        target = mc + strength * (mb - mc)
+        gain = float(np.clip((sb[0] / max(sc[0], 1e-3)) ** strength, *COLOUR_GAIN_LIMITS))
+        m_bgr, t_bgr = _lab_to_bgr(mc), _lab_to_bgr(target)
+        a = a * gain
+        b = t_bgr - gain * m_bgr
+    if contrast != 1.0 or brightness != 0.0:
+        mean_grey = 127.5
+        if has_opaque:
+            mean_grey = float(np.mean(cv2.mean(grid, mask=opaque)[:3]))
+        a = a * contrast
+        b = b * contrast + mean_grey * (1.0 - contrast) + brightness * 255.0
+    if saturation != 1.0:
+        sat = saturation * np.eye(3) + (1.0 - saturation) * np.outer(np.ones(3), _GREY)
+        a, b = sat @ a, sat @ b
+    return a, b
+
+
+def apply_colour_map(local: Image, a: NDArray[np.float64], b: NDArray[np.float64]) -> Image:
+    """Apply ``x' = A x + b`` (straight BGR) to a premultiplied BGRA crop: premultiplied it
+    reads ``c' = A c + b * alpha / 255``, one ``cv2.transform``; colour clipped to alpha."""
+    if is_identity(a, b):
         return local
-    colour, alpha = _straight(local)
-    lab = cv2.cvtColor(colour, cv2.COLOR_BGR2Lab)
-    bg = cv2.cvtColor(background.astype(np.float32) * (1.0 / 255.0), cv2.COLOR_BGR2Lab)
-    pix = lab[mask]
-    mc, sc = pix.mean(axis=0), pix.std(axis=0) + 1e-3
-    mb, sb = bg.reshape(-1, 3).mean(axis=0), bg.reshape(-1, 3).std(axis=0) + 1e-3
-    gain = (sb / sc) ** strength
-    out = (lab - mc) * gain + mc + strength * (mb - mc)
-    bgr = cv2.cvtColor(out.astype(np.float32), cv2.COLOR_Lab2BGR)
-    return _premultiplied(np.clip(bgr, 0.0, 1.0), alpha)
+    straight, alpha = split_straight(local)
+    return merge_straight(map_straight(straight, a, b), alpha)
+
+
+def is_identity(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+    return bool(np.array_equal(a, np.eye(3)) and not b.any())
+
+
+def map_straight(straight: Image, a: NDArray[np.float64], b: NDArray[np.float64]) -> Image:
+    """``x' = A x + b`` on straight BGR uint8 (saturating); 3-channel ``cv2.transform`` has
+    OpenCV's SIMD path, a 4-channel one does not."""
+    return np.asarray(cv2.transform(straight, np.hstack([a, b[:, None]])), np.uint8)
+
+
+def colour_match(local: Image, background: Image, threshold: int, strength: float) -> Image:
+    """Colour matching alone (see :func:`colour_map`)."""
+    if strength <= 0:
+        return local
+    return apply_colour_map(local, *colour_map(local, background, threshold, strength))
 
 
 def jitter(local: Image, brightness: float, contrast: float, saturation: float) -> Image:
-    """Photometric jitter of a crop's own colour: ``contrast`` gain about its mean grey,
-    ``brightness`` offset (fraction of full scale), ``saturation`` gain of Lab a, b."""
-    if brightness == 0 and contrast == 1 and saturation == 1:
-        return local
-    colour, alpha = _straight(local)
-    if saturation != 1:
-        lab = np.asarray(cv2.cvtColor(colour, cv2.COLOR_BGR2Lab), np.float32)
-        lab[..., 1:] *= np.float32(saturation)
-        colour = np.asarray(cv2.cvtColor(lab, cv2.COLOR_Lab2BGR), np.float32)
-    weight = alpha.sum()
-    mean = float((colour.mean(axis=2) * alpha).sum() / weight) if weight > 0 else 0.5
-    colour = (colour - mean) * contrast + mean + brightness
-    return _premultiplied(np.clip(colour, 0.0, 1.0), alpha)
+    """Photometric jitter alone (see :func:`colour_map`)."""
+    return apply_colour_map(
+        local, *colour_map(local, None, 0, 0.0, brightness, contrast, saturation)
+    )
 
 
 def poisson_paste(frame: Image, x0: int, y0: int, local: Image, threshold: int) -> None:
@@ -184,8 +265,7 @@ def poisson_paste(frame: Image, x0: int, y0: int, local: Image, threshold: int) 
     fr, fc, lr, lc = sl
     big = _pad_for(local, pad)[lr, lc]
     dst = frame[fr, fc]
-    colour, alpha = _straight(big)
-    src = (colour * 255.0 + 0.5).astype(np.uint8)
+    src = _straight_u8(big)
     mask = (big[..., 3] > threshold).astype(np.uint8) * 255
     # seamlessClone needs the mask off the image border (its Laplacian needs neighbours).
     mask[:1, :] = mask[-1:, :] = 0
@@ -199,37 +279,47 @@ def poisson_paste(frame: Image, x0: int, y0: int, local: Image, threshold: int) 
     # the box lands where it already is (no shift).
     centre = (bx + bw // 2, by + bh // 2)
     cloned = cv2.seamlessClone(src, np.ascontiguousarray(dst), mask, centre, cv2.NORMAL_CLONE)
-    a = alpha[..., None]
-    out = cloned.astype(np.float32) * a + dst.astype(np.float32) * (1.0 - a)
-    frame[fr, fc] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    # out = cloned * a + dst * (1 - a), in uint8 SIMD arithmetic.
+    a3 = cv2.cvtColor(np.ascontiguousarray(big[..., 3]), cv2.COLOR_GRAY2BGR)
+    frame[fr, fc] = cv2.add(
+        cv2.multiply(cloned, a3, scale=1.0 / 255.0),
+        cv2.multiply(dst, cv2.bitwise_not(a3), scale=1.0 / 255.0),
+    )
 
 
-def shadow_layer(alpha: Image, dx: float, dy: float, sigma: float) -> tuple[int, FloatImage]:
-    """A crop's cast shadow: its alpha ``(h, w)`` uint8 moved by ``(dx, dy)`` pixels (sub-
-    pixel, bilinear) and Gaussian-blurred with ``sigma``; float32 coverage in [0, 1] on the
-    ROI grown by the returned ``margin`` on every side."""
+def _stack_size(sigma: float) -> int:
+    """Odd stack-blur kernel size whose tent weights have standard deviation ``sigma``
+    (a tent of radius r has variance r (r + 2) / 6)."""
+    r = max(1, round(math.sqrt(1.0 + 6.0 * sigma * sigma) - 1.0))
+    return 2 * r + 1
+
+
+def shadow_layer(alpha: Image, dx: float, dy: float, sigma: float) -> tuple[int, Image]:
+    """A crop's cast shadow: its alpha ``(h, w)`` uint8 moved by ``(dx, dy)`` pixels
+    (rounded to whole pixels) and blurred with a stack blur of standard deviation ``sigma`` (a
+    Gaussian's cost-free look-alike); uint8 coverage on the ROI grown by the returned
+    ``margin`` on every side."""
     margin = math.ceil(max(abs(dx), abs(dy)) + 3 * sigma) + 1
     h, w = alpha.shape
-    m = np.array([[1.0, 0.0, dx + margin], [0.0, 1.0, dy + margin]])
-    moved = cv2.warpAffine(
-        alpha.astype(np.float32) * (1.0 / 255.0),
-        m,
-        (w + 2 * margin, h + 2 * margin),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0,
-    )
-    if sigma > 0:
-        moved = cv2.GaussianBlur(moved, (0, 0), sigma)
-    return margin, np.asarray(moved, np.float32)
+    # A whole-pixel shift: the blur that follows hides the half pixel, at no warp's cost.
+    ix, iy = round(dx) + margin, round(dy) + margin
+    moved = np.zeros((h + 2 * margin, w + 2 * margin), np.uint8)
+    moved[iy : iy + h, ix : ix + w] = alpha
+    if sigma > 0.3:
+        k = _stack_size(sigma)
+        moved = cv2.stackBlur(moved, (k, k))
+    return margin, np.asarray(moved, np.uint8)
 
 
-def darken(frame: Image, x0: int, y0: int, shadow: FloatImage, strength: float) -> None:
-    """``frame *= 1 - strength * shadow`` on the shadow's ROI at ``(x0, y0)`` (in place)."""
+def darken(frame: Image, x0: int, y0: int, shadow: Image, strength: float) -> None:
+    """``frame *= 1 - strength * shadow / 255`` on the shadow's ROI at ``(x0, y0)``, in place
+    (uint8 SIMD arithmetic)."""
     h, w = shadow.shape
     sl = clip_roi(x0, y0, w, h, frame.shape[1], frame.shape[0])
     if sl is None:
         return
     fr, fc, lr, lc = sl
-    keep = 1.0 - strength * shadow[lr, lc]
-    frame[fr, fc] = cv2.multiply(frame[fr, fc], cv2.merge([keep, keep, keep]), dtype=cv2.CV_8U)
+    keep = cv2.convertScaleAbs(shadow[lr, lc], alpha=-strength, beta=255.0)
+    frame[fr, fc] = cv2.multiply(
+        frame[fr, fc], cv2.cvtColor(keep, cv2.COLOR_GRAY2BGR), scale=1.0 / 255.0
+    )

@@ -20,15 +20,18 @@ import math
 
 from robcompose.compose.assets import Assets
 from robcompose.compose.blend import (
-    colour_match,
+    colour_map,
     darken,
-    feather,
+    feather_alpha,
     gaussian_blur,
-    jitter,
+    is_identity,
+    map_straight,
     matched_sigma,
+    merge_straight,
     motion_blur,
     poisson_paste,
     shadow_layer,
+    split_straight,
 )
 from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD
 from robcompose.compose.functional import (
@@ -155,17 +158,31 @@ def _paste_with_effects(
         return
     # The background around the paste site: the frame under the ROI, read before writing.
     under = frame[sl[0], sl[1]]
-    if fx.colour > 0:
-        local = colour_match(local, under, threshold, fx.colour)
-    local = jitter(local, fx.brightness, fx.contrast, fx.saturation)
+    # Colour matching and jitter are one affine colour map; it and feathering share one
+    # straight-colour round trip.
+    a, b = colour_map(
+        local,
+        under if fx.colour > 0 else None,
+        threshold,
+        fx.colour,
+        fx.brightness,
+        fx.contrast,
+        fx.saturation,
+    )
+    recolour = not is_identity(a, b)
+    if recolour or fx.mode == "feather":
+        straight, alpha = split_straight(local)
+        if recolour:
+            straight = map_straight(straight, a, b)
+        if fx.mode == "feather":
+            alpha = feather_alpha(alpha, fx.feather_px)
+        local = merge_straight(straight, alpha)
     if fx.match_sharpness:
         sigma = matched_sigma(local, under, threshold)
         if sigma > 0:
             margin, local = gaussian_blur(local, sigma)
             x0, y0 = x0 - margin, y0 - margin
-    if fx.mode == "feather":
-        local = feather(local, fx.feather_px)
-    elif fx.mode == "motion":
+    if fx.mode == "motion":
         margin, local = motion_blur(local, fx.motion_px, fx.motion_deg)
         x0, y0 = x0 - margin, y0 - margin
     elif fx.mode == "poisson":
