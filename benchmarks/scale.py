@@ -78,8 +78,11 @@ done.set()
 me = resource.getrusage(resource.RUSAGE_SELF)
 kids = resource.getrusage(resource.RUSAGE_CHILDREN)
 cpu = me.ru_utime + me.ru_stime - cpu0.ru_utime - cpu0.ru_stime + kids.ru_utime + kids.ru_stime
+from pathlib import Path
+size = sum(f.stat().st_size for f in Path(sys.argv[2]).rglob("*") if f.is_file())
 print(json.dumps({"wall_s": wall, "cpu_s": cpu, "rss_parent_kb": me.ru_maxrss,
-                  "rss_children_kb": max(peaks.values(), default=0)}))
+                  "rss_children_kb": max(peaks.values(), default=0),
+                  "bytes_per_image": size / recipe.count}))
 """
 
 
@@ -183,7 +186,10 @@ def main() -> None:
             line = f"   {ex:>5}, {workers} worker(s): {speed[ex, workers]:6.1f} images/s"
             if workers == 1:  # in-process: the CPU time is all this process's
                 line += f" ({args.speed_count / r['cpu_s']:.1f} images per CPU-second)"
-            print(line + f", {r['wall_s']:.1f} s wall incl. start-up")
+            print(
+                line + f", {r['wall_s']:.1f} s wall incl. start-up, "
+                f"{r['bytes_per_image'] / 1024:.0f} KiB per image on disk"
+            )
         local = speed["local", args.workers]
         print(f"   local {args.workers} / 1 worker(s): {local / speed['local', 1]:.2f}")
         if ("ray", args.workers) in speed:
