@@ -29,7 +29,7 @@ from robcompose.compose.decoys import open_decoys
 from robcompose.compose.plan import ImagePlan, Planner
 from robcompose.compose.render import render
 from robcompose.errors import RecipeError
-from robcompose.images import write_image
+from robcompose.images import encode_image, write_image
 from robcompose.realism import DecoySpec
 from robcompose.recipe import check_recipe_assets, parse_recipe
 
@@ -839,3 +839,37 @@ def test_calibrate_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     assert (grid[..., 1] > 100).sum() > 100
     assert main(["calibrate", "--point", "1,2=3"]) == 1
     assert "error: --point #1: expected U,V=X,Y" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# End to end: generate with every option, 1 vs 2 workers, COCO attributes round trip
+# --------------------------------------------------------------------------------------------
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+@pytest.mark.slow
+def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> None:
+    from robcompose.export.coco import read_dataset
+    from robcompose.pipeline import generate, render_image
+
+    data = _all_options(tmp_path)
+    data["count"] = 8
+    recipe = recipe_from(tmp_path, data)
+    generate(recipe, tmp_path / "one", workers=1, progress=False)
+    generate(recipe, tmp_path / "two", workers=2, progress=False)
+    a, b = _tree(tmp_path / "one"), _tree(tmp_path / "two")
+    assert sorted(a) == sorted(b)
+    for key in a:
+        assert a[key] == b[key], key
+    manifest = json.loads(a["manifest.json"])
+    assert manifest["recipe"]["blending"]["match_sharpness"] is True
+    _, splits = read_dataset(tmp_path / "one")
+    samples = {s.index: s for split in splits.values() for s in split}
+    frame, sample = render_image(recipe, 5)
+    assert samples[5] == sample  # truncated flags etc. survive the COCO round trip
+    assert all(inst.truncated is not None for inst in sample.instances)
+    on_disk = (tmp_path / "one" / "images" / sample.file_name).read_bytes()
+    assert on_disk == encode_image(frame, ".png")  # image 5 alone equals image 5 of the run

@@ -65,9 +65,8 @@ def feather_alpha(alpha: Image, radius_px: float) -> Image:
     ``radius_px``, never above the original (the crop does not grow)."""
     r = max(1, round(radius_px))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    eroded = cv2.erode(alpha, kernel)
-    # A stack blur of the same standard deviation: a Gaussian look-alike at half the cost.
-    soft = cv2.stackBlur(eroded, (_stack_size(radius_px),) * 2)
+    eroded = np.asarray(cv2.erode(alpha, kernel), np.uint8)
+    soft = tent_blur(eroded, radius_px)
     return np.asarray(cv2.min(soft, alpha), np.uint8)
 
 
@@ -287,28 +286,30 @@ def poisson_paste(frame: Image, x0: int, y0: int, local: Image, threshold: int) 
     )
 
 
-def _stack_size(sigma: float) -> int:
-    """Odd stack-blur kernel size whose tent weights have standard deviation ``sigma``
-    (a tent of radius r has variance r (r + 2) / 6)."""
-    r = max(1, round(math.sqrt(1.0 + 6.0 * sigma * sigma) - 1.0))
-    return 2 * r + 1
+def tent_blur(image: Image, sigma: float) -> Image:
+    """Blur with two passes of an odd box filter, a tent whose standard deviation is
+    ``sigma`` (a box of width w has variance (w^2 - 1) / 12): a Gaussian look-alike at O(1)
+    cost per pixel. (Not ``cv2.stackBlur``: its result depends on OpenCV's thread count, which
+    would make datasets depend on the number of workers.)"""
+    w = max(1, round(math.sqrt(6.0 * sigma * sigma + 1.0)))
+    w += 1 - w % 2
+    if w == 1:
+        return image
+    once = cv2.blur(image, (w, w))
+    return np.asarray(cv2.blur(once, (w, w)), np.uint8)
 
 
 def shadow_layer(alpha: Image, dx: float, dy: float, sigma: float) -> tuple[int, Image]:
     """A crop's cast shadow: its alpha ``(h, w)`` uint8 moved by ``(dx, dy)`` pixels
-    (rounded to whole pixels) and blurred with a stack blur of standard deviation ``sigma`` (a
-    Gaussian's cost-free look-alike); uint8 coverage on the ROI grown by the returned
-    ``margin`` on every side."""
+    (rounded to whole pixels) and blurred by :func:`tent_blur` with standard deviation
+    ``sigma``; uint8 coverage on the ROI grown by the returned ``margin`` on every side."""
     margin = math.ceil(max(abs(dx), abs(dy)) + 3 * sigma) + 1
     h, w = alpha.shape
     # A whole-pixel shift: the blur that follows hides the half pixel, at no warp's cost.
     ix, iy = round(dx) + margin, round(dy) + margin
     moved = np.zeros((h + 2 * margin, w + 2 * margin), np.uint8)
     moved[iy : iy + h, ix : ix + w] = alpha
-    if sigma > 0.3:
-        k = _stack_size(sigma)
-        moved = cv2.stackBlur(moved, (k, k))
-    return margin, np.asarray(moved, np.uint8)
+    return margin, tent_blur(moved, sigma)
 
 
 def darken(frame: Image, x0: int, y0: int, shadow: Image, strength: float) -> None:
