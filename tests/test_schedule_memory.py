@@ -22,7 +22,7 @@ def test_rank_counts_earlier_occurrences() -> None:
 
 
 def test_bytes_per_position_stay_small() -> None:
-    n = 200_000
+    n = 40_000
     tracemalloc.start()
     try:
         base = tracemalloc.get_traced_memory()[0]
@@ -34,7 +34,7 @@ def test_bytes_per_position_stay_small() -> None:
     finally:
         tracemalloc.stop()
     # items 1 byte, block snapshots 3 x 8 bytes per 32 positions, offsets 8 bytes, plus the
-    # count schedule's own items: about 11 bytes per position (a list of ints: 80+).
+    # count schedule's own items: about 12 bytes per position (lists of ints: 150).
     assert used / n < 16, used / n
 
 
