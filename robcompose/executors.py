@@ -4,11 +4,12 @@
   OpenCV thread pool is running can deadlock the children), each opening the recipe's
   assets once.
 - ``ray``: one Ray actor per worker on a Ray cluster (a local instance by default, or the
-  cluster at ``address``). The recipe and the crop library's files travel once through
-  Ray's object store, so workers need not see the library's folder; background images are
-  read from the recipe's paths and the shards written to the output path, so both must be
-  on storage every node mounts (NFS, a parallel file system, or a FUSE mount of an object
-  store). Needs the extra: ``pip install 'robcompose[ray]'``.
+  cluster at ``address``). The recipe, the crop library's files and the background file
+  lists (listed once by the driver) travel once through Ray's object store, so workers need
+  not see the library's folder nor list large background folders. Background images are
+  read from the recipe's paths and the shards written to the output path, so both must be on
+  storage every node mounts at the same path (NFS, a parallel file system). Needs the extra:
+  ``pip install 'robcompose[ray]'``.
 
 Both give byte-identical datasets: a shard's bytes depend on the recipe and its indices only.
 """
@@ -24,6 +25,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
+from robcompose.compose.assets import BackgroundFiles, list_recipe_backgrounds
 from robcompose.errors import OptionalDependencyError, RecipeError, RobcomposeError
 from robcompose.pipeline import ShardSpec, ShardWriter
 from robcompose.recipe import Recipe
@@ -45,13 +47,13 @@ class Executor(ABC):
 _WRITER: ShardWriter | Exception | None = None  # per worker process, set by _init_worker
 
 
-def _init_worker(recipe: Recipe, partial: Path) -> None:
+def _init_worker(recipe: Recipe, partial: Path, backgrounds: dict[str, BackgroundFiles]) -> None:
     global _WRITER
     import cv2
 
     cv2.setNumThreads(1)  # parallelism comes from the processes
     try:
-        _WRITER = ShardWriter(recipe, partial)
+        _WRITER = ShardWriter(recipe, partial, backgrounds=backgrounds)
     except Exception as exc:
         # A Pool restarts workers whose initializer raises, forever: keep the error and
         # raise it from the first task instead, so the parent reports it.
@@ -81,7 +83,10 @@ class LocalExecutor(Executor):
             return
         ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
         n = min(workers, len(shards))
-        with ctx.Pool(n, initializer=_init_worker, initargs=(recipe, partial)) as pool:
+        # Listed once here, pickled once per worker (a large folder is not listed n times).
+        lists = list_recipe_backgrounds(recipe)
+        args = (recipe, partial, lists)
+        with ctx.Pool(n, initializer=_init_worker, initargs=args) as pool:
             yield from pool.imap_unordered(_work, shards)
 
 
@@ -105,7 +110,13 @@ class RayShardWorker:
     """A Ray actor's state: the library unpacked into a local temporary folder once, then a
     :class:`ShardWriter` over the recipe pointing at it."""
 
-    def __init__(self, recipe: Recipe, bundle: dict[str, bytes], partial: str) -> None:
+    def __init__(
+        self,
+        recipe: Recipe,
+        bundle: dict[str, bytes],
+        backgrounds: dict[str, BackgroundFiles],
+        partial: str,
+    ) -> None:
         import cv2
 
         cv2.setNumThreads(1)
@@ -115,7 +126,7 @@ class RayShardWorker:
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_bytes(data)
         local = recipe.model_copy(update={"library": str(self.folder)})
-        self.writer = ShardWriter(local, Path(partial))
+        self.writer = ShardWriter(local, Path(partial), backgrounds=backgrounds)
 
     def run(self, shard: ShardSpec) -> int:
         return self.writer.run(shard)
@@ -155,9 +166,12 @@ class RayExecutor(Executor):
             # Shipped once: every actor gets the same object-store copies.
             recipe_ref = ray.put(recipe)
             bundle_ref = ray.put(library_bundle(recipe))
+            lists_ref = ray.put(list_recipe_backgrounds(recipe))
             actor_cls = ray.remote(num_cpus=1)(RayShardWorker)
             n = min(workers, len(shards))
-            actors = [actor_cls.remote(recipe_ref, bundle_ref, str(partial)) for _ in range(n)]
+            actors = [
+                actor_cls.remote(recipe_ref, bundle_ref, lists_ref, str(partial)) for _ in range(n)
+            ]
             pool = ray.util.ActorPool(actors)
             try:
                 for done in pool.map_unordered(lambda a, s: a.run.remote(s), list(shards)):

@@ -40,7 +40,7 @@ import numpy as np
 from tqdm import tqdm
 
 from robcompose import __version__
-from robcompose.compose.assets import Assets
+from robcompose.compose.assets import Assets, BackgroundFiles
 from robcompose.compose.plan import ImagePlan, Planner
 from robcompose.compose.render import render
 from robcompose.errors import OutputError, RecipeError, RobcomposeError
@@ -56,9 +56,11 @@ class Compositor:
     """A recipe's assets and planner, opened once: ``render(i)`` gives image ``i`` exactly as
     in a full run of the recipe (its seed and image size)."""
 
-    def __init__(self, recipe: Recipe) -> None:
+    def __init__(
+        self, recipe: Recipe, *, backgrounds: Mapping[str, BackgroundFiles] | None = None
+    ) -> None:
         self.recipe = recipe
-        self.assets = Assets(recipe)
+        self.assets = Assets(recipe, backgrounds=backgrounds)
         self.planner = Planner(self.assets)
 
     def plan(self, index: int) -> ImagePlan:
@@ -73,7 +75,7 @@ class Compositor:
     def dataset_info(self) -> DatasetInfo:
         r = self.recipe
         return DatasetInfo(
-            categories=tuple(r.robot_types),
+            categories=self.planner.categories(),
             identities=self.planner.identities_of(),
             splits=tuple(r.splits),
             image_width=r.image_size[0],
@@ -162,8 +164,14 @@ def sample_from_json(line: str) -> tuple[Sample, dict[str, Any]]:
 class ShardWriter:
     """Renders shards of a recipe into ``parts/``; one per worker (assets opened once)."""
 
-    def __init__(self, recipe: Recipe, partial: Path) -> None:
-        self.compositor = Compositor(recipe)
+    def __init__(
+        self,
+        recipe: Recipe,
+        partial: Path,
+        *,
+        backgrounds: Mapping[str, BackgroundFiles] | None = None,
+    ) -> None:
+        self.compositor = Compositor(recipe, backgrounds=backgrounds)
         self.parts = partial / PARTS_DIR
 
     def run(self, shard: ShardSpec) -> int:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from array import array
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import accumulate
 from pathlib import Path
@@ -127,6 +127,11 @@ def list_backgrounds(path: str, *, check: bool = False) -> BackgroundFiles:
     return files
 
 
+def list_recipe_backgrounds(recipe: Recipe) -> dict[str, BackgroundFiles]:
+    """Every background source of ``recipe``: name -> its files."""
+    return {b.name: list_backgrounds(b.path) for b in recipe.backgrounds}
+
+
 def probe_image_size(path: Path) -> tuple[int, int]:
     """``(width, height)`` of a background image from its header, checking a JPEG/PNG is
     complete, within :data:`~robcompose.images.MAX_IMAGE_PIXELS` and opaque (a PNG with
@@ -166,10 +171,20 @@ class PreparedCrop:
 class Assets:
     """Everything rendering reads, opened once per process from a recipe."""
 
-    def __init__(self, recipe: Recipe, *, background_budget: int = BACKGROUND_CACHE_BYTES):
+    def __init__(
+        self,
+        recipe: Recipe,
+        *,
+        background_budget: int = BACKGROUND_CACHE_BYTES,
+        backgrounds: Mapping[str, BackgroundFiles] | None = None,
+    ):
+        """``backgrounds``: the sources' file lists when already listed (an executor lists
+        them once and ships them to its workers); else each source is listed here."""
         self.recipe = recipe
         self.library = open_recipe_library(recipe)
-        self.backgrounds = {b.name: list_backgrounds(b.path) for b in recipe.backgrounds}
+        self.backgrounds = (
+            dict(backgrounds) if backgrounds is not None else list_recipe_backgrounds(recipe)
+        )
         self._crops: dict[str, PreparedCrop] = {}
         self._bg_cache: OrderedDict[tuple[str, str], Image] = OrderedDict()
         self._bg_bytes = 0
