@@ -94,6 +94,11 @@ class DecoySpec(_Model):
     placement_attempts: int = Field(
         20, ge=1, description="Positions tried for a decoy above the robots."
     )
+    label: bool = Field(
+        False,
+        description="Also label decoys, as category 'decoy' (identity: the COCO category),"
+        " for analysis; default: decoys carry no label.",
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -161,6 +161,8 @@ class Recipe(_Model):
         total = sum(self.splits.values())
         if not math.isclose(total, 1.0, abs_tol=1e-6):
             raise _FieldError("splits", f"shares must sum to 1, got {total:g}")
+        if self.decoys is not None and self.decoys.label and "decoy" in self.robot_types:
+            raise _FieldError("decoys.label", "robot type 'decoy' clashes with labelled decoys")
         names = [b.name for b in self.backgrounds]
         for i, name in enumerate(names):
             if name in names[:i]:

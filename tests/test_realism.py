@@ -873,3 +873,44 @@ def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> Non
     assert all(inst.truncated is not None for inst in sample.instances)
     on_disk = (tmp_path / "one" / "images" / sample.file_name).read_bytes()
     assert on_disk == encode_image(frame, ".png")  # image 5 alone equals image 5 of the run
+
+
+def test_labelled_decoys_for_analysis(tmp_path: Path) -> None:
+    from robcompose.pipeline import Compositor
+
+    coco = make_coco(tmp_path / "coco")
+    spec = {
+        "annotations": str(coco),
+        "images": str(tmp_path / "coco" / "imgs"),
+        "per_image": [2, 3],
+        "min_area_px": 50,
+    }
+    data = arrow_recipe(tmp_path, decoys={**spec, "label": True})
+    comp = Compositor(recipe_from(tmp_path, data))
+    info = comp.dataset_info()
+    assert info.categories == ("arrow", "decoy")
+    assert info.identities["decoy"] == ("cat", "thing")
+    plain = Compositor(recipe_from(tmp_path, arrow_recipe(tmp_path, decoys=spec)))
+    assert plain.dataset_info().categories == ("arrow",)
+    for i in range(6):
+        frame, sample, plan = comp.render(i)
+        _, unlabelled, plan2 = plain.render(i)
+        assert plan == plan2  # labelling changes no draw
+        robots = [x for x in sample.instances if x.robot_type == "arrow"]
+        decoys = [x for x in sample.instances if x.robot_type == "decoy"]
+        assert robots == list(unlabelled.instances)
+        assert len(decoys) <= len(plan.decoys)
+        green = (frame[..., 1] > 127) & (np.maximum(frame[..., 0], frame[..., 2]) < 128)
+        for d in decoys:
+            mask = decoded(d)
+            assert d.identity in ("cat", "thing")
+            # Measured: a visible decoy pixel shows the decoy (green or the red 'cat'), never
+            # a robot pasted over it.
+            if d.identity == "thing":
+                assert (mask & ~green).sum() <= 0.1 * mask.sum() + 4
+    bad = arrow_recipe(
+        tmp_path, decoys={**spec, "label": True}, robot_types={"decoy": {"size_px": [60, 90]}}
+    )
+    with pytest.raises(RecipeError) as err:
+        parse_recipe(bad)
+    assert err.value.where == "decoys.label"

@@ -29,6 +29,8 @@ from robcompose.images import Image, read_image, write_image
 from robcompose.realism import DecoySpec
 
 CACHE_VERSION = 1
+DECOY_CATEGORY = "decoy"
+"""Category of labelled decoys (``decoys.label``); its identities are COCO category names."""
 DECOY_ALPHA_THRESHOLD = 127
 """A pasted decoy covers a pixel where its warped alpha is above this (0..255)."""
 
@@ -171,10 +173,18 @@ class DecoySet:
     def __init__(self, folder: Path, records: tuple[DecoyRecord, ...]) -> None:
         self.folder = folder
         self.records = records
+        self._category = {r.id: r.category for r in records}
         self._pixels: dict[str, Image] = {}
 
     def __len__(self) -> int:
         return len(self.records)
+
+    def category(self, decoy_id: str) -> str:
+        return self._category[decoy_id]
+
+    def categories(self) -> tuple[str, ...]:
+        """The COCO category names of the decoys, sorted."""
+        return tuple(sorted(set(self._category.values())))
 
     def premultiplied(self, decoy_id: str) -> Image:
         got = self._pixels.get(decoy_id)

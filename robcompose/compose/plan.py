@@ -41,7 +41,7 @@ from robcompose.compose.camera import (
     lift,
     pixels_per_cm,
 )
-from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD
+from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD, DECOY_CATEGORY
 from robcompose.compose.functional import (
     BoolMask,
     inside_frame,
@@ -455,7 +455,15 @@ class Planner:
         self.contexts = FrameContexts(assets)
 
     def identities_of(self) -> dict[str, tuple[str, ...]]:
-        return {t: tuple(v) for t, v in self.identities.items()}
+        out = {t: tuple(v) for t, v in self.identities.items()}
+        decoys = self.assets.decoys
+        if self.recipe.decoys is not None and self.recipe.decoys.label and decoys is not None:
+            out[DECOY_CATEGORY] = decoys.categories()
+        return out
+
+    def categories(self) -> tuple[str, ...]:
+        """Label categories: the robot types, then ``decoy`` when decoys are labelled."""
+        return tuple(self.identities_of())
 
     def _crop_for_slot(self, slot: int) -> CropRecord:
         seed = self.recipe.seed

@@ -11,7 +11,9 @@ front along +x). A robot with no visible pixel left gets no label.
 Realism options (docs/realism.md) change pixels, never labels: decoys beneath the robots
 are pasted first; each robot's cast shadow darkens the frame just before the robot is
 pasted; blending and photometric steps act on the robot's warped ROI after its mask was
-taken; decoys above the robots are pasted last and subtract from the robots' visible masks.
+taken; decoys above the robots are pasted last and subtract from the robots' visible masks. With
+``decoys.label``, decoys are labelled too (category ``decoy``, identity = COCO category),
+their visible masks made the same way; instances then follow paste order.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from robcompose.compose.blend import (
     shadow_layer,
     split_straight,
 )
-from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD
+from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD, DECOY_CATEGORY
 from robcompose.compose.functional import (
     BoolMask,
     clip_roi,
@@ -43,7 +45,13 @@ from robcompose.compose.functional import (
     roi_mask_to_rle,
     warp_to_roi,
 )
-from robcompose.compose.plan import DecoyPlacement, ImagePlan, RobotEffects, ShadowPlan
+from robcompose.compose.plan import (
+    DecoyPlacement,
+    ImagePlan,
+    RobotEffects,
+    RobotPlacement,
+    ShadowPlan,
+)
 from robcompose.geometry import mask_to_box, normalize_heading
 from robcompose.images import Image
 from robcompose.records import Instance, Sample
@@ -61,9 +69,7 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
     frame = assets.background_frame(
         plan.background_source, plan.background_file, plan.window_x, plan.window_y
     )
-    for decoy in plan.decoys:
-        if not decoy.above:
-            _paste_decoy(frame, decoy, assets)
+    below = [(d, _paste_decoy(frame, d, assets)) for d in plan.decoys if not d.above]
     pasted: list[tuple[int, int, BoolMask]] = []
     for robot in plan.robots:
         crop = assets.crop(robot.crop_id)
@@ -79,16 +85,23 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
             composite_premultiplied(frame, x0, y0, local)
         else:
             _paste_with_effects(frame, x0, y0, local, robot.effects, crop.alpha_threshold)
-    covers: list[tuple[int, int, BoolMask]] = [
-        _paste_decoy(frame, d, assets) for d in plan.decoys if d.above
-    ]
+    above = [(d, _paste_decoy(frame, d, assets)) for d in plan.decoys if d.above]
 
+    # Every pasted layer in paste order; each one's visible mask loses what later ones cover.
+    layers: list[tuple[RobotPlacement | DecoyPlacement, tuple[int, int, BoolMask]]] = [
+        *below,
+        *zip(plan.robots, pasted, strict=True),
+        *above,
+    ]
+    label_decoys = recipe.decoys is not None and recipe.decoys.label
     instances = []
-    for k, (robot, (x0, y0, mask)) in enumerate(zip(plan.robots, pasted, strict=True)):
+    for k, (item, (x0, y0, mask)) in enumerate(layers):
+        if isinstance(item, DecoyPlacement) and not label_decoys:
+            continue
         total = int(mask.sum())
         whole = inside_frame(x0, y0, mask, width, height)
         visible = whole.copy()
-        for later in [*pasted[k + 1 :], *covers]:
+        for _, later in layers[k + 1 :]:
             ov = overlap((x0, y0, visible), later)
             if ov is not None:
                 mine, theirs = ov
@@ -98,20 +111,31 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
         amodal = mask_to_box(whole)
         if area == 0 or box is None or amodal is None or total == 0:
             continue
+        if isinstance(item, DecoyPlacement):
+            assert assets.decoys is not None
+            kind, identity = DECOY_CATEGORY, assets.decoys.category(item.decoy_id)
+            crop_id, floor = item.decoy_id, None
+        else:
+            kind, identity, crop_id, floor = (
+                item.robot_type,
+                item.identity,
+                item.crop_id,
+                item.floor,
+            )
         instances.append(
             Instance(
-                robot_type=robot.robot_type,
-                identity=robot.identity,
-                heading_deg=float(normalize_heading(robot.rotation_deg)),
+                robot_type=kind,
+                identity=identity,
+                heading_deg=float(normalize_heading(item.rotation_deg)),
                 bbox=(box[0] + x0, box[1] + y0, box[2], box[3]),
                 amodal_bbox=(amodal[0] + x0, amodal[1] + y0, amodal[2], amodal[3]),
                 area=area,
                 segmentation=roi_mask_to_rle(x0, y0, visible, width, height),
                 visible_fraction=min(1.0, area / total),
-                crop_id=robot.crop_id,
+                crop_id=crop_id,
                 truncated=bool(int(whole.sum()) < total) if recipe.allow_truncation else None,
-                floor_position_cm=None if robot.floor is None else robot.floor[:3],
-                floor_heading_deg=None if robot.floor is None else robot.floor[3],
+                floor_position_cm=None if floor is None else floor[:3],
+                floor_heading_deg=None if floor is None else floor[3],
             )
         )
     sample = Sample(
