@@ -308,8 +308,7 @@ def _prepare_out(out_dir: Path, overwrite: bool) -> None:
 def recipe_record(recipe: Recipe) -> dict[str, Any]:
     """The recipe as the manifest and ``run.json`` record it: how the run is executed
     (``executor``) is not part of the dataset, so it is left out."""
-    dump = getattr(recipe, "manifest_dump", None)
-    data: dict[str, Any] = dump() if callable(dump) else recipe.model_dump(mode="json")
+    data = recipe.manifest_dump()
     data.pop("executor", None)
     return data
 
@@ -399,7 +398,7 @@ def generate(
     if shard_size is not None and shard_size < 1:
         raise OutputError("must be at least 1", where="--shard-size")
     run_executor = get_executor(
-        executor if executor is not None else getattr(recipe, "executor", "local"),
+        executor if executor is not None else recipe.executor,
         address=ray_address,
     )
     check_recipe_assets(recipe)
