@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from composekit import base_recipe, write_recipe
 
 from robcompose.cli import main
@@ -352,3 +353,34 @@ def test_shard_lines_round_trip_every_sample_field(recipe_path: Path, tmp_path: 
         for ia, ib in zip(a.instances, b.instances, strict=True):
             assert (ia.bbox, ia.heading_deg, ia.area) == (ib.bbox, ib.heading_deg, ib.area)
             assert ia.segmentation["counts"] == ib.segmentation["counts"]
+
+
+# ---- executors: options that never change a byte ---------------------------------------------
+
+
+def test_executor_key_and_shard_size_are_not_part_of_the_dataset(
+    recipe_path: Path, clean: dict[str, str], tmp_path: Path
+) -> None:
+    data = yaml.safe_load(recipe_path.read_text())
+    data["executor"] = "ray"
+    other = write_recipe(recipe_path.parent, data, "with_executor.yaml")
+    out = tmp_path / "ds"
+    argv = [*_argv(other, out, "--executor", "local")]
+    argv[argv.index("--shard-size") + 1] = "7"
+    assert main(argv) == 0
+    assert hashes(out) == clean
+
+
+def test_ray_options_errors(
+    recipe_path: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out = tmp_path / "ds"
+    assert main([*_argv(recipe_path, out), "--ray-address", "auto"]) == 1
+    assert "--ray-address" in _one_line_error(capsys)
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if ray were not installed
+    assert main([*_argv(recipe_path, out), "--executor", "ray"]) == 1
+    assert "pip install 'robcompose[ray]'" in _one_line_error(capsys)
+    assert list(tmp_path.iterdir()) == []
