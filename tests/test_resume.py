@@ -145,12 +145,15 @@ def test_resume_runs_only_missing_shards(recipe_path: Path, tmp_path: Path) -> N
     assert result.counts.images == COUNT
 
 
-def test_sigkill_of_a_multi_process_run_from_outside(
-    recipe_path: Path, clean: dict[str, str], tmp_path: Path
-) -> None:
-    """A real kill of the whole process group (parent and its 2 workers) mid-run."""
+def test_sigkill_of_a_multi_process_run_from_outside(recipe_path: Path, tmp_path: Path) -> None:
+    """A real kill of the whole process group (parent and its 2 workers) mid-run: 120
+    one-image shards, killed once two are complete, so the kill lands inside the rendering
+    on any machine."""
+    n = 120
+    clean_out = tmp_path / "clean"
+    generate(load_recipe(recipe_path), clean_out, count=n, workers=1, progress=False)
     out = tmp_path / "ds"
-    argv = _argv(recipe_path, out)
+    argv = [*_argv(recipe_path, out), "--count", str(n)]
     argv[argv.index("--workers") + 1] = "2"
     argv[argv.index("--shard-size") + 1] = "1"
     code = "import sys; from robcompose.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -160,15 +163,17 @@ def test_sigkill_of_a_multi_process_run_from_outside(
     while time.monotonic() < deadline and proc.poll() is None:
         if parts.is_dir() and len([p for p in parts.iterdir() if ".tmp" not in p.name]) >= 2:
             break
-        time.sleep(0.01)
+        time.sleep(0.002)
     if proc.poll() is not None:
         pytest.fail("the run finished before it could be killed")
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     time.sleep(0.2)
     assert not out.exists()
-    assert main(_argv(recipe_path, out, "--resume")) == 0
-    assert hashes(out) == clean
+    done = [p for p in parts.iterdir() if ".tmp" not in p.name]
+    assert 2 <= len(done) < n
+    assert main([*_argv(recipe_path, out, "--resume"), "--count", str(n)]) == 0
+    assert hashes(out) == hashes(clean_out)
 
 
 # ---- refusals ---------------------------------------------------------------------------------
