@@ -183,13 +183,31 @@ class ShadowSpec(_Model):
 Point2 = tuple[float, float]
 
 
+class Intrinsics(_Model):
+    """Pinhole intrinsics in the source images' pixels (pixel-corner frame)."""
+
+    fx: float = Field(gt=0)
+    fy: float = Field(gt=0)
+    cx: float
+    cy: float
+
+
+class FloorPose(_Model):
+    """The floor plane's pose in camera coordinates, as OpenCV ``solvePnP`` gives it for
+    floor points ``(X, Y, 0)`` in cm: ``x_cam = R(rvec) (X, Y, 0) + tvec_cm``."""
+
+    rvec: tuple[float, float, float] = Field(description="Rodrigues rotation vector, radians.")
+    tvec_cm: tuple[float, float, float] = Field(description="Translation, cm.")
+
+
 class CameraSpec(_Model):
     """A fixed camera over a floor plane, in the background source's own pixels.
 
-    Give ``homography`` (3x3, floor cm -> source image px) or four (or more) ``points``
-    pairs; ``height_cm`` is the camera's height over the floor and ``nadir_px`` the image
-    point straight below it (default: the image centre), so a robot's top at height ``z``
-    appears ``height_cm / (height_cm - z)`` times larger and displaced away from the nadir.
+    Give one of: ``homography`` (3x3, floor cm -> source image px); four (or more) ``points``
+    pairs; or ``intrinsics`` with the ``floor_pose``. ``height_cm`` is the camera's height
+    over the floor and ``nadir_px`` the image point straight below it (default: the image
+    centre); with intrinsics and pose both follow from them. A robot's top at height ``z``
+    then appears ``height_cm / (height_cm - z)`` times larger, further from the nadir.
     """
 
     homography: (
@@ -201,15 +219,27 @@ class CameraSpec(_Model):
         description="Pairs [[u, v], [X, Y]]: image px <-> floor cm, at least four, no three"
         " collinear.",
     )
-    height_cm: float = Field(gt=0, description="Camera height over the floor, cm.")
+    intrinsics: Intrinsics | None = Field(None, description="Pinhole intrinsics (with floor_pose).")
+    floor_pose: FloorPose | None = Field(None, description="Floor pose (with intrinsics).")
+    height_cm: float | None = Field(
+        None, gt=0, description="Camera height over the floor, cm (derived from a pose)."
+    )
     nadir_px: Point2 | None = Field(
         None, description="Image point below the camera (default: the image centre)."
     )
 
     @model_validator(mode="after")
     def _one_source(self) -> CameraSpec:
-        if (self.homography is None) == (self.points is None):
-            raise ValueError("give exactly one of homography or points")
+        posed = self.intrinsics is not None or self.floor_pose is not None
+        given = (self.homography is not None) + (self.points is not None) + posed
+        if given != 1:
+            raise ValueError("give exactly one of homography, points, or intrinsics + floor_pose")
+        if posed and (self.intrinsics is None or self.floor_pose is None):
+            raise ValueError("intrinsics and floor_pose go together")
+        if posed and (self.height_cm is not None or self.nadir_px is not None):
+            raise ValueError("height_cm and nadir_px follow from intrinsics + floor_pose")
+        if not posed and self.height_cm is None:
+            raise ValueError("height_cm is required with homography or points")
         if self.points is not None and len(self.points) < 4:
             raise ValueError(f"points needs at least 4 pairs, got {len(self.points)}")
         return self
@@ -258,7 +288,7 @@ def check_realism_assets(recipe: Recipe) -> None:
     """Check the files and cameras the realism options name, before any work: floor masks
     decode, decoy annotations parse (and yield decoys), homographies are invertible.
     Raises RecipeError naming the field."""
-    from robcompose.compose.camera import camera_homography
+    from robcompose.compose.camera import camera_geometry
     from robcompose.images import read_image
 
     for i, source in enumerate(recipe.backgrounds):
@@ -268,7 +298,7 @@ def check_realism_assets(recipe: Recipe) -> None:
             except InputError as exc:
                 raise RecipeError(exc.message, where=f"backgrounds.{i}.floor_mask") from exc
         if source.camera is not None:
-            camera_homography(source.camera, where=f"backgrounds.{i}.camera")
+            camera_geometry(source.camera, (1, 1), where=f"backgrounds.{i}.camera")
     if recipe.decoys is not None:
         from robcompose.compose.decoys import open_decoys
 

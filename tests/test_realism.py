@@ -758,15 +758,20 @@ def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
         ys, xs = np.nonzero(mask)
         along = (xs + 0.5) * math.cos(hd) - (ys + 0.5) * math.sin(hd)
         length = float(along.max() - along.min() + 1)
-        # Expected: size_cm * (px per cm at the floor point, measured on H) * the height factor.
+        # Where the camera ray through the robot's top meets the floor (similar triangles
+        # from the floor point below the camera), and its image: the pasted centre.
+        factor = 300.0 / (300.0 - 30.0)
+        foot = np.array(apply_homography(np.linalg.inv(h), 100.0, 80.0))
+        rx, ry = foot + (np.array([fx, fy]) - foot) * factor
+        assert np.allclose(apply_homography(h, rx, ry), (robot.center_x, robot.center_y))
+        # Expected size: size_cm * (px per cm there, measured on H) * the height factor.
         q = [
-            apply_homography(h, fx + dx, fy + dy)
+            apply_homography(h, rx + dx, ry + dy)
             for dx, dy in [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]
         ]
         area = 0.5 * abs(
             sum(q[k][0] * q[(k + 1) % 4][1] - q[(k + 1) % 4][0] * q[k][1] for k in range(4))
         )
-        factor = 300.0 / (300.0 - 30.0)
         # The crop is the arrow's full 120 px length: size_cm is its longest side.
         size_cm = robot.scale * 120.0 / (math.sqrt(area) * factor)
         assert 20.0 - 1e-6 <= size_cm <= 30.0 + 1e-6
@@ -914,3 +919,63 @@ def test_labelled_decoys_for_analysis(tmp_path: Path) -> None:
     with pytest.raises(RecipeError) as err:
         parse_recipe(bad)
     assert err.value.where == "decoys.label"
+
+
+def test_posed_camera_matches_opencv_projection() -> None:
+    """Intrinsics + floor pose: H, height and nadir, and the raised-point rule, checked
+    against cv2.projectPoints of true 3D points (a tilted camera, 250 cm up)."""
+    from robcompose.compose.camera import height_factor, posed_camera, raised_point
+
+    k = np.array([[900.0, 0.0, 640.0], [0.0, 880.0, 360.0], [0.0, 0.0, 1.0]])
+    # Camera 250 cm over floor point (100, 80), looking down with a 12 degree tilt.
+    tilt, _ = cv2.Rodrigues(np.array([math.radians(12.0), math.radians(-5.0), 0.3]))
+    down = np.diag([1.0, -1.0, -1.0])  # camera z towards the floor (floor z up)
+    r = tilt @ down
+    centre = np.array([100.0, 80.0, 250.0])
+    t = -r @ centre
+    rvec, _ = cv2.Rodrigues(r)
+    h, height, nadir = posed_camera(k, rvec.ravel().tolist(), t.tolist())
+    h_inv = np.asarray(np.linalg.inv(h), np.float64)
+    assert math.isclose(height, 250.0, rel_tol=1e-9)
+
+    def project(points: np.ndarray) -> np.ndarray:
+        out, _ = cv2.projectPoints(points, rvec, t, k, None)
+        return out.reshape(-1, 2)
+
+    floor = np.array([[0.0, 0.0, 0.0], [200.0, 10.0, 0.0], [60.0, 150.0, 0.0]])
+    for p, q in zip(floor, project(floor), strict=True):
+        assert np.allclose(apply_homography(h, p[0], p[1]), q, atol=1e-6)
+    assert np.allclose(nadir, project(np.array([[100.0, 80.0, 0.0]]))[0], atol=1e-6)
+    # A point 60 cm over floor point (150, 20) appears where the camera model puts it.
+    bx, by = project(np.array([[150.0, 20.0, 0.0]]))[0]
+    base = (float(bx), float(by))
+    top = project(np.array([[150.0, 20.0, 60.0]]))[0]
+    got, under, _ = raised_point(h, h_inv, base, nadir, height_factor(250.0, 60.0))
+    assert np.allclose(under, (150.0, 20.0), atol=1e-6)
+    assert np.allclose(got, top, atol=1e-6)
+    back = floor_position(h_inv, (float(top[0]), float(top[1])), nadir, 250.0, 60.0)
+    assert np.allclose(back, (150.0, 20.0), atol=1e-6)
+
+
+def test_posed_camera_in_a_recipe(tmp_path: Path) -> None:
+    make_backgrounds(tmp_path / "bg_cam", "black", 1, (200, 160))
+    pose = {"rvec": [math.pi, 0.0, 0.0], "tvec_cm": [-50.0, 40.0, 300.0]}  # looking down
+    camera = {"intrinsics": {"fx": 400.0, "fy": 400.0, "cx": 100.0, "cy": 80.0}, "floor_pose": pose}
+    data = arrow_recipe(
+        tmp_path,
+        backgrounds=[{"name": "cam", "path": "bg_cam", "camera": camera}],
+        robot_types={"arrow": {"size_px": [60, 90], "physical": {"size_cm": [40, 50]}}},
+    )
+    recipe = recipe_from(tmp_path, data)
+    check_recipe_assets(recipe)
+    plan = Planner(Assets(recipe)).plan(0)
+    for r in plan.robots:
+        assert r.floor is not None
+        # Straight down from 300 cm with f = 400 px: 4/3 px per cm everywhere on the floor.
+        assert math.isclose(r.scale * 120.0 / (4.0 / 3.0), 45.0, abs_tol=5.0 + 1e-9)
+    bad = dict(camera, height_cm=200)
+    data["backgrounds"][0]["camera"] = bad
+    with pytest.raises(RecipeError) as err:
+        parse_recipe(data)
+    assert err.value.where == "backgrounds.0.camera"
+    assert "follow from intrinsics" in err.value.message

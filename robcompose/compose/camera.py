@@ -4,9 +4,11 @@ height. Pure numpy; no randomness.
 Frames: image points are pixels in the pixel-corner frame of CONVENTIONS.md (of the
 background source, or of the output frame after :func:`window_transform`); floor points are
 centimetres ``(X, Y)`` in the floor frame the user marked. ``H`` maps floor -> image
-(homogeneous, 3x3). A point at height ``z`` cm over floor point ``(X, Y)`` appears at
-``nadir + (H(X, Y) - nadir) * k`` with ``k = height_cm / (height_cm - z)``: the pinhole
-picture of a camera looking straight down, which a ceiling camera nearly is.
+(homogeneous, 3x3). A point at height ``z`` cm over floor point ``F`` lies on the camera ray
+that meets the floor at ``F' = foot + (F - foot) * k``, ``foot`` the floor point below the
+camera and ``k = height_cm / (height_cm - z)`` (similar triangles along the vertical), so it
+appears at ``H(F')``, and a small object there ``k`` times larger than ``H``'s local scale at
+``F'``: exact for any pinhole camera, tilted or not, given the nadir.
 
 The floor heading of a robot is the direction of its front on the floor: the image heading
 vector (CONVENTIONS.md) at its base point mapped through ``H^-1``, as degrees from floor +X
@@ -67,6 +69,42 @@ def camera_homography(spec: CameraSpec, *, where: str) -> Matrix:
     return h
 
 
+def posed_camera(
+    k: Matrix, rvec: Sequence[float], tvec_cm: Sequence[float]
+) -> tuple[Matrix, float, tuple[float, float]]:
+    """From intrinsics ``k`` (3x3) and the floor's pose (``x_cam = R X_floor + t``, floor
+    points ``(X, Y, 0)`` cm): ``(H floor cm -> image px, camera height cm, nadir px)``.
+    ``H = K [r1 r2 t]``; the camera centre is ``C = -R^T t`` and its nadir ``H(C_x, C_y)``.
+    Raises ValueError for a camera on the floor plane."""
+    r, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
+    t = np.asarray(tvec_cm, np.float64).reshape(3)
+    h = k @ np.column_stack([r[:, 0], r[:, 1], t])
+    centre = -r.T @ t
+    if abs(centre[2]) < 1e-9 or abs(np.linalg.det(h)) < 1e-12:
+        raise ValueError("the camera lies on the floor plane")
+    h = h / h[2, 2]
+    return h, float(abs(centre[2])), apply_homography(h, float(centre[0]), float(centre[1]))
+
+
+def camera_geometry(
+    spec: CameraSpec, image_size: tuple[int, int], *, where: str
+) -> tuple[Matrix, float, tuple[float, float]]:
+    """``(H floor cm -> source px, camera height cm, nadir px)`` of a camera spec over source
+    images of ``image_size`` (w, h; the default nadir is their centre). RecipeError naming
+    ``where`` if unusable."""
+    if spec.intrinsics is not None and spec.floor_pose is not None:
+        i = spec.intrinsics
+        k = np.array([[i.fx, 0.0, i.cx], [0.0, i.fy, i.cy], [0.0, 0.0, 1.0]])
+        try:
+            return posed_camera(k, spec.floor_pose.rvec, spec.floor_pose.tvec_cm)
+        except ValueError as exc:
+            raise RecipeError(str(exc), where=f"{where}.floor_pose") from None
+    h = camera_homography(spec, where=where)
+    assert spec.height_cm is not None  # the model requires it without a pose
+    nadir = spec.nadir_px or (image_size[0] / 2.0, image_size[1] / 2.0)
+    return h, spec.height_cm, (float(nadir[0]), float(nadir[1]))
+
+
 def apply_homography(h: Matrix, x: float, y: float) -> tuple[float, float]:
     v = h @ np.array([x, y, 1.0])
     return float(v[0] / v[2]), float(v[1] / v[2])
@@ -100,8 +138,9 @@ def height_factor(camera_height_cm: float, z_cm: float) -> float:
 def lift(
     base_xy: tuple[float, float], nadir_xy: tuple[float, float], factor: float
 ) -> tuple[float, float]:
-    """Image point of the point ``factor`` (see :func:`height_factor`) above the floor
-    point seen at ``base_xy``."""
+    """``nadir + (base - nadir) * factor``: in floor cm, the floor point where the ray
+    through a point ``factor`` (:func:`height_factor`) above ``base`` meets the floor
+    (``nadir`` the floor point below the camera)."""
     return (
         nadir_xy[0] + (base_xy[0] - nadir_xy[0]) * factor,
         nadir_xy[1] + (base_xy[1] - nadir_xy[1]) * factor,
@@ -118,6 +157,21 @@ def floor_heading(h_inv: Matrix, base_xy: tuple[float, float], heading_deg: floa
     return float(normalize_heading(math.degrees(math.atan2(y1 - y0, x1 - x0))))
 
 
+def raised_point(
+    h: Matrix,
+    h_inv: Matrix,
+    base_px: tuple[float, float],
+    nadir_px: tuple[float, float],
+    factor: float,
+) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+    """For a point ``factor`` (:func:`height_factor`) above the floor point seen at
+    ``base_px``: ``(image point, floor point F below it, floor point F' its ray meets)``."""
+    floor = apply_homography(h_inv, *base_px)
+    foot = apply_homography(h_inv, *nadir_px)
+    ray_floor = lift(floor, foot, factor)
+    return apply_homography(h, *ray_floor), floor, ray_floor
+
+
 def floor_position(
     h_inv: Matrix,
     image_xy: tuple[float, float],
@@ -126,12 +180,13 @@ def floor_position(
     z_cm: float = 0.0,
 ) -> tuple[float, float]:
     """The floor point ``(X, Y)`` cm below an object whose visible top (e.g. its box
-    centre) is seen at ``image_xy`` and lies ``z_cm`` over the floor: undo the height
-    factor towards the nadir, then map through ``h_inv`` (image -> floor). With ``z_cm``
-    this gives the paper's 3D position ``(X, Y, z)``."""
+    centre) is seen at ``image_xy`` and lies ``z_cm`` over the floor: map the image point to
+    the floor (where its ray meets it), then undo the height factor towards the floor point
+    below the camera. With ``z_cm`` this gives the paper's 3D position ``(X, Y, z)``."""
     k = height_factor(camera_height_cm, z_cm)
-    base = lift(image_xy, nadir_xy, 1.0 / k)
-    return apply_homography(h_inv, *base)
+    ray_floor = apply_homography(h_inv, *image_xy)
+    foot = apply_homography(h_inv, *nadir_xy)
+    return lift(ray_floor, foot, 1.0 / k)
 
 
 def parse_point_pair(text: str) -> tuple[tuple[float, float], tuple[float, float]]:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robcompose.compose.assets import Assets, probe_image_size
-from robcompose.compose.camera import Matrix, apply_homography, camera_homography, window_transform
+from robcompose.compose.camera import Matrix, apply_homography, camera_geometry, window_transform
 from robcompose.images import Image, read_image
 
 
@@ -48,7 +48,7 @@ class FrameContexts:
         self.assets = assets
         self.sources = {b.name: b for b in assets.recipe.backgrounds}
         self._masks: dict[str, Image] = {}
-        self._homographies: dict[str, Matrix] = {}
+        self._geometry: dict[tuple[str, int, int], tuple[Matrix, float, tuple[float, float]]] = {}
         self.used = any(b.floor_mask or b.camera for b in assets.recipe.backgrounds)
 
     def get(self, source: str, file_name: str, fx: float, fy: float) -> FrameContext | None:
@@ -70,20 +70,21 @@ class FrameContexts:
             allowed = np.flatnonzero(scaled[oy : oy + out_h, ox : ox + out_w].ravel())
         camera = None
         if spec.camera is not None:
-            h_src = self._homographies.get(source)
-            if h_src is None:
-                i = list(self.sources).index(source)
-                h_src = camera_homography(spec.camera, where=f"backgrounds.{i}.camera")
-                self._homographies[source] = h_src
             w0, h0 = probe_image_size(self.assets.background_path(source, file_name))
+            key = (source, w0, h0)
+            geometry = self._geometry.get(key)
+            if geometry is None:
+                i = list(self.sources).index(source)
+                geometry = camera_geometry(spec.camera, (w0, h0), where=f"backgrounds.{i}.camera")
+                self._geometry[key] = geometry
+            h_src, height_cm, nadir_src = geometry
             a = window_transform(cw / w0, ch / h0, ox, oy)
             h_out = a @ h_src
-            nadir_src = spec.camera.nadir_px or (w0 / 2.0, h0 / 2.0)
             camera = FrameCamera(
                 h_out,
                 np.asarray(np.linalg.inv(h_out), np.float64),
                 apply_homography(a, *nadir_src),
-                spec.camera.height_cm,
+                height_cm,
             )
         return FrameContext(allowed, camera)
 

@@ -35,11 +35,10 @@ from numpy.typing import NDArray
 
 from robcompose.compose.assets import Assets, PreparedCrop
 from robcompose.compose.camera import (
-    apply_homography,
     floor_heading,
     height_factor,
-    lift,
     pixels_per_cm,
+    raised_point,
 )
 from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD, DECOY_CATEGORY
 from robcompose.compose.functional import (
@@ -577,10 +576,11 @@ class Planner:
                 if base is None:
                     continue
                 cam = ctx.camera
-                fx, fy = apply_homography(cam.h_inv, *base)
-                px = pose.size_cm * pixels_per_cm(cam.h, fx, fy) * pose.factor
+                (cx, cy), (fx, fy), ray = raised_point(
+                    cam.h, cam.h_inv, base, cam.nadir, pose.factor
+                )
+                px = pose.size_cm * pixels_per_cm(cam.h, *ray) * pose.factor
                 scale = px / max(w, h)
-                cx, cy = lift(base, cam.nadir, pose.factor)
                 bw, bh = rotated_bounds(w, h, rotation, scale)
                 if not r.allow_truncation and not (
                     bw / 2.0 <= cx <= width - bw / 2.0 and bh / 2.0 <= cy <= height - bh / 2.0
