@@ -127,14 +127,21 @@ def plan_shards(count: int, shard_size: int) -> list[ShardSpec]:
     ]
 
 
-def sample_to_json(sample: Sample, plan: dict[str, Any]) -> str:
-    """One ``samples.jsonl`` line: every field of the sample and its instances, and the
-    plan (floats as ``repr``, which JSON reads back bit-exact)."""
+Span = tuple[int, int]
+"""``(offset, length)`` of one sample's export part in its shard's ``<export>.parts`` file."""
+
+
+def sample_to_json(
+    sample: Sample, plan: dict[str, Any], parts: dict[str, Span] | None = None
+) -> str:
+    """One ``samples.jsonl`` line: every field of the sample and its instances, the plan
+    (floats as ``repr``, which JSON reads back bit-exact) and where its export parts lie."""
     data = {f.name: getattr(sample, f.name) for f in fields(Sample)}
     data["instances"] = [
         {f.name: getattr(inst, f.name) for f in fields(Instance)} for inst in sample.instances
     ]
-    return json.dumps({"plan": plan, "sample": data}, sort_keys=True, default=_plain)
+    line = {"parts": parts or {}, "plan": plan, "sample": data}
+    return json.dumps(line, sort_keys=True, default=_plain)
 
 
 def _plain(value: Any) -> Any:
@@ -147,8 +154,8 @@ def _plain(value: Any) -> Any:
     raise TypeError(f"cannot store {type(value).__name__} in a shard")
 
 
-def sample_from_json(line: str) -> tuple[Sample, dict[str, Any]]:
-    """Inverse of :func:`sample_to_json`."""
+def sample_from_json(line: str) -> tuple[Sample, dict[str, Any], dict[str, Span]]:
+    """Inverse of :func:`sample_to_json`: sample, plan and part spans."""
     data = json.loads(line)
     raw = data["sample"]
     instances = []
@@ -158,7 +165,8 @@ def sample_from_json(line: str) -> tuple[Sample, dict[str, Any]]:
             k: tuple(v) if isinstance(v, list) else v for k, v in inst.items()
         }
         instances.append(Instance(**kwargs))
-    return Sample(**raw, instances=tuple(instances)), data["plan"]
+    parts = {k: (int(v[0]), int(v[1])) for k, v in data.get("parts", {}).items()}
+    return Sample(**raw, instances=tuple(instances)), data["plan"], parts
 
 
 class ShardWriter:
@@ -173,6 +181,13 @@ class ShardWriter:
     ) -> None:
         self.compositor = Compositor(recipe, backgrounds=backgrounds)
         self.parts = partial / PARTS_DIR
+        self.info = self.compositor.dataset_info()
+        # Exports whose per-sample work (a TFRecord example) is done here, beside the frame.
+        self.part_exports = [
+            name
+            for name in recipe.exports
+            if get_exporter(name).shard_part is not Exporter.shard_part
+        ]
 
     def run(self, shard: ShardSpec) -> int:
         """Write shard ``shard`` (atomically visible as ``parts/<name>/``); returns its
@@ -183,14 +198,32 @@ class ShardWriter:
             shutil.rmtree(tmp, ignore_errors=True)
             tmp.mkdir(parents=True)
             r = self.compositor.recipe
-            with (tmp / SAMPLES_NAME).open("w", encoding="utf-8") as out:
+            exporters = {
+                name: get_exporter(name)(tmp, self.info, r.export_options_for(name))
+                for name in self.part_exports
+            }
+            with contextlib.ExitStack() as stack:
+                out = stack.enter_context((tmp / SAMPLES_NAME).open("w", encoding="utf-8"))
+                part_files = {
+                    name: stack.enter_context((tmp / f"{name}.parts").open("wb"))
+                    for name in exporters
+                }
                 for index in range(shard.start, shard.stop):
                     frame, sample, plan = self.compositor.render(index)
                     data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
                     target = tmp / "images" / sample.file_name
                     target.parent.mkdir(parents=True, exist_ok=True)
                     target.write_bytes(data)
-                    out.write(sample_to_json(sample, plan.to_json()) + "\n")
+                    spans: dict[str, Span] = {}
+                    for name, exporter in exporters.items():
+                        part = exporter.shard_part(sample)
+                        if part is not None:
+                            spans[name] = (part_files[name].tell(), len(part))
+                            part_files[name].write(part)
+                    out.write(sample_to_json(sample, plan.to_json(), spans) + "\n")
+                for f in part_files.values():
+                    f.flush()
+                    os.fsync(f.fileno())
                 out.flush()
                 os.fsync(out.fileno())
             if final.exists():
@@ -483,11 +516,24 @@ def _link_or_copy(src: Path, dst: Path) -> None:
 
 def _iter_shard_samples(
     partial: Path, shards: list[ShardSpec]
-) -> Iterator[tuple[Sample, dict[str, Any]]]:
+) -> Iterator[tuple[Sample, dict[str, Any], dict[str, bytes]]]:
+    """Every shard's samples in image order, with their export parts' bytes."""
     for shard in shards:
-        with (partial / PARTS_DIR / shard.name / SAMPLES_NAME).open(encoding="utf-8") as f:
+        folder = partial / PARTS_DIR / shard.name
+        with contextlib.ExitStack() as stack:
+            f = stack.enter_context((folder / SAMPLES_NAME).open(encoding="utf-8"))
+            part_files: dict[str, IO[bytes]] = {}
             for line in f:
-                yield sample_from_json(line)
+                sample, plan, spans = sample_from_json(line)
+                parts = {}
+                for name, (offset, length) in spans.items():
+                    if name not in part_files:
+                        part_files[name] = stack.enter_context(
+                            (folder / f"{name}.parts").open("rb")
+                        )
+                    part_files[name].seek(offset)
+                    parts[name] = part_files[name].read(length)
+                yield sample, plan, parts
 
 
 def _assemble(
@@ -518,9 +564,13 @@ def _assemble(
             cls = get_exporter(name)
             exporters.append(stack.enter_context(cls(root, info, recipe.export_options_for(name))))
         plans = stack.enter_context(plans_part.open("w", encoding="utf-8"))
-        for sample, plan in _iter_shard_samples(partial, shards):
+        for sample, plan, parts in _iter_shard_samples(partial, shards):
             for exporter in exporters:
-                exporter.add(sample)
+                part = parts.get(exporter.name)
+                if part is None:
+                    exporter.add(sample)
+                else:
+                    exporter.add_part(sample, part)
             plans.write(json.dumps(plan, sort_keys=True) + "\n")
             counts.add(sample, plan)
     _write_manifest(root, recipe, info, counts, plans_part)

@@ -22,6 +22,7 @@ import yaml
 from composekit import base_recipe, write_recipe
 
 from robcompose.cli import main
+from robcompose.export.tfrecord import parse_example
 from robcompose.pipeline import RUN_RECORD, generate, partial_dir, sample_from_json
 from robcompose.recipe import load_recipe
 
@@ -337,15 +338,24 @@ def test_read_only_output_folder(
 
 
 def test_shard_lines_round_trip_every_sample_field(recipe_path: Path, tmp_path: Path) -> None:
-    """What a shard stores reads back as the samples the assembled COCO files hold."""
+    """What a shard stores reads back as the samples the assembled COCO files hold, and
+    its TFRecord parts are the framed examples of its images in order."""
     from robcompose.export.coco import iter_samples
 
     out = tmp_path / "ds"
     _killed_run(recipe_path, out, "assembly", 1)  # every shard complete, kept on disk
     lines: list[str] = []
+    records: list[dict[str, Any]] = []
     for shard in sorted((partial_dir(out) / "parts").iterdir()):
-        lines += (shard / "samples.jsonl").read_text().splitlines()
+        shard_lines = (shard / "samples.jsonl").read_text().splitlines()
+        lines += shard_lines
+        # The TFRecord examples were built in the worker, beside the frames.
+        blob = (shard / "tfrecord.parts").read_bytes()
+        for line in shard_lines:
+            offset, length = sample_from_json(line)[2]["tfrecord"]
+            records.append(parse_example(blob[offset + 12 : offset + length - 4]))
     stored = [sample_from_json(line)[0] for line in lines]
+    assert [r["image/source_id"] for r in records] == [[str(i + 1).encode()] for i in range(COUNT)]
     assert main(_argv(recipe_path, out, "--resume")) == 0
     assert [s.index for s in stored] == list(range(COUNT))
     assert sum(len(s.instances) for s in stored) > COUNT

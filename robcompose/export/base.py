@@ -104,6 +104,17 @@ class Exporter(ABC):
     def close(self) -> None:
         """Finalise every file of this export."""
 
+    def shard_part(self, sample: Sample) -> bytes | None:
+        """This export's bytes for one sample, computed where its frame was rendered (a
+        generate worker, on a shard's own folder as ``dataset_root``), or None when the
+        export has no per-sample part. Must depend on the sample, its frame file, ``info``
+        and the options only; the parent then hands the bytes to :meth:`add_part`."""
+        return None
+
+    def add_part(self, sample: Sample, part: bytes) -> None:
+        """Record one sample from its :meth:`shard_part` (same result as :meth:`add`)."""
+        raise NotImplementedError(f"{self.name} has no per-sample parts")
+
     def __enter__(self) -> Exporter:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         return self

@@ -314,6 +314,13 @@ class TFRecordExporter(Exporter):
     # -- per image -------------------------------------------------------------------------
 
     def add(self, sample: Sample) -> None:
+        self.add_part(sample, self.shard_part(sample))
+
+    def shard_part(self, sample: Sample) -> bytes:
+        """The sample's framed TFRecord record (reads its frame file)."""
+        return frame_record(serialize_example(self.example_features(sample), EXAMPLE_KINDS))
+
+    def add_part(self, sample: Sample, part: bytes) -> None:
         if sample.index <= self._last_index:
             raise ValueError(
                 f"samples must arrive in increasing index order, got {sample.index} "
@@ -322,9 +329,8 @@ class TFRecordExporter(Exporter):
         self._last_index = sample.index
         if sample.split not in self.info.splits:
             raise ValueError(f"sample split {sample.split!r} is not one of {self.info.splits}")
-        record = frame_record(serialize_example(self.example_features(sample), EXAMPLE_KINDS))
         position = self._counts.get(sample.split, 0)
-        self._shard_file(sample.split, position).write(record)
+        self._shard_file(sample.split, position).write(part)
         self._counts[sample.split] = position + 1
 
     def example_features(self, sample: Sample) -> dict[str, Sequence[Feature]]:
