@@ -979,3 +979,13 @@ def test_posed_camera_in_a_recipe(tmp_path: Path) -> None:
         parse_recipe(data)
     assert err.value.where == "backgrounds.0.camera"
     assert "follow from intrinsics" in err.value.message
+
+
+def test_example_recipe_parses() -> None:
+    from robcompose.recipe import load_recipe
+
+    path = Path(__file__).resolve().parents[1] / "recipes" / "realism.yaml"
+    recipe = load_recipe(path, check_assets=False)
+    assert recipe.blending is not None
+    assert recipe.shadows is not None
+    assert recipe.allow_truncation
