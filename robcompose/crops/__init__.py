@@ -9,7 +9,7 @@ The public API (what the CLI and the web app call):
 - :func:`save_crops` (append to a library), :func:`save_masks` (full-size mask PNGs);
 - :func:`align_crop`, :func:`realign_crop`, :func:`suggest_heading`, :func:`track_headings`;
 - inputs: :func:`open_frames`, :func:`frames_from_images`, :func:`load_backgrounds`,
-  :func:`load_mask`, :func:`read_headings_csv`, :class:`HeadingPlan`;
+  :func:`load_mask`, :func:`read_headings_csv`, :func:`check_heading`, :class:`HeadingPlan`;
 - the library: :class:`CropLibrary`, :class:`NewCrop`, :func:`load_library`.
 """
 
@@ -42,6 +42,7 @@ from robcompose.crops.run import (
 from robcompose.crops.sequence import (
     Frame,
     FrameSequence,
+    check_heading,
     frames_from_images,
     load_backgrounds,
     open_frames,
@@ -65,6 +66,7 @@ __all__ = [
     "align_crop",
     "already_cropped",
     "auto_crop",
+    "check_heading",
     "frames_from_images",
     "load_backgrounds",
     "load_library",

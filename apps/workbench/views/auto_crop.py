@@ -24,13 +24,13 @@ from robcompose.crops import (
     HeadingPlan,
     already_cropped,
     auto_crop,
+    check_heading,
     load_backgrounds,
     open_frames,
     parse_tags,
     save_crops,
     save_masks,
 )
-from robcompose.crops.sequence import check_heading
 from robcompose.errors import InputError
 from robcompose.images import read_image
 

@@ -24,6 +24,7 @@ from apps.workbench.views.frames import FramesPanel
 from robcompose.crops import (
     CropRun,
     already_cropped,
+    check_heading,
     load_mask,
     manual_crop,
     open_frames,
@@ -31,7 +32,6 @@ from robcompose.crops import (
     save_crops,
     save_masks,
 )
-from robcompose.crops.sequence import check_heading
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_image
 
