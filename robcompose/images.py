@@ -52,8 +52,45 @@ def read_header(data: bytes) -> ImageHeader | None:
         return ImageHeader(width, height, colour_type in (4, 6) or trns >= 0)
     if data[:2] == b"\xff\xd8":
         size = _jpeg_size(data)
-        return None if size is None else ImageHeader(size[0], size[1], False)
+        if size is None:
+            return None
+        # Decoding applies the EXIF orientation (read_image): 5-8 turn the frame by 90 deg.
+        w, h = (size[1], size[0]) if jpeg_orientation(data) >= 5 else size
+        return ImageHeader(w, h, False)
     return None
+
+
+def jpeg_orientation(data: bytes) -> int:
+    """The EXIF Orientation (1-8; 1 = as stored) of a JPEG from its first bytes; 1 when
+    there is none or it cannot be read."""
+    i = 2
+    while i + 4 <= len(data) and data[i] == 0xFF:
+        marker, length = data[i + 1], struct.unpack(">H", data[i + 2 : i + 4])[0]
+        if marker == 0xE1 and data[i + 4 : i + 10] == b"Exif\x00\x00":
+            return _tiff_orientation(data[i + 10 : i + 2 + length])
+        if marker in (0xDA, 0xD9):  # image data starts: no EXIF before it
+            break
+        i += 2 + length
+    return 1
+
+
+def _tiff_orientation(tiff: bytes) -> int:
+    order = {b"II": "<", b"MM": ">"}.get(tiff[:2])
+    if order is None or len(tiff) < 8:
+        return 1
+    ifd = struct.unpack(order + "I", tiff[4:8])[0]
+    if ifd + 2 > len(tiff):
+        return 1
+    (count,) = struct.unpack(order + "H", tiff[ifd : ifd + 2])
+    for k in range(count):
+        entry = tiff[ifd + 2 + 12 * k : ifd + 14 + 12 * k]
+        if len(entry) < 12:
+            break
+        tag, kind = struct.unpack(order + "HH", entry[:4])
+        if tag == 0x0112 and kind == 3:  # Orientation, SHORT
+            value = struct.unpack(order + "H", entry[8:10])[0]
+            return value if 1 <= value <= 8 else 1
+    return 1
 
 
 def _jpeg_size(data: bytes) -> tuple[int, int] | None:

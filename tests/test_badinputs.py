@@ -14,8 +14,8 @@ from badinputs.corpus import CASES, exif_rotated_jpeg, noise, png_bytes
 from composekit import base_recipe, recipe_from
 
 from robcompose.cli import main
-from robcompose.compose.assets import decode_for_size
-from robcompose.images import read_image
+from robcompose.compose.assets import decode_for_size, probe_image_size
+from robcompose.images import jpeg_orientation, read_image
 from robcompose.pipeline import generate
 
 
@@ -92,13 +92,22 @@ def test_sixteen_bit_and_grey_backgrounds_equal_their_eight_bit_colour_twins(
 
 
 @pytest.mark.parametrize("target", [(200, 150), (50, 36)])  # full and DCT-reduced decode
-def test_exif_rotated_jpeg_is_decoded_upright(tmp_path: Path, target: tuple[int, int]) -> None:
-    """Stored 150 x 200 (portrait), EXIF orientation 6 (rotate 90 degrees clockwise to
-    display): decoded 200 x 150 with the content of the upright image."""
+@pytest.mark.parametrize(
+    ("orientation", "turn"),
+    [(6, cv2.ROTATE_90_COUNTERCLOCKWISE), (8, cv2.ROTATE_90_CLOCKWISE), (3, cv2.ROTATE_180)],
+)
+def test_exif_rotated_jpeg_is_decoded_upright(
+    tmp_path: Path, target: tuple[int, int], orientation: int, turn: int
+) -> None:
+    """Stored turned (6: portrait, to be rotated 90 degrees clockwise for display; 8: the
+    other way; 3: upside down): decoded 200 x 150 with the content of the upright image, and
+    the header probe gives the displayed size (what the DCT reduction and floor maps use)."""
     upright = _gradient(200, 150)
-    stored = cv2.rotate(upright, cv2.ROTATE_90_COUNTERCLOCKWISE)
+    stored = cv2.rotate(upright, turn)
     path = tmp_path / "rotated.jpg"
-    path.write_bytes(exif_rotated_jpeg(stored, 6))
+    path.write_bytes(exif_rotated_jpeg(stored, orientation))
+    assert jpeg_orientation(path.read_bytes()) == orientation
+    assert probe_image_size(path) == (200, 150)
     for image in (read_image(path), decode_for_size(path, *target)):
         small = cv2.resize(image, (40, 30), interpolation=cv2.INTER_AREA).astype(float)
         ref = cv2.resize(upright, (40, 30), interpolation=cv2.INTER_AREA).astype(float)
