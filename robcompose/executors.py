@@ -160,7 +160,9 @@ class RayExecutor(Executor):
         if started:
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if self.address is None:
+                # A local instance for this run only: its workers' CPUs, loopback only.
                 kwargs["num_cpus"] = workers
+                kwargs["_node_ip_address"] = "127.0.0.1"
             ray.init(address=self.address, **kwargs)
         try:
             # Shipped once: every actor gets the same object-store copies.
