@@ -26,6 +26,19 @@ def hashes(root: Path) -> dict[str, str]:
     }
 
 
+@pytest.mark.slow
+def test_cli_starts_and_stops_its_own_local_ray(tmp_path: Path) -> None:
+    """Without a running Ray, ``--executor ray`` starts a local instance (2 CPUs, loopback)
+    for the run and shuts it down; the dataset equals the local executor's."""
+    assert not ray.is_initialized()
+    path = write_recipe(tmp_path, base_recipe(tmp_path, count=5))
+    for name, executor in (("local", "local"), ("ray", "ray")):
+        argv = ["generate", str(path), "--out", str(tmp_path / name), "--workers", "2"]
+        assert main([*argv, "--executor", executor, "--no-progress"]) == 0
+    assert not ray.is_initialized()
+    assert hashes(tmp_path / "ray") == hashes(tmp_path / "local")
+
+
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[Any]:
     ray.init(
