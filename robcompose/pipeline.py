@@ -43,11 +43,11 @@ from robcompose import __version__
 from robcompose.compose.assets import Assets, BackgroundFiles
 from robcompose.compose.plan import ImagePlan, Planner
 from robcompose.compose.render import render
-from robcompose.errors import OutputError, RecipeError, RobcomposeError
+from robcompose.errors import LibraryError, OutputError, RecipeError, RobcomposeError
 from robcompose.export import get_exporter
 from robcompose.export.base import DatasetInfo, Exporter
 from robcompose.export.coco import MANIFEST_FORMAT, MANIFEST_NAME
-from robcompose.images import Image, encode_image, write_bytes_atomic
+from robcompose.images import Image, encode_image, read_header, write_bytes_atomic
 from robcompose.recipe import Recipe, check_recipe_assets
 from robcompose.records import Instance, Sample
 
@@ -435,6 +435,7 @@ def generate(
         address=ray_address,
     )
     check_recipe_assets(recipe)
+    check_crop_files(recipe)
     check_robots_fit(recipe)
     out = Path(out_dir).absolute()
     partial = partial_dir(out)
@@ -583,6 +584,30 @@ def _assemble(
     return counts
 
 
+def check_crop_files(recipe: Recipe) -> None:
+    """Every crop the recipe may paste has its PNG, and the PNG stores alpha (its header
+    only, before any work): an index line naming a missing or alpha-less file fails here,
+    not in whichever image first draws that crop."""
+    from robcompose.compose.assets import open_recipe_library
+    from robcompose.crops.library import INDEX_NAME
+
+    library = open_recipe_library(recipe)
+    for type_name in recipe.robot_types:
+        for record in library.select(robot_type=type_name):
+            path = library.path_of(record)
+            try:
+                with path.open("rb") as f:
+                    header = read_header(f.read(4096))
+            except FileNotFoundError:
+                raise LibraryError(
+                    f"crop {record.id!r} of {library.root / INDEX_NAME} has no file", where=path
+                ) from None
+            except OSError as exc:
+                raise LibraryError(f"cannot read crop: {exc.strerror}", where=path) from exc
+            if header is not None and not header.alpha:
+                raise LibraryError("crop is not an RGBA PNG (no alpha channel)", where=path)
+
+
 def check_robots_fit(recipe: Recipe) -> None:
     """Refuse ``robots_per_image`` minimums that can never fit the frame.
 
@@ -593,6 +618,14 @@ def check_robots_fit(recipe: Recipe) -> None:
     need at least ``min * v * that`` frame pixels (a necessary condition only)."""
     from robcompose.compose.assets import Assets
 
+    v = recipe.min_visible_fraction
+    if not recipe.allow_truncation:
+        v = max(v, 1.0 - recipe.max_occlusion)
+    width, height = recipe.image_size
+    lo = recipe.robots_per_image[0]
+    # fill <= 1: when even full squares would fit, no crop needs to be read.
+    if lo * v * min(t.size_px[0] for t in recipe.robot_types.values()) ** 2 <= width * height:
+        return
     assets = Assets(recipe)
     smallest = math.inf
     for type_name, spec in recipe.robot_types.items():
@@ -604,11 +637,7 @@ def check_robots_fit(recipe: Recipe) -> None:
             pixels = int(np.count_nonzero(crop.premultiplied[..., 3] > crop.alpha_threshold))
             fill = min(fill, pixels / max(record.width, record.height) ** 2)
         smallest = min(smallest, fill * spec.size_px[0] ** 2)
-    v = recipe.min_visible_fraction
-    if not recipe.allow_truncation:
-        v = max(v, 1.0 - recipe.max_occlusion)
-    need = recipe.robots_per_image[0] * v * smallest
-    width, height = recipe.image_size
+    need = lo * v * smallest
     if need > width * height:
         raise RecipeError(
             f"{recipe.robots_per_image[0]} robots per image need at least {need:.0f} visible "

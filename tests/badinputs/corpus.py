@@ -159,7 +159,8 @@ def _(tmp: Path) -> Case:
     make_library(tmp / "lib")
     victim = sorted((tmp / "lib" / "crops").glob("disc_*.png"))[0]
     victim.unlink()
-    return Case(_generate(tmp, base_recipe(tmp, count=2)), victim.name)
+    # One image: refused before any work, whether or not that image would draw the crop.
+    return Case(_generate(tmp, base_recipe(tmp, count=1)), f"{victim.name}: crop")
 
 
 @case("library_duplicate_crop_ids")
@@ -176,7 +177,7 @@ def _(tmp: Path) -> Case:
     make_library(tmp / "lib")
     victim = sorted((tmp / "lib" / "crops").glob("arrow_*.png"))[0]
     victim.write_bytes(png_bytes(arrow_crop()[..., :3]))
-    return Case(_generate(tmp, base_recipe(tmp, count=2)), victim.name)
+    return Case(_generate(tmp, base_recipe(tmp, count=1)), f"{victim.name}: crop is not an RGBA")
 
 
 @case("library_bad_index_line")
