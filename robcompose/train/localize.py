@@ -4,10 +4,13 @@
    (400x300 by default); boxes are scaled back to full-resolution pixels.
 2. Each box is cut from the *full-resolution* frame with the stage-2 export's rule: the box,
    widened by ``margin`` of its side on each side (default 0.025, the middle of the export's
-   [-10 %, +15 %] jitter) and rounded to whole pixels, is centred on a black square of side
-   ``max(w, h)`` (also black where it leaves the frame), resized isotropically to the
-   network's input (INTER_AREA shrinking, INTER_LINEAR enlarging). Never stretched, so the
-   heading of the crop is the heading in the frame.
+   [-10 %, +15 %] jitter) and rounded to whole pixels, is centred on a square of side
+   ``max(w, h)`` filled with ``pad_rgb`` (also where it leaves the frame; default black, the
+   export's default ``pad_color``), resized isotropically to the network's input (INTER_AREA
+   shrinking, INTER_LINEAR enlarging). Never stretched, so the heading of the crop is the
+   heading in the frame. The window and the square are the export's own functions
+   (:func:`~robcompose.export.stage2.jitter_window`,
+   :func:`~robcompose.export.stage2.cut_square_crop`), not a copy of them.
 3. The type's stage-2 network gives identity and heading; the results merge into one record
    per robot.
 
@@ -32,6 +35,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from robcompose.errors import InputError
+from robcompose.export.stage2 import cut_square_crop, jitter_window
 from robcompose.geometry import heading_to_vector
 from robcompose.train.datasets import to_tensor
 from robcompose.train.engine import detect, predict_stage2
@@ -44,31 +48,22 @@ def crop_window(
     box_xywh: tuple[float, float, float, float], margin: float
 ) -> tuple[int, int, int, int]:
     """Whole-pixel window ``(x, y, w, h)``: the box widened by ``margin`` per side, edges
-    rounded to the nearest pixel edge (as the stage-2 export rounds its jittered window)."""
-    x, y, w, h = box_xywh
-    x0 = int(np.floor(x - margin * w + 0.5))
-    x1 = int(np.floor(x + w + margin * w + 0.5))
-    y0 = int(np.floor(y - margin * h + 0.5))
-    y1 = int(np.floor(y + h + margin * h + 0.5))
-    return x0, y0, max(1, x1 - x0), max(1, y1 - y0)
+    rounded to the nearest pixel edge -- the stage-2 export's own
+    :func:`~robcompose.export.stage2.jitter_window` with the same fraction on every side."""
+    return jitter_window(box_xywh, np.full(4, float(margin)))
 
 
 def square_crop(
-    frame: NDArray[np.uint8], window: tuple[int, int, int, int], size: int
+    frame: NDArray[np.uint8],
+    window: tuple[int, int, int, int],
+    size: int,
+    pad: tuple[int, int, int] = (0, 0, 0),
 ) -> NDArray[np.uint8]:
-    """``window`` of a ``(H, W, 3)`` frame centred on a black square, resized to ``size``."""
-    x, y, w, h = window
-    side = max(w, h)
-    square = np.zeros((side, side, 3), np.uint8)
-    ox, oy = (side - w) // 2, (side - h) // 2
-    fh, fw = frame.shape[:2]
-    sx0, sy0, sx1, sy1 = max(x, 0), max(y, 0), min(x + w, fw), min(y + h, fh)
-    if sx1 > sx0 and sy1 > sy0:
-        square[oy + sy0 - y : oy + sy1 - y, ox + sx0 - x : ox + sx1 - x] = frame[sy0:sy1, sx0:sx1]
-    if side == size:
-        return square
-    interpolation = cv2.INTER_AREA if side > size else cv2.INTER_LINEAR
-    return np.asarray(cv2.resize(square, (size, size), interpolation=interpolation), np.uint8)
+    """``window`` of a ``(H, W, 3)`` frame centred on a square of ``pad`` (same channel order
+    as ``frame``), resized to ``size``: the export's
+    :func:`~robcompose.export.stage2.cut_square_crop`, so training and inference crops are
+    cut by one rule."""
+    return cut_square_crop(frame, window, size, pad)
 
 
 @dataclass
@@ -81,6 +76,8 @@ class Localizer:
     device: str = "cpu"
     score_threshold: float = 0.5
     margin: float = DEFAULT_MARGIN
+    pad_rgb: tuple[int, int, int] = (0, 0, 0)
+    """Padding colour, RGB: the stage-2 export's ``pad_color`` the networks were trained on."""
 
     @classmethod
     def from_runs(
@@ -146,7 +143,10 @@ class Localizer:
             crops = [
                 to_tensor(
                     square_crop(
-                        rgb, crop_window(tuple(records[i]["bbox"]), self.margin), cfg.input_size
+                        rgb,
+                        crop_window(tuple(records[i]["bbox"]), self.margin),
+                        cfg.input_size,
+                        self.pad_rgb,
                     )
                 )
                 for i in idx
