@@ -223,11 +223,6 @@ def test_coco_matches_pixels(dataset: Path) -> None:
     assert max(errors) <= 2.5, errors
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="robcompose/compose/assets.py:206 thresholds alpha > round(0.5 * 255) = 128, so "
-    "pixels of alpha 128/255 (> 0.5) are left out of the visible mask; floor() would keep them",
-)
 def test_visible_mask_keeps_alpha_128(dataset: Path) -> None:
     """CONVENTIONS.md: visible = alpha *above* the mask threshold (0.5). On black, a pixel
     of colour 255 x alpha shows 128 for alpha 128/255 > 0.5: it is visible."""

@@ -4,6 +4,7 @@ within a byte budget)."""
 
 from __future__ import annotations
 
+import math
 import os
 from array import array
 from collections import OrderedDict
@@ -203,7 +204,9 @@ class Assets:
             threshold = (
                 DEFAULT_MASK_THRESHOLD if record.mask_threshold is None else record.mask_threshold
             )
-            got = PreparedCrop(record, premultiply(bgra), round(threshold * 255))
+            # Visible means alpha / 255 > threshold, i.e. alpha > floor(255 * threshold) in
+            # uint8 (round() would take 0.5 -> 128 and drop pixels of alpha 128/255 > 0.5).
+            got = PreparedCrop(record, premultiply(bgra), math.floor(threshold * 255))
             self._crops[crop_id] = got
         return got
 

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robcompose.compose.functional import clip_roi
+from robcompose.geometry import heading_to_vector
 from robcompose.images import Image
 
 FloatImage = NDArray[np.float32]
@@ -77,8 +78,8 @@ def motion_kernel(length_px: float, angle_deg: float) -> FloatImage:
     big = 8
     canvas = np.zeros((size * big, size * big), np.uint8)
     c = size * big / 2.0
-    dx = math.cos(math.radians(angle_deg)) * length_px * big / 2.0
-    dy = -math.sin(math.radians(angle_deg)) * length_px * big / 2.0
+    ux, uy = heading_to_vector(angle_deg)
+    dx, dy = float(ux) * length_px * big / 2.0, float(uy) * length_px * big / 2.0
     shift = 4  # sub-pixel line end points (cv2 fixed point)
     p0 = (round((c - dx) * 16), round((c - dy) * 16))
     p1 = (round((c + dx) * 16), round((c + dy) * 16))

@@ -18,8 +18,6 @@ their visible masks made the same way; instances then follow paste order.
 
 from __future__ import annotations
 
-import math
-
 from robcompose.compose.assets import Assets
 from robcompose.compose.blend import (
     colour_map,
@@ -52,7 +50,7 @@ from robcompose.compose.plan import (
     RobotPlacement,
     ShadowPlan,
 )
-from robcompose.geometry import mask_to_box, normalize_heading
+from robcompose.geometry import heading_to_vector, mask_to_box, normalize_heading
 from robcompose.images import Image
 from robcompose.records import Instance, Sample
 
@@ -166,8 +164,8 @@ def _cast_shadow(
     frame: Image, x0: int, y0: int, local: Image, shadow: ShadowPlan, size_px: float
 ) -> None:
     """Darken the frame under the robot's alpha moved along the light direction."""
-    rad = math.radians(shadow.direction_deg)
-    dx, dy = shadow.offset * size_px * math.cos(rad), -shadow.offset * size_px * math.sin(rad)
+    ux, uy = heading_to_vector(shadow.direction_deg)
+    dx, dy = float(shadow.offset * size_px * ux), float(shadow.offset * size_px * uy)
     margin, layer = shadow_layer(local[..., 3], dx, dy, shadow.blur * size_px)
     darken(frame, x0 - margin, y0 - margin, layer, shadow.strength)
 
