@@ -14,6 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from robcompose.export.coco import MANIFEST_FORMAT
 from robcompose.geometry import heading_to_bin, heading_to_vector, mask_to_box
 
 IDENTITY_COLOURS = {"red": (40, 40, 220), "blue": (220, 60, 40)}  # BGR
@@ -33,6 +34,36 @@ def draw_robot(size: int, identity: str, heading_deg: float, radius: float) -> n
     return img
 
 
+def write_manifest(
+    root: Path, *, info: dict[str, Any] | None = None, stage2: dict[str, Any] | None = None
+) -> None:
+    """Create or update ``root/manifest.json`` as ``robcompose generate`` lays it out:
+    ``format``, ``dataset_info`` and the recipe's ``export_options.stage2`` (what the
+    training adapters read)."""
+    path = root / "manifest.json"
+    manifest: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    manifest["format"] = MANIFEST_FORMAT
+    recipe = manifest.setdefault("recipe", {"exports": ["coco"], "export_options": {}})
+    if info is not None:
+        manifest["dataset_info"] = info
+    manifest.setdefault(
+        "dataset_info",
+        {
+            "categories": [],
+            "identities": {},
+            "splits": [],
+            "image_width": 0,
+            "image_height": 0,
+            "seed": 0,
+        },
+    )
+    if stage2 is not None:
+        if "stage2" not in recipe["exports"]:
+            recipe["exports"].append("stage2")
+        recipe["export_options"]["stage2"] = stage2
+    path.write_text(json.dumps(manifest, sort_keys=True))
+
+
 def make_stage2(
     root: Path,
     *,
@@ -41,8 +72,11 @@ def make_stage2(
     size: int = 64,
     seed: int = 0,
 ) -> Path:
-    """``root/stage2/<type>/{classes.json, <split>/index.jsonl, <split>/images/*.png}``."""
+    """``root/stage2/<type>/{classes.json, <split>/index.jsonl, <split>/images/*.png}`` and
+    the manifest's ``export_options.stage2.size`` (the crops fill their square, no padding)."""
     counts = counts or {"train": 64, "val": 32}
+    root.mkdir(parents=True, exist_ok=True)
+    write_manifest(root, stage2={"size": size})
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     identities = list(IDENTITY_COLOURS)
     folder = root / "stage2" / robot_type
@@ -158,5 +192,5 @@ def make_coco(
         "seed": seed,
         "image_format": "png",
     }
-    (root / "manifest.json").write_text(json.dumps({"dataset_info": info}))
+    write_manifest(root, info=info)
     return root

@@ -97,6 +97,29 @@ def test_stage2_pipeline_keeps_heading_and_flips_are_opt_in() -> None:
             assert heading_difference(out, _measured_heading(img)) < 1.5
 
 
+def test_small_rotation_fills_corners_with_the_export_pad_colour() -> None:
+    """The corners a rotation uncovers look like the export's padding (its ``pad_color``),
+    not black, so training crops stay like the crops inference cuts."""
+    pad = (255, 0, 255)
+    image = np.full((SIZE, SIZE, 3), (10, 200, 30), np.uint8)
+    corners = [(0, 0), (0, SIZE - 1), (SIZE - 1, 0), (SIZE - 1, SIZE - 1)]
+    turned = 0
+    for seed in range(8):
+        t = stage2_transform(seed, rotate90=False, photometric=False, fill=pad)
+        img, out = apply_stage2(t, image, 0.0)
+        angle = heading_difference(out, 0.0)
+        if angle < 5.0:  # a near-zero turn uncovers less than a corner pixel
+            continue
+        turned += 1
+        for r, c in corners:
+            assert tuple(img[r, c]) == pad
+        # Inside, only the crop's colour, the pad colour and their blends on the edges.
+        colours = {tuple(v) for v in img.reshape(-1, 3)}
+        assert (10, 200, 30) in colours
+        assert all(v[0] >= 10 and v[2] >= 30 and v[1] <= 200 for v in colours)
+    assert turned >= 2
+
+
 def _boxes_image() -> tuple[np.ndarray, np.ndarray]:
     img = np.zeros((120, 160, 3), np.uint8)
     boxes = np.array(

@@ -156,6 +156,17 @@ def test_coco_dataset_targets_in_torchvision_format(tmp_path: Path) -> None:
     assert robots[0]["heading_deg"] == first[0]["attributes"]["heading_deg"]
 
 
+def test_coco_category_ids_must_be_type_positions(tmp_path: Path) -> None:
+    """Detector label k is the type at position k - 1, as the export numbers categories."""
+    root = make_coco(tmp_path, counts={"train": 1})
+    path = root / "annotations" / "instances_train.json"
+    coco = json.loads(path.read_text())
+    coco["categories"][1]["id"] = 5
+    path.write_text(json.dumps(coco))
+    with pytest.raises(InputError, match=r"instances_train.json: category ids must be 1..N"):
+        CocoDetection(root, "train")
+
+
 def test_localize_crop_matches_the_stage2_export_rule() -> None:
     frame = np.random.default_rng(0).integers(0, 255, (50, 70, 3), dtype=np.uint8)
     window = crop_window((60.0, 10.0, 20.0, 8.0), 0.0)  # leaves the frame on the right
@@ -237,9 +248,8 @@ def test_localizer_maps_boxes_to_full_resolution_and_cuts_crops_there() -> None:
     localizer = Localizer(
         detector,
         Stage1Config(categories=("sphero",), input_size=(160, 120)),
-        {"sphero": (net, Stage2Config("sphero", ("a", "b"), input_size=32))},
+        {"sphero": (net, Stage2Config("sphero", ("a", "b"), input_size=32, jitter_range=(0, 0)))},
         score_threshold=0.5,
-        margin=0.0,
     )
     records, latency = localizer(frame)
     assert detector.seen == [(3, 120, 160)]  # stage 1 ran at low resolution

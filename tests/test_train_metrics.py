@@ -81,6 +81,55 @@ def test_no_detections_gives_zero_and_perfect_gives_one() -> None:
     assert evaluate_detections(gt, perfect).mean_ap == 1.0
 
 
+def test_zero_size_ground_truth_is_no_ground_truth() -> None:
+    """COCO keeps instances with no visible pixel (box 0 wide or high); every other export
+    leaves them out, and so does the evaluation: perfect detections of the rest give 1.0."""
+    gt = _gt(
+        [
+            {"image_id": 1, "category_id": 1, "bbox": [10, 10, 20, 20], "area": 400},
+            {"image_id": 1, "category_id": 1, "bbox": [50, 50, 0, 0], "area": 0},
+            {"image_id": 2, "category_id": 1, "bbox": [30, 30, 10, 0], "area": 0},
+            {"image_id": 2, "category_id": 2, "bbox": [60, 60, 0, 8], "area": 0},
+        ],
+        ["a", "b"],
+    )
+    result = evaluate_detections(gt, [_det(1, [10, 10, 20, 20], 0.9)])
+    assert result.per_class_ap == {"a": 1.0, "b": None}  # b: no visible ground truth
+    assert result.to_json()["num_gt"] == {"a": 1, "b": 0}
+    two = evaluate_two_stage(
+        {
+            **gt,
+            "annotations": [
+                {**a, "attributes": {"identity": "x", "heading_deg": 10.0}}
+                for a in gt["annotations"]
+            ],
+        },
+        [
+            {"image_id": 1, "type": "a", "identity": "x", "heading_deg": 10.0, "score": 0.9,
+             "bbox": [10, 10, 20, 20]},
+        ],
+    )  # fmt: skip
+    assert two["map"] == 1.0
+    assert two["heading_mae_deg"] == 0.0
+
+
+def test_ignored_ground_truth_neither_counts_nor_penalises() -> None:
+    """``ignore: 1`` (pycocotools itself only honours ``iscrowd``): a detection on it is
+    neither a true nor a false positive, and it is not a box to find."""
+    gt = _gt(
+        [
+            {"image_id": 1, "category_id": 1, "bbox": [10, 10, 20, 20], "area": 400},
+            {"image_id": 1, "category_id": 1, "bbox": [60, 60, 20, 20], "area": 400, "ignore": 1},
+        ],
+        ["a"],
+    )
+    dets = [_det(1, [60, 60, 20, 20], 0.95), _det(1, [10, 10, 20, 20], 0.9)]
+    result = evaluate_detections(gt, dets)
+    assert result.per_class_ap == {"a": 1.0}
+    (curve,) = result.curves
+    assert curve.recall.tolist() == [1.0]  # the detection on the ignored box is dropped
+
+
 def test_identity_accuracy_and_heading_mae_use_smallest_angle() -> None:
     assert identity_accuracy([0, 1, 1, 0], [0, 1, 0, 0]) == 0.75
     # 359 vs 1 is 2 degrees apart, 90 vs 270 is 180, 10 vs 10 is 0.

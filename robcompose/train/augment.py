@@ -136,12 +136,14 @@ def stage2_transform(
     rotate90: bool = True,
     rotate_limit_deg: float = 10.0,
     photometric: bool = True,
+    fill: tuple[int, int, int] = (0, 0, 0),
 ) -> A.Compose:
     """Stage-2 training pipeline for square crops; use :func:`apply_stage2`.
 
     ``rotate90``: exact quarter turns (no border). ``rotate_limit_deg``: small extra rotation
-    (corners filled black: a reflected border would add mirrored marker parts; large
-    angles would cut robot corners off the square).
+    (corners filled with ``fill``, the export's ``pad_color`` in the crops' channel order, so
+    they look like the padding the network sees at inference: a reflected border would add
+    mirrored marker parts; large angles would cut robot corners off the square).
     ``photometric``: brightness/contrast only, never hue (colour can be the identity).
     """
     transforms: list[Any] = []
@@ -151,7 +153,12 @@ def stage2_transform(
         transforms.append(A.RandomRotate90(p=1.0))
     if rotate_limit_deg > 0:
         transforms.append(
-            A.Rotate(limit=rotate_limit_deg, border_mode=cv2.BORDER_CONSTANT, fill=0, p=1.0)
+            A.Rotate(
+                limit=rotate_limit_deg,
+                border_mode=cv2.BORDER_CONSTANT,
+                fill=tuple(float(c) for c in fill),
+                p=1.0,
+            )
         )
     if photometric:
         transforms.append(A.RandomBrightnessContrast(0.2, 0.2, p=0.5))

@@ -20,9 +20,12 @@ import cv2
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from pydantic import ValidationError
 from torch.utils.data import Dataset
 
 from robcompose.errors import InputError
+from robcompose.export.coco import MANIFEST_NAME, read_manifest
+from robcompose.export.stage2 import Stage2Options
 from robcompose.geometry import BoxFormat, convert_boxes, heading_to_bin
 from robcompose.images import read_image
 
@@ -83,9 +86,14 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         self.transform = transform
         self.coco = load_coco(self.root, split)
         self.images = sorted(self.coco["images"], key=lambda im: im["id"])
-        self.categories = [
-            str(c["name"]) for c in sorted(self.coco["categories"], key=lambda c: c["id"])
-        ]
+        cats = sorted(self.coco["categories"], key=lambda c: int(c["id"]))
+        if [int(c["id"]) for c in cats] != list(range(1, len(cats) + 1)):
+            # The export numbers types 1..N by position; labels k <-> categories[k - 1] rely on it.
+            raise InputError(
+                "category ids must be 1..N (robot type position + 1)",
+                where=self.root / "annotations" / f"instances_{split}.json",
+            )
+        self.categories = [str(c["name"]) for c in cats]
         self._anns: dict[Any, list[Mapping[str, Any]]] = {im["id"]: [] for im in self.images}
         for ann in self.coco["annotations"]:
             self._anns.setdefault(ann["image_id"], []).append(ann)
@@ -105,7 +113,8 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
 
     def robots(self, index: int) -> list[dict[str, Any]]:
         """Ground-truth robots of frame ``index`` for evaluation: ``{"annotation_id", "type",
-        "identity", "heading_deg", "bbox"}`` (original pixels, XYWH), crowd regions left out."""
+        "identity", "heading_deg", "bbox"}`` (original pixels, XYWH); crowd regions and
+        instances with no visible pixel (zero-size box, left out of every export) left out."""
         info = self.images[index]
         return [
             {
@@ -116,7 +125,7 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
                 "bbox": [float(v) for v in a["bbox"]],
             }
             for a in self._anns.get(info["id"], [])
-            if not a.get("iscrowd", 0)
+            if not a.get("iscrowd", 0) and a["bbox"][2] > 0 and a["bbox"][3] > 0
         ]
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -161,6 +170,30 @@ def stage2_folder(dataset_root: str | Path, robot_type: str) -> Path:
     return Path(dataset_root) / "stage2" / robot_type
 
 
+def stage2_export_options(dataset_root: str | Path) -> Stage2Options:
+    """The options the dataset's ``stage2/`` crops were cut with: ``export_options.stage2``
+    of the recipe stored in ``manifest.json`` (defaults where not given), validated by the
+    export's own model. They define the crop a network sees (``size``, ``pad_color``,
+    ``jitter_range``), so inference must prepare detections the same way.
+
+    :class:`InputError` when the folder is not a robcompose dataset or the stored options
+    are invalid (naming ``manifest.json`` and the field).
+    """
+    root = Path(dataset_root)
+    manifest = read_manifest(root)
+    recipe = manifest.get("recipe")
+    raw: Any = {}
+    if isinstance(recipe, dict) and isinstance(recipe.get("export_options"), dict):
+        raw = recipe["export_options"].get("stage2") or {}
+    try:
+        return Stage2Options.model_validate(raw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field = ".".join(str(p) for p in ("export_options", "stage2", *err["loc"]))
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        raise InputError(f"{field}: {msg}", where=root / MANIFEST_NAME) from exc
+
+
 def read_classes(dataset_root: str | Path, robot_type: str) -> list[str]:
     """Identities of a type (index = position) from ``stage2/<type>/classes.json``."""
     path = stage2_folder(dataset_root, robot_type) / "classes.json"
@@ -176,7 +209,9 @@ class Stage2Crops(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
     Item ``i``: ``(image, target)`` with ``image`` ``(3, S, S)`` float32 in [0, 1] RGB and
     ``target`` = ``{"identity": int64, "heading_deg": float32 degrees, "heading_bin": int64}``.
     ``transform`` (``lambda img, h: apply_stage2(t, img, h)``) runs on the uint8 crop and
-    returns the new heading; the bin is recomputed from it.
+    returns the new heading; the bin is recomputed from it. ``size``: when given, every crop
+    must be ``size x size`` (the export's ``size``, or the network's input); another size is
+    an :class:`InputError` naming the file, never a silent resize.
     """
 
     def __init__(
@@ -186,11 +221,13 @@ class Stage2Crops(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         split: str,
         *,
         transform: Stage2Transform | None = None,
+        size: int | None = None,
     ) -> None:
         self.root = Path(dataset_root)
         self.robot_type = robot_type
         self.split = split
         self.transform = transform
+        self.size = size
         self.classes = read_classes(self.root, robot_type)
         self.folder = stage2_folder(self.root, robot_type) / split
         index = self.folder / "index.jsonl"
@@ -213,6 +250,14 @@ class Stage2Crops(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
                     f"({len(self.classes)} identities)",
                     where=index,
                 )
+            if "identity" in row and row["identity"] != self.classes[idx]:
+                # The export writes both; disagreeing ones mean index and classes.json come
+                # from different exports, and the labels cannot be trusted.
+                raise InputError(
+                    f"line {n}: identity {row['identity']!r} but identity_index {idx} is "
+                    f"{self.classes[idx]!r} in classes.json",
+                    where=index,
+                )
             self.rows.append(row)
 
     def __len__(self) -> int:
@@ -220,7 +265,13 @@ class Stage2Crops(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         row = self.rows[index]
-        image = read_rgb(self.folder / str(row["file"]))
+        path = self.folder / str(row["file"])
+        image = read_rgb(path)
+        if self.size is not None and image.shape[:2] != (self.size, self.size):
+            raise InputError(
+                f"crop is {image.shape[1]}x{image.shape[0]}, expected {self.size}x{self.size}",
+                where=path,
+            )
         heading = float(row["heading_deg"])
         if self.transform is not None:
             image, heading = self.transform(image, heading)

@@ -35,6 +35,7 @@ from robcompose.train.datasets import (
     Stage2Crops,
     detection_collate,
     read_classes,
+    stage2_export_options,
     stage2_folder,
 )
 from robcompose.train.metrics import evaluate_detections, heading_errors, stage2_metrics
@@ -228,23 +229,36 @@ def train_stage2(
     opts = options or TrainOptions()
     out = Path(out_dir)
     identities = tuple(read_classes(dataset_root, robot_type))
-    aug = stage2_transform(opts.seed, flips=flips) if opts.augment else None
+    # The export settings that define the crop travel with the model, so inference cuts
+    # detections exactly as these crops were cut (size, padding colour, centred window).
+    export = stage2_export_options(dataset_root)
+    size = int(export.size)
+    aug = stage2_transform(opts.seed, flips=flips, fill=export.pad_color) if opts.augment else None
     train_set = Stage2Crops(
         dataset_root,
         robot_type,
         opts.train_split,
         transform=None if aug is None else Stage2Augment(aug),
+        size=size,
     )
     val_index = None
     if opts.val_split is not None:
         val_index = stage2_folder(dataset_root, robot_type) / opts.val_split / "index.jsonl"
     val_set = _optional_val(
-        lambda s: Stage2Crops(dataset_root, robot_type, s), opts.val_split, val_index
+        lambda s: Stage2Crops(dataset_root, robot_type, s, size=size), opts.val_split, val_index
     )
     if len(train_set) < 2:
         raise InputError("need at least 2 training crops", where=train_set.folder)
-    size = int(train_set[0][0].shape[-1])
-    config = Stage2Config(robot_type, identities, alpha, heading, size)
+    _first = train_set[0]  # a crop of another size than the manifest's fails here, early
+    config = Stage2Config(
+        robot_type,
+        identities,
+        alpha,
+        heading,
+        size,
+        pad_rgb=export.pad_color,
+        jitter_range=export.jitter_range,
+    )
     _prepare_out(out)
     _write_json(
         out / "config.json",

@@ -76,7 +76,7 @@ def evaluate_model(
         report = {"stage": "stage1", "split": split, "dataset": str(dataset), **metrics}
         _plot(out_dir / "eval.png", result.curves, None, f"stage 1, {split}")
     else:
-        crops = Stage2Crops(dataset, config.robot_type, split)
+        crops = Stage2Crops(dataset, config.robot_type, split, size=config.input_size)
         metrics2, arrays = evaluate_stage2(model, config, crops, device=device)
         report = {
             "stage": "stage2",

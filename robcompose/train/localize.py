@@ -2,13 +2,15 @@
 
 1. Stage 1 detects robots and their type on the frame resized to the detector's input size
    (400x300 by default); boxes are scaled back to full-resolution pixels.
-2. Each box is cut from the *full-resolution* frame with the stage-2 export's rule: the box,
-   widened by ``margin`` of its side on each side (default 0.025, the middle of the export's
-   [-10 %, +15 %] jitter) and rounded to whole pixels, is centred on a square of side
-   ``max(w, h)`` filled with ``pad_rgb`` (also where it leaves the frame; default black, the
-   export's default ``pad_color``), resized isotropically to the network's input (INTER_AREA
-   shrinking, INTER_LINEAR enlarging). Never stretched, so the heading of the crop is the
-   heading in the frame. The window and the square are the export's own functions
+2. Each box is cut from the *full-resolution* frame with the stage-2 export's rule, using
+   the export settings the type's network was trained on (stored in its
+   :class:`~robcompose.train.models.Stage2Config`, read from the dataset's manifest when
+   training): the box, widened on each side by the middle of the export's ``jitter_range``
+   (0.025 of its side for the default [-10 %, +15 %]) and rounded to whole pixels, is centred
+   on a square of side ``max(w, h)`` filled with the export's ``pad_color`` (also where it
+   leaves the frame), resized isotropically to the export's ``size`` (INTER_AREA shrinking,
+   INTER_LINEAR enlarging). Never stretched, so the heading of the crop is the heading in the
+   frame. The window and the square are the export's own functions
    (:func:`~robcompose.export.stage2.jitter_window`,
    :func:`~robcompose.export.stage2.cut_square_crop`), not a copy of them.
 3. The type's stage-2 network gives identity and heading; the results merge into one record
@@ -42,6 +44,7 @@ from robcompose.train.engine import detect, predict_stage2
 from robcompose.train.models import Stage1Config, Stage2Config, load_checkpoint
 
 DEFAULT_MARGIN = 0.025
+"""The middle of the export's default jitter range [-0.10, +0.15]."""
 
 
 def crop_window(
@@ -66,6 +69,17 @@ def square_crop(
     return cut_square_crop(frame, window, size, pad)
 
 
+def stage2_input(
+    frame_rgb: NDArray[np.uint8], box_xywh: tuple[float, float, float, float], config: Stage2Config
+) -> NDArray[np.uint8]:
+    """The crop a stage-2 network sees for a box ``[x, y, w, h]`` (full-resolution pixels) of
+    an RGB frame ``(H, W, 3)`` uint8: ``(S, S, 3)`` RGB uint8, cut as the export that made its
+    training crops would cut that box without jitter (``config.crop_margin``,
+    ``config.pad_rgb``, ``config.input_size``)."""
+    window = crop_window(box_xywh, config.crop_margin)
+    return square_crop(frame_rgb, window, config.input_size, config.pad_rgb)
+
+
 @dataclass
 class Localizer:
     """Stage 1 + one stage-2 network per robot type, on one device."""
@@ -75,9 +89,6 @@ class Localizer:
     stage2: dict[str, tuple[nn.Module, Stage2Config]] = field(default_factory=dict)
     device: str = "cpu"
     score_threshold: float = 0.5
-    margin: float = DEFAULT_MARGIN
-    pad_rgb: tuple[int, int, int] = (0, 0, 0)
-    """Padding colour, RGB: the stage-2 export's ``pad_color`` the networks were trained on."""
 
     @classmethod
     def from_runs(
@@ -140,17 +151,7 @@ class Localizer:
             if robot_type not in self.stage2:
                 continue
             net, cfg = self.stage2[robot_type]
-            crops = [
-                to_tensor(
-                    square_crop(
-                        rgb,
-                        crop_window(tuple(records[i]["bbox"]), self.margin),
-                        cfg.input_size,
-                        self.pad_rgb,
-                    )
-                )
-                for i in idx
-            ]
+            crops = [to_tensor(stage2_input(rgb, tuple(records[i]["bbox"]), cfg)) for i in idx]
             ident, iscore, heading, hconf = predict_stage2(
                 net, cfg, torch.stack(crops).to(self.device)
             )

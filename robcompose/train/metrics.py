@@ -4,9 +4,11 @@
   (mAP@0.5). Detections are matched to ground truth by pycocotools' ``COCOeval`` at the single
   IoU threshold 0.5 (greedy by score; a detection takes the best-IoU ground-truth box not yet
   taken, ties at IoU = 0.5 count as a match; ``iscrowd``/``ignore`` ground truth neither
-  counts nor penalises). The precision/recall curve is then integrated exactly as VOC 2010
-  does ("all-point" interpolation): precision is made monotonically non-increasing from the
-  right and summed over every recall step, instead of COCO's 101-point sampling.
+  counts nor penalises; a ground-truth box of zero size, an instance with no visible pixel,
+  is no ground truth, as in every export but COCO). The precision/recall curve is then
+  integrated exactly as VOC 2010 does ("all-point" interpolation): precision is made
+  monotonically non-increasing from the right and summed over every recall step, instead
+  of COCO's 101-point sampling.
 - Stage 2: identity accuracy and heading mean absolute error (smallest angle difference,
   :func:`robcompose.geometry.heading_difference`, degrees).
 - Whole framework (the paper's Table III): mAP@0.5 over (type, identity) classes, and heading
@@ -100,6 +102,11 @@ class DetectionResult:
         }
 
 
+def _visible(annotation: Mapping[str, Any]) -> bool:
+    """Whether a ground-truth box has any visible pixel (width and height above 0)."""
+    return float(annotation["bbox"][2]) > 0 and float(annotation["bbox"][3]) > 0
+
+
 def _quiet_coco(dataset: Mapping[str, Any]) -> COCO:
     """A pycocotools COCO object over an in-memory dataset dict (its prints silenced)."""
     coco = COCO()
@@ -128,15 +135,20 @@ def evaluate_detections(
         {
             "images": ground_truth["images"],
             # New dicts (COCOeval writes "ignore" into them), without the masks (bbox IoU
-            # only) and with ids 1..N: COCOeval marks "no match" as 0, so an id 0 would vanish.
+            # only) and with ids = position + 1: COCOeval marks "no match" as 0, so an id 0
+            # would vanish. An instance with no visible pixel (zero-size box: COCO keeps it,
+            # every other export leaves it out) is no ground truth at all. pycocotools
+            # overwrites "ignore" with "iscrowd", so an ignored box is passed as a crowd one
+            # (detections on it are ignored too, never false positives).
             "annotations": [
                 {
                     **{k: v for k, v in a.items() if k != "segmentation"},
                     "id": i + 1,
-                    "iscrowd": a.get("iscrowd", 0),
+                    "iscrowd": 1 if a.get("iscrowd", 0) or a.get("ignore", 0) else 0,
                     "area": a.get("area", a["bbox"][2] * a["bbox"][3]),
                 }
                 for i, a in enumerate(ground_truth["annotations"])
+                if _visible(a)
             ],
             "categories": categories,
         }
@@ -145,7 +157,10 @@ def evaluate_detections(
         cid: sum(
             1
             for a in ground_truth["annotations"]
-            if int(a["category_id"]) == cid and not a.get("iscrowd", 0) and not a.get("ignore", 0)
+            if int(a["category_id"]) == cid
+            and _visible(a)
+            and not a.get("iscrowd", 0)
+            and not a.get("ignore", 0)
         )
         for cid in names
     }

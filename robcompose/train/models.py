@@ -183,13 +183,28 @@ class Stage2Config:
     alpha: float = 0.5
     heading: HeadingMode = "bins"
     input_size: int = 128
+    """Side of the square input, pixels: the stage-2 export's ``size``."""
     decode_window: int = 5
+    pad_rgb: tuple[int, int, int] = (0, 0, 0)
+    """The stage-2 export's ``pad_color`` (RGB) the network was trained on: inference pads
+    its crops with it. Checkpoints written before this field existed: black (the default)."""
+    jitter_range: tuple[float, float] = (-0.10, 0.15)
+    """The stage-2 export's ``jitter_range`` (per-side fraction of the box side, + outward)."""
+
+    @property
+    def crop_margin(self) -> float:
+        """Per-side widening of a box at inference: the middle of :attr:`jitter_range`, the
+        export's window without jitter (0.025 for the default [-0.10, +0.15])."""
+        lo, hi = self.jitter_range
+        return lo if lo == hi else (lo + hi) / 2.0
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "stage": "stage2"}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Stage2Config:
+        pad = d.get("pad_rgb", (0, 0, 0))
+        jitter = d.get("jitter_range", (-0.10, 0.15))
         return cls(
             robot_type=str(d["robot_type"]),
             identities=tuple(d["identities"]),
@@ -197,6 +212,8 @@ class Stage2Config:
             heading=d["heading"],
             input_size=int(d["input_size"]),
             decode_window=int(d.get("decode_window", 5)),
+            pad_rgb=(int(pad[0]), int(pad[1]), int(pad[2])),
+            jitter_range=(float(jitter[0]), float(jitter[1])),
         )
 
 
