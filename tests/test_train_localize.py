@@ -25,7 +25,9 @@ from robcompose.train.datasets import Stage2Crops, read_rgb  # noqa: E402
 from robcompose.train.engine import TrainOptions, train_stage2  # noqa: E402
 from robcompose.train.localize import Localizer, stage2_input  # noqa: E402
 from robcompose.train.models import (  # noqa: E402
+    Stage1Config,
     Stage2Config,
+    build_stage1,
     build_stage2,
     load_checkpoint,
     save_checkpoint,
@@ -231,3 +233,14 @@ def test_evaluating_a_network_on_crops_of_another_size_is_an_error(tmp_path: Pat
     save_checkpoint(tmp_path / "m.pt", build_stage2(config), config)
     with pytest.raises(InputError, match="crop is 32x32, expected 48x48"):
         evaluate_model(tmp_path / "m.pt", root, "val", tmp_path / "e")
+
+
+def test_a_stage2_network_of_another_type_is_refused(tmp_path: Path) -> None:
+    s1 = Stage1Config(categories=("sphero", "copter"), alpha=0.25, input_size=(160, 120))
+    save_checkpoint(tmp_path / "s1.pt", build_stage1(s1), s1)
+    s2 = Stage2Config("copter", ("a", "b"), alpha=0.25, input_size=32)
+    save_checkpoint(tmp_path / "s2.pt", build_stage2(s2), s2)
+    with pytest.raises(InputError, match=r"--stage2: .*s2.pt is the stage-2 network of type "):
+        Localizer.from_runs(tmp_path / "s1.pt", {"sphero": tmp_path / "s2.pt"})
+    localizer = Localizer.from_runs(tmp_path / "s1.pt", {"copter": tmp_path / "s2.pt"})
+    assert list(localizer.stage2) == ["copter"]
