@@ -12,6 +12,7 @@ its warped alpha *before* any of these run.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -52,6 +53,12 @@ def split_straight(local: Image) -> tuple[Image, Image]:
 def merge_straight(straight: Image, alpha: Image) -> Image:
     """Inverse of :func:`split_straight` (premultiplied BGRA uint8, rounded)."""
     return _with_alpha(straight, alpha)
+
+
+def premultiplied_colour(straight: Image, alpha: Image) -> Image:
+    """Straight BGR uint8 + alpha ``(h, w)`` -> premultiplied BGR ``(h, w, 3)`` (rounded)."""
+    a3 = cv2.cvtColor(alpha, cv2.COLOR_GRAY2BGR)
+    return np.asarray(cv2.multiply(straight, a3, scale=1.0 / 255.0), np.uint8)
 
 
 def feather(local: Image, radius_px: float) -> Image:
@@ -155,23 +162,28 @@ near-zero std; their ratio means nothing)."""
 _GREY = np.array([0.114, 0.587, 0.299])  # BGR luma weights
 
 
+COLOUR_SAMPLES = 1024
+"""Grid points colour statistics are measured on, per crop ROI (at least every pixel)."""
+MIN_RING_SAMPLES = 32
+"""Fewer uncovered grid points than this: the background's statistics use the whole ROI."""
+
+
+def sample_step(h: int, w: int) -> int:
+    """Grid step of colour statistics for an ``(h, w)`` ROI: about COLOUR_SAMPLES points."""
+    return max(1, round(math.sqrt(h * w / COLOUR_SAMPLES)))
+
+
 _LAB8_SCALE = np.array([100.0 / 255.0, 1.0, 1.0])
 _LAB8_OFFSET = np.array([0.0, -128.0, -128.0])
 
 
-def _lab_stats(
-    bgr: Image, mask: Image | None = None
+def _lab_moments(
+    lab8: Image, mask: Image | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Lab mean and std (L in 0..100, a and b about 0) of a BGR uint8 image ``(h, w, 3)``
-    (over ``mask`` ``(h, w)`` uint8 when given), from OpenCV's 8-bit Lab."""
-    lab = cv2.cvtColor(np.ascontiguousarray(bgr), cv2.COLOR_BGR2Lab)
-    mean, std = cv2.meanStdDev(lab, mask=mask)
+    """Lab mean and std (L in 0..100, a and b about 0) of OpenCV 8-bit Lab ``(h, w, 3)``
+    (over ``mask`` ``(h, w)`` uint8 when given)."""
+    mean, std = cv2.meanStdDev(lab8, mask=mask)
     return mean.ravel() * _LAB8_SCALE + _LAB8_OFFSET, std.ravel() * _LAB8_SCALE
-
-
-def _lab_to_bgr(lab: NDArray[np.float64]) -> NDArray[np.float64]:
-    px = np.asarray(lab, np.float32).reshape(1, 1, 3)
-    return cv2.cvtColor(px, cv2.COLOR_Lab2BGR).reshape(3).astype(np.float64) * 255.0
 
 
 def colour_map(
@@ -186,26 +198,46 @@ def colour_map(
     """The crop's colour change as one affine map of straight BGR, ``x' = A x + b``.
 
     Colour matching (``strength`` in [0, 1], against ``background``, the frame ROI under the
-    crop): Lab mean and std of the crop's opaque pixels and of the background are measured
-    (on a sample); the crop's mean moves to ``m_c + strength * (m_b - m_c)`` in Lab and its
+    crop, aligned with ``local``): Lab mean and std of the crop's opaque pixels and of the
+    background are measured on a grid of about :data:`COLOUR_SAMPLES` points (the
+    background's on the grid points the crop leaves uncovered, its ring, when there are
+    enough); the crop's mean moves to ``m_c + strength * (m_b - m_c)`` in Lab and its
     contrast is scaled by ``(std_b / std_c) ** strength`` of L (clamped to
     :data:`COLOUR_GAIN_LIMITS`), applied about its mean colour. Then the jitter: ``contrast``
     gain about the mean grey, ``saturation`` gain about each pixel's grey, ``brightness``
     offset (fraction of 255)."""
     a = np.eye(3)
     b = np.zeros(3)
-    # Statistics from a 1-in-3 pixel grid: thousands of samples, a tenth of the cost.
-    grid = np.asarray(
-        cv2.cvtColor(np.ascontiguousarray(local[::3, ::3]), cv2.COLOR_BGRA2BGR), np.uint8
-    )
-    opaque = np.asarray(local[::3, ::3, 3] >= 250, np.uint8)  # straight == premultiplied
-    has_opaque = bool(opaque.any())
+    # Statistics from a sparse grid (about COLOUR_SAMPLES points): mean and std need no more.
+    step = sample_step(local.shape[0], local.shape[1])
+    # A 4-byte pixel is one uint32: the strided gather copies words, not single bytes.
+    words = np.ascontiguousarray(np.ascontiguousarray(local).view(np.uint32)[::step, ::step])
+    grid4 = words.view(np.uint8).reshape(words.shape[0], words.shape[1], 4)
+    grid = np.asarray(cv2.cvtColor(grid4, cv2.COLOR_BGRA2BGR), np.uint8)
+    grid_alpha = np.ascontiguousarray(grid4[..., 3])
+    opaque = (grid_alpha >= 250).astype(np.uint8)  # straight == premultiplied there
+    has_opaque = bool(cv2.countNonZero(opaque))
     if (strength > 0 and background is not None and background.size) and has_opaque:
-        mc, sc = _lab_stats(grid, opaque)
-        mb, sb = _lab_stats(background[::3, ::3])
+        bg = np.ascontiguousarray(background[::step, ::step])
+        # The ring: grid points the crop leaves uncovered (the floor around the paste site);
+        # the whole ROI when the crop covers nearly all of it.
+        hh, ww = min(bg.shape[0], grid_alpha.shape[0]), min(bg.shape[1], grid_alpha.shape[1])
+        ring = np.zeros(bg.shape[:2], np.uint8)
+        ring[:hh, :ww] = grid_alpha[:hh, :ww] == 0
+        use_ring = cv2.countNonZero(ring) >= MIN_RING_SAMPLES
+        if bg.shape == grid.shape:  # aligned (as the renderer passes them): one conversion
+            lab = np.asarray(cv2.cvtColor(np.vstack([grid, bg]), cv2.COLOR_BGR2Lab), np.uint8)
+            crop_lab, bg_lab = lab[: grid.shape[0]], lab[grid.shape[0] :]
+        else:
+            crop_lab = np.asarray(cv2.cvtColor(grid, cv2.COLOR_BGR2Lab), np.uint8)
+            bg_lab = np.asarray(cv2.cvtColor(bg, cv2.COLOR_BGR2Lab), np.uint8)
+        mc, sc = _lab_moments(crop_lab, opaque)
+        mb, sb = _lab_moments(bg_lab, ring if use_ring else None)
         target = mc + strength * (mb - mc)
-        gain = float(np.clip((sb[0] / max(sc[0], 1e-3)) ** strength, *COLOUR_GAIN_LIMITS))
-        m_bgr, t_bgr = _lab_to_bgr(mc), _lab_to_bgr(target)
+        ratio = (float(sb[0]) / max(float(sc[0]), 1e-3)) ** strength
+        gain = min(max(ratio, COLOUR_GAIN_LIMITS[0]), COLOUR_GAIN_LIMITS[1])
+        px = np.asarray([mc, target], np.float32).reshape(1, 2, 3)
+        m_bgr, t_bgr = cv2.cvtColor(px, cv2.COLOR_Lab2BGR).reshape(2, 3).astype(np.float64) * 255.0
         a = a * gain
         b = t_bgr - gain * m_bgr
     if contrast != 1.0 or brightness != 0.0:
@@ -287,41 +319,164 @@ def poisson_paste(frame: Image, x0: int, y0: int, local: Image, threshold: int) 
     )
 
 
+def tent_width(sigma: float) -> int:
+    """Odd box width whose two passes (a tent) have standard deviation ``sigma``: a box of
+    width w has variance (w^2 - 1) / 12."""
+    w = max(1, round(math.sqrt(6.0 * sigma * sigma + 1.0)))
+    return w + 1 - w % 2
+
+
 def tent_blur(image: Image, sigma: float) -> Image:
     """Blur with two passes of an odd box filter, a tent whose standard deviation is
-    ``sigma`` (a box of width w has variance (w^2 - 1) / 12): a Gaussian look-alike at O(1)
-    cost per pixel. (Not ``cv2.stackBlur``: its result depends on OpenCV's thread count, which
-    would make datasets depend on the number of workers.)"""
-    w = max(1, round(math.sqrt(6.0 * sigma * sigma + 1.0)))
-    w += 1 - w % 2
+    ``sigma``: a Gaussian look-alike at O(1) cost per pixel. (Not ``cv2.stackBlur``: its
+    result depends on OpenCV's thread count, which would make datasets depend on the number
+    of workers.)"""
+    w = tent_width(sigma)
     if w == 1:
         return image
     once = cv2.blur(image, (w, w))
     return np.asarray(cv2.blur(once, (w, w)), np.uint8)
 
 
-def shadow_layer(alpha: Image, dx: float, dy: float, sigma: float) -> tuple[int, Image]:
-    """A crop's cast shadow: its alpha ``(h, w)`` uint8 moved by ``(dx, dy)`` pixels
-    (rounded to whole pixels) and blurred by :func:`tent_blur` with standard deviation
-    ``sigma``; uint8 coverage on the ROI grown by the returned ``margin`` on every side."""
-    margin = math.ceil(max(abs(dx), abs(dy)) + 3 * sigma) + 1
+SHADOW_SIGMA_PER_LEVEL = 1.5
+"""Shadows are blurred at 1/k resolution, k = floor(sigma / this) (at most
+:data:`SHADOW_MAX_REDUCTION`): the area shrink, a tent of std >= 1.4 low-res pixels and the
+bilinear enlargement give a smooth layer with no visible steps, at about 1/k^2 of the
+full-resolution blur's cost."""
+SHADOW_MAX_REDUCTION = 8
+
+
+def shadow_keep(
+    alpha: Image, dx: float, dy: float, sigma: float, strength: float
+) -> tuple[int, int, Image]:
+    """What a crop's cast shadow leaves of the light: ``255 * (1 - strength * shadow)``,
+    uint8, where ``shadow`` is its alpha ``(h, w)`` uint8 moved by ``(dx, dy)`` pixels
+    (rounded to whole pixels) and blurred to standard deviation ``sigma`` pixels.
+
+    Returns ``(ox, oy, keep)`` with ``keep``'s top-left pixel at ``(ox, oy)`` relative to
+    ``alpha``'s, just large enough for the blur's support (255 beyond it). Wide blurs run at
+    1/k resolution (see :data:`SHADOW_SIGMA_PER_LEVEL`): area shrink by k, tent blur, then
+    bilinear enlargement by k; the three together have variance ``sigma ** 2`` (area:
+    ``k^2 / 12``, bilinear: ``k^2 / 6``, tent: the rest)."""
     h, w = alpha.shape
     # A whole-pixel shift: the blur that follows hides the half pixel, at no warp's cost.
-    ix, iy = round(dx) + margin, round(dy) + margin
-    moved = np.zeros((h + 2 * margin, w + 2 * margin), np.uint8)
-    moved[iy : iy + h, ix : ix + w] = alpha
-    return margin, tent_blur(moved, sigma)
+    ix, iy = round(dx), round(dy)
+    k = int(min(SHADOW_MAX_REDUCTION, max(1, sigma // SHADOW_SIGMA_PER_LEVEL)))
+    if k == 1:
+        margin = tent_width(sigma) - 1  # two boxes of width w spread w - 1 pixels
+        moved = cv2.copyMakeBorder(
+            alpha, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0
+        )
+        layer = tent_blur(np.asarray(moved, np.uint8), sigma)
+        keep = cv2.convertScaleAbs(layer, alpha=-strength, beta=255.0)
+        return ix - margin, iy - margin, np.asarray(keep, np.uint8)
+    sigma_low = math.sqrt(max(sigma * sigma / (k * k) - 0.25, 0.25))
+    # Whole k-blocks (INTER_AREA's exact integer-factor path); the margin is added small.
+    sh, sw = -(-h // k), -(-w // k)
+    blocks = cv2.copyMakeBorder(alpha, 0, sh * k - h, 0, sw * k - w, cv2.BORDER_CONSTANT, value=0)
+    small = cv2.resize(blocks, (sw, sh), interpolation=cv2.INTER_AREA)
+    margin = tent_width(sigma_low)  # the tent's spread (w - 1) plus one for the bilinear
+    small = cv2.copyMakeBorder(small, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0)
+    soft = tent_blur(np.asarray(small, np.uint8), sigma_low)
+    # 255 - strength * x is affine: applied before the (linear) enlargement, on 1/k^2 pixels.
+    keep_small = cv2.convertScaleAbs(soft, alpha=-strength, beta=255.0)
+    out_w, out_h = (sw + 2 * margin) * k, (sh + 2 * margin) * k
+    keep = cv2.resize(keep_small, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
+    return ix - margin * k, iy - margin * k, np.asarray(keep, np.uint8)
 
 
-def darken(frame: Image, x0: int, y0: int, shadow: Image, strength: float) -> None:
-    """``frame *= 1 - strength * shadow / 255`` on the shadow's ROI at ``(x0, y0)``, in place
-    (uint8 SIMD arithmetic)."""
-    h, w = shadow.shape
+def _intersect(
+    outer: tuple[int, int, int, int], x0: int, y0: int, w: int, h: int
+) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
+    """Slices ``(into outer, into the rect)`` of where rect ``(x0, y0, w, h)`` meets
+    ``outer`` ``(ox, oy, ow, oh)``, or None."""
+    ox, oy, ow, oh = outer
+    ax0, ay0 = max(x0, ox), max(y0, oy)
+    ax1, ay1 = min(x0 + w, ox + ow), min(y0 + h, oy + oh)
+    if ax0 >= ax1 or ay0 >= ay1:
+        return None
+    return (
+        (slice(ay0 - oy, ay1 - oy), slice(ax0 - ox, ax1 - ox)),
+        (slice(ay0 - y0, ay1 - y0), slice(ax0 - x0, ax1 - x0)),
+    )
+
+
+def composite_shadowed(
+    frame: Image,
+    x0: int,
+    y0: int,
+    colour: Image,
+    alpha: Image,
+    keep: tuple[int, int, Image] | None = None,
+) -> None:
+    """Paste a crop and its cast shadow in one pass, in place on ``frame`` (BGR).
+
+    ``colour`` ``(h, w, 3)`` is the crop's premultiplied colour and ``alpha`` ``(h, w)`` its
+    coverage (uint8), top-left at frame pixel ``(x0, y0)``; ``keep`` is ``(sx0, sy0, keep)``
+    of :func:`shadow_keep` in frame pixels. Per pixel
+    ``out = frame * keep / 255 * (1 - alpha / 255) + colour``: the shadow's darkening and the
+    crop's ``1 - alpha`` are multiplied on one channel first, so the frame gets one 3-channel
+    multiply over the union of both regions (uint8 SIMD arithmetic, written in place)."""
+    h, w = alpha.shape
+    fh, fw = frame.shape[:2]
+    ux0, uy0, ux1, uy1 = x0, y0, x0 + w, y0 + h
+    if keep is not None:
+        sx0, sy0, layer = keep
+        ux0, uy0 = min(ux0, sx0), min(uy0, sy0)
+        ux1, uy1 = max(ux1, sx0 + layer.shape[1]), max(uy1, sy0 + layer.shape[0])
+    ux0, uy0, ux1, uy1 = max(ux0, 0), max(uy0, 0), min(ux1, fw), min(uy1, fh)
+    if ux0 >= ux1 or uy0 >= uy1:
+        return
+    uw, uh = ux1 - ux0, uy1 - uy0
+    union = (ux0, uy0, uw, uh)
+    part = None if keep is None else _intersect(union, keep[0], keep[1], *keep[2].shape[::-1])
+    if keep is not None and part is not None:
+        (ur, uc), (lr, lc) = part
+        factor = np.asarray(
+            cv2.copyMakeBorder(
+                keep[2][lr, lc],
+                ur.start,
+                uh - ur.stop,
+                uc.start,
+                uw - uc.stop,
+                cv2.BORDER_CONSTANT,
+                value=255,
+            ),
+            np.uint8,
+        )
+    else:
+        factor = np.full((uh, uw), 255, np.uint8)
+    crop_part = _intersect(union, x0, y0, w, h)
+    if crop_part is not None:
+        inv = cv2.bitwise_not(alpha[crop_part[1]])
+        sub = factor[crop_part[0]]
+        if part is None:
+            sub[...] = inv
+        else:
+            _into(sub, cv2.multiply(sub, inv, dst=sub, scale=1.0 / 255.0))
+    dst = frame[uy0:uy1, ux0:ux1]
+    _into(dst, cv2.multiply(dst, cv2.cvtColor(factor, cv2.COLOR_GRAY2BGR), dst=dst, scale=1 / 255))
+    if crop_part is not None:
+        (ur, uc), (lr, lc) = crop_part
+        under = dst[ur, uc]
+        _into(under, cv2.add(under, colour[lr, lc], dst=under))
+
+
+def _into(view: Image, result: NDArray[Any]) -> None:
+    """Make sure an OpenCV result meant for ``dst=view`` is in ``view``: a view with
+    whole-row strides is written in place (no copy); anything else is copied in."""
+    if result is not view:
+        view[...] = result
+
+
+def darken(frame: Image, x0: int, y0: int, keep: Image) -> None:
+    """``frame *= keep / 255`` on ``keep``'s ROI at frame pixel ``(x0, y0)``, in place (uint8
+    SIMD arithmetic); ``keep`` from :func:`shadow_keep`."""
+    h, w = keep.shape
     sl = clip_roi(x0, y0, w, h, frame.shape[1], frame.shape[0])
     if sl is None:
         return
     fr, fc, lr, lc = sl
-    keep = cv2.convertScaleAbs(shadow[lr, lc], alpha=-strength, beta=255.0)
-    frame[fr, fc] = cv2.multiply(
-        frame[fr, fc], cv2.cvtColor(keep, cv2.COLOR_GRAY2BGR), scale=1.0 / 255.0
-    )
+    dst = frame[fr, fc]
+    keep3 = cv2.cvtColor(keep[lr, lc], cv2.COLOR_GRAY2BGR)
+    _into(dst, cv2.multiply(dst, keep3, dst=dst, scale=1.0 / 255.0))

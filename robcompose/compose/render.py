@@ -18,9 +18,13 @@ their visible masks made the same way; instances then follow paste order.
 
 from __future__ import annotations
 
+import cv2
+import numpy as np
+
 from robcompose.compose.assets import Assets
 from robcompose.compose.blend import (
     colour_map,
+    composite_shadowed,
     darken,
     feather_alpha,
     gaussian_blur,
@@ -30,7 +34,8 @@ from robcompose.compose.blend import (
     merge_straight,
     motion_blur,
     poisson_paste,
-    shadow_layer,
+    premultiplied_colour,
+    shadow_keep,
     split_straight,
 )
 from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD, DECOY_CATEGORY
@@ -76,13 +81,12 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
         )
         # The label mask, from the robot's own warped alpha before any effect.
         pasted.append((x0, y0, local[..., 3] > crop.alpha_threshold))
-        if plan.shadow is not None:
-            size = robot.scale * max(crop.record.width, crop.record.height)
-            _cast_shadow(frame, x0, y0, local, plan.shadow, size)
-        if robot.effects is None:
+        if plan.shadow is None and robot.effects is None:
             composite_premultiplied(frame, x0, y0, local)
         else:
-            _paste_with_effects(frame, x0, y0, local, robot.effects, crop.alpha_threshold)
+            size = robot.scale * max(crop.record.width, crop.record.height)
+            shadow = None if plan.shadow is None else _shadow(x0, y0, local, plan.shadow, size)
+            _paste_with_effects(frame, x0, y0, local, robot.effects, crop.alpha_threshold, shadow)
     above = [(d, _paste_decoy(frame, d, assets)) for d in plan.decoys if d.above]
 
     # Every pasted layer in paste order; each one's visible mask loses what later ones cover.
@@ -160,30 +164,45 @@ def _paste_decoy(frame: Image, decoy: DecoyPlacement, assets: Assets) -> tuple[i
     return x0, y0, local[..., 3] > DECOY_ALPHA_THRESHOLD
 
 
-def _cast_shadow(
-    frame: Image, x0: int, y0: int, local: Image, shadow: ShadowPlan, size_px: float
-) -> None:
-    """Darken the frame under the robot's alpha moved along the light direction."""
+def _shadow(
+    x0: int, y0: int, local: Image, shadow: ShadowPlan, size_px: float
+) -> tuple[int, int, Image]:
+    """What the robot's cast shadow leaves of the light, ``(sx0, sy0, keep)`` in frame
+    pixels: its alpha moved along the light direction, blurred, scaled by the strength."""
     ux, uy = heading_to_vector(shadow.direction_deg)
     dx, dy = float(shadow.offset * size_px * ux), float(shadow.offset * size_px * uy)
-    margin, layer = shadow_layer(local[..., 3], dx, dy, shadow.blur * size_px)
-    darken(frame, x0 - margin, y0 - margin, layer, shadow.strength)
+    alpha = np.ascontiguousarray(local[..., 3])
+    ox, oy, keep = shadow_keep(alpha, dx, dy, shadow.blur * size_px, shadow.strength)
+    return x0 + ox, y0 + oy, keep
 
 
 def _paste_with_effects(
-    frame: Image, x0: int, y0: int, local: Image, fx: RobotEffects, threshold: int
+    frame: Image,
+    x0: int,
+    y0: int,
+    local: Image,
+    fx: RobotEffects | None,
+    threshold: int,
+    shadow: tuple[int, int, Image] | None,
 ) -> None:
-    """Photometric steps on the robot's own pixels, then its blend mode; all within its ROI."""
+    """Photometric steps on the robot's own pixels, then its shadow and blend mode; all
+    within its ROI (and the shadow's). Statistics of the background are read before the
+    shadow darkens it."""
     h, w = local.shape[:2]
     sl = clip_roi(x0, y0, w, h, frame.shape[1], frame.shape[0])
-    if sl is None:
+    if sl is None:  # the robot is outside the frame, its shadow may not be
+        if shadow is not None:
+            darken(frame, *shadow)
+        return
+    if fx is None:  # shadow alone: straight to the fused paste
+        composite_shadowed(frame, x0, y0, *_colour_alpha(local), shadow)
         return
     # The background around the paste site: the frame under the ROI, read before writing.
     under = frame[sl[0], sl[1]]
     # Colour matching and jitter are one affine colour map; it and feathering share one
-    # straight-colour round trip.
+    # straight-colour round trip (statistics on the part inside the frame, aligned with it).
     a, b = colour_map(
-        local,
+        local[sl[2], sl[3]],
         under if fx.colour > 0 else None,
         threshold,
         fx.colour,
@@ -191,6 +210,8 @@ def _paste_with_effects(
         fx.contrast,
         fx.saturation,
     )
+    straight: Image | None = None
+    alpha: Image | None = None
     recolour = not is_identity(a, b)
     if recolour or fx.mode == "feather":
         straight, alpha = split_straight(local)
@@ -198,12 +219,27 @@ def _paste_with_effects(
             straight = map_straight(straight, a, b)
         if fx.mode == "feather":
             alpha = feather_alpha(alpha, fx.feather_px)
-        local = merge_straight(straight, alpha)
+    sigma = 0.0
     if fx.match_sharpness:
+        if straight is not None and alpha is not None:
+            local = merge_straight(straight, alpha)
+            straight = alpha = None
         sigma = matched_sigma(local, under, threshold)
-        if sigma > 0:
-            margin, local = gaussian_blur(local, sigma)
-            x0, y0 = x0 - margin, y0 - margin
+    if fx.mode in ("alpha", "feather") and sigma == 0:
+        # The fast path: straight colour and alpha into the fused shadow + paste, no BGRA.
+        if straight is not None and alpha is not None:
+            colour = premultiplied_colour(straight, alpha)
+        else:
+            colour, alpha = _colour_alpha(local)
+        composite_shadowed(frame, x0, y0, colour, alpha, shadow)
+        return
+    if straight is not None and alpha is not None:
+        local = merge_straight(straight, alpha)
+    if shadow is not None:
+        darken(frame, *shadow)
+    if sigma > 0:
+        margin, local = gaussian_blur(local, sigma)
+        x0, y0 = x0 - margin, y0 - margin
     if fx.mode == "motion":
         margin, local = motion_blur(local, fx.motion_px, fx.motion_deg)
         x0, y0 = x0 - margin, y0 - margin
@@ -211,3 +247,9 @@ def _paste_with_effects(
         poisson_paste(frame, x0, y0, local, threshold)
         return
     composite_premultiplied(frame, x0, y0, local)
+
+
+def _colour_alpha(local: Image) -> tuple[Image, Image]:
+    """Premultiplied BGRA -> (premultiplied BGR, alpha), uint8 (OpenCV channel ops)."""
+    colour = np.asarray(cv2.cvtColor(local, cv2.COLOR_BGRA2BGR), np.uint8)
+    return colour, np.asarray(cv2.extractChannel(local, 3), np.uint8)
