@@ -340,9 +340,9 @@ def tent_blur(image: Image, sigma: float) -> Image:
 
 SHADOW_SIGMA_PER_LEVEL = 1.5
 """Shadows are blurred at 1/k resolution, k = floor(sigma / this) (at most
-:data:`SHADOW_MAX_REDUCTION`): the area shrink, a tent of std >= 1.4 low-res pixels and the
-bilinear enlargement give a smooth layer with no visible steps, at about 1/k^2 of the
-full-resolution blur's cost."""
+:data:`SHADOW_MAX_REDUCTION`): one alpha sample per k x k block, a tent of std >= 1.4
+low-res pixels and the bilinear enlargement give a smooth layer with no visible steps, at
+about 1/k^2 of the full-resolution blur's cost."""
 SHADOW_MAX_REDUCTION = 8
 
 
@@ -350,34 +350,34 @@ def shadow_keep(
     alpha: Image, dx: float, dy: float, sigma: float, strength: float
 ) -> tuple[int, int, Image]:
     """What a crop's cast shadow leaves of the light: ``255 * (1 - strength * shadow)``,
-    uint8, where ``shadow`` is its alpha ``(h, w)`` uint8 moved by ``(dx, dy)`` pixels
-    (rounded to whole pixels) and blurred to standard deviation ``sigma`` pixels.
+    uint8, where ``shadow`` is its alpha ``(h, w)`` uint8 (any strides, e.g. a BGRA crop's
+    ``[..., 3]`` view) moved by ``(dx, dy)`` pixels (rounded to whole pixels) and blurred to
+    standard deviation ``sigma`` pixels.
 
     Returns ``(ox, oy, keep)`` with ``keep``'s top-left pixel at ``(ox, oy)`` relative to
     ``alpha``'s, just large enough for the blur's support (255 beyond it). Wide blurs run at
-    1/k resolution (see :data:`SHADOW_SIGMA_PER_LEVEL`): area shrink by k, tent blur, then
-    bilinear enlargement by k; the three together have variance ``sigma ** 2`` (area:
-    ``k^2 / 12``, bilinear: ``k^2 / 6``, tent: the rest)."""
-    h, w = alpha.shape
+    1/k resolution (see :data:`SHADOW_SIGMA_PER_LEVEL`): the centre sample of every k x k
+    block, tent blur, bilinear enlargement by k; the enlargement's variance ``k^2 / 6`` and
+    the tent's add up to ``sigma ** 2``."""
     # A whole-pixel shift: the blur that follows hides the half pixel, at no warp's cost.
     ix, iy = round(dx), round(dy)
     k = int(min(SHADOW_MAX_REDUCTION, max(1, sigma // SHADOW_SIGMA_PER_LEVEL)))
     if k == 1:
         margin = tent_width(sigma) - 1  # two boxes of width w spread w - 1 pixels
-        moved = cv2.copyMakeBorder(
-            alpha, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0
-        )
+        dense = np.ascontiguousarray(alpha)
+        m = margin
+        moved = cv2.copyMakeBorder(dense, m, m, m, m, cv2.BORDER_CONSTANT, value=0)
         layer = tent_blur(np.asarray(moved, np.uint8), sigma)
         keep = cv2.convertScaleAbs(layer, alpha=-strength, beta=255.0)
         return ix - margin, iy - margin, np.asarray(keep, np.uint8)
-    sigma_low = math.sqrt(max(sigma * sigma / (k * k) - 0.25, 0.25))
-    # Whole k-blocks (INTER_AREA's exact integer-factor path); the margin is added small.
-    sh, sw = -(-h // k), -(-w // k)
-    blocks = cv2.copyMakeBorder(alpha, 0, sh * k - h, 0, sw * k - w, cv2.BORDER_CONSTANT, value=0)
-    small = cv2.resize(blocks, (sw, sh), interpolation=cv2.INTER_AREA)
+    sigma_low = math.sqrt(max(sigma * sigma / (k * k) - 1.0 / 6.0, 0.25))
+    # Block centres (k // 2 for odd k: exact; half a pixel off for even k, under a blur of
+    # k * 1.4 pixels), read straight from the strided view: 1/k^2 of the pixels.
+    small = np.ascontiguousarray(alpha[k // 2 :: k, k // 2 :: k])
+    sh, sw = small.shape
     margin = tent_width(sigma_low)  # the tent's spread (w - 1) plus one for the bilinear
-    small = cv2.copyMakeBorder(small, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0)
-    soft = tent_blur(np.asarray(small, np.uint8), sigma_low)
+    padded = cv2.copyMakeBorder(small, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0)
+    soft = tent_blur(np.asarray(padded, np.uint8), sigma_low)
     # 255 - strength * x is affine: applied before the (linear) enlargement, on 1/k^2 pixels.
     keep_small = cv2.convertScaleAbs(soft, alpha=-strength, beta=255.0)
     out_w, out_h = (sw + 2 * margin) * k, (sh + 2 * margin) * k

@@ -171,8 +171,7 @@ def _shadow(
     pixels: its alpha moved along the light direction, blurred, scaled by the strength."""
     ux, uy = heading_to_vector(shadow.direction_deg)
     dx, dy = float(shadow.offset * size_px * ux), float(shadow.offset * size_px * uy)
-    alpha = np.ascontiguousarray(local[..., 3])
-    ox, oy, keep = shadow_keep(alpha, dx, dy, shadow.blur * size_px, shadow.strength)
+    ox, oy, keep = shadow_keep(local[..., 3], dx, dy, shadow.blur * size_px, shadow.strength)
     return x0 + ox, y0 + oy, keep
 
 
