@@ -6,10 +6,12 @@ runs each shard: it opens the recipe's assets once per worker, draws and renders
 image of the shard, and writes the shard into ``parts/<k>.tmp-*/`` (its encoded frames
 under ``images/<split>/`` and ``samples.jsonl``: one line per image with the labels and
 the plan), which it renames to ``parts/<k>/`` when complete: a shard is either wholly
-visible or absent. When every shard is there, the parent assembles the dataset in image
-order: it hard-links the frames into place, feeds the samples to the exporters (COCO
-always, then the recipe's ``exports``: they see exactly the samples an unsharded run gave
-them) and writes the manifest, streaming, so its memory stays flat in ``count``.
+visible or absent. Each export's per-image work is done there too (``Exporter.shard_part``:
+bytes in ``<export>.parts``, or files under the shard's ``<export folder>/``). When every
+shard is there, the parent assembles the dataset in image order: it hard-links the shards'
+files into place, feeds the samples and their parts to the exporters (COCO always, then
+the recipe's ``exports``: they see exactly the samples an unsharded run gave them) and
+writes the manifest, streaming, so its memory stays flat in ``count``.
 
 Everything happens in ``.<name>.partial/`` beside the output, which holds ``run.json``
 (recipe, seed, robcompose version, shard size) and is renamed into place at the end.
@@ -182,7 +184,8 @@ class ShardWriter:
         self.compositor = Compositor(recipe, backgrounds=backgrounds)
         self.parts = partial / PARTS_DIR
         self.info = self.compositor.dataset_info()
-        # Exports whose per-sample work (a TFRecord example) is done here, beside the frame.
+        # Exports whose per-sample work is done here, beside the frame: COCO records,
+        # TFRecord examples, YOLO label files and links, stage-2 crops.
         self.part_exports = [
             name
             for name in recipe.exports
@@ -506,13 +509,28 @@ def _remove_stale_parts(partial: Path) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
-def _link_or_copy(src: Path, dst: Path) -> None:
+def _link_or_copy(src: str | Path, dst: str | Path) -> None:
     try:
         os.link(src, dst)
     except OSError as exc:
         if exc.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP):
             raise
         shutil.copyfile(src, dst)  # a file system without hard links
+
+
+def _link_shard_files(folder: Path, root: Path) -> None:
+    """Hard-link every file a shard wrote for the dataset (its frames, the files exports
+    made in the worker: YOLO labels and links, stage-2 crops) to the same place under
+    ``root``; its ``samples.jsonl`` and ``<export>.parts`` stay behind."""
+    top = os.fspath(folder)
+    for dirpath, _, names in os.walk(top):
+        if dirpath == top:
+            continue  # the shard's own records
+        # Plain strings, not Paths: pathlib's joins cost more than the links themselves.
+        target = os.path.join(root, os.path.relpath(dirpath, top))
+        os.makedirs(target, exist_ok=True)
+        for name in sorted(names):
+            _link_or_copy(os.path.join(dirpath, name), os.path.join(target, name))
 
 
 def _iter_shard_samples(
@@ -528,6 +546,9 @@ def _iter_shard_samples(
                 sample, plan, spans = sample_from_json(line)
                 parts = {}
                 for name, (offset, length) in spans.items():
+                    if length == 0:  # the export wrote files instead (YOLO)
+                        parts[name] = b""
+                        continue
                     if name not in part_files:
                         part_files[name] = stack.enter_context(
                             (folder / f"{name}.parts").open("rb")
@@ -545,15 +566,8 @@ def _assemble(
     root = partial / ASSEMBLY_DIR
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir()
-    made: set[Path] = set()
     for shard in shards:
-        images = partial / PARTS_DIR / shard.name / "images"
-        for src in sorted(images.glob("*/*")):
-            folder = root / "images" / src.parent.name
-            if folder not in made:
-                folder.mkdir(parents=True, exist_ok=True)
-                made.add(folder)
-            _link_or_copy(src, folder / src.name)
+        _link_shard_files(partial / PARTS_DIR / shard.name, root)
     info = Compositor(recipe).dataset_info()
     counts = Counts()
     for split in recipe.splits:  # every split is listed, even one that got no image

@@ -108,7 +108,9 @@ class Exporter(ABC):
         """This export's bytes for one sample, computed where its frame was rendered (a
         generate worker, on a shard's own folder as ``dataset_root``), or None when the
         export has no per-sample part. Must depend on the sample, its frame file, ``info``
-        and the options only; the parent then hands the bytes to :meth:`add_part`."""
+        and the options only; the parent then hands the bytes to :meth:`add_part`. It may
+        also write files under :attr:`out_dir` (the shard's ``<folder>/``): the assembly
+        hard-links every such file to the same path in the dataset."""
         return None
 
     def add_part(self, sample: Sample, part: bytes) -> None:

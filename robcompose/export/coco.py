@@ -17,6 +17,8 @@ Writes ``DATASET/annotations/instances_<split>.json``, one file per split of
 Files are streamed: annotations and images go to temporary JSON-lines files while samples
 arrive, and are assembled in :meth:`COCOExporter.close`, so memory stays flat in the image
 count. Keys are sorted and nothing depends on the clock, so equal input gives equal bytes.
+A sample's records (RLE included) are built by :meth:`COCOExporter.shard_part`, in the
+generate workers; the parent only numbers the annotations and appends the lines.
 
 :func:`read_dataset` reads such a dataset back (``manifest.json`` + these files) as
 :class:`~robcompose.records.Sample` objects, for ``robcompose export`` and the app.
@@ -40,6 +42,9 @@ MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "robcompose-dataset/1"
 """Value of ``manifest["format"]``: marks a folder as a robcompose dataset."""
 ANNOTATIONS_DIR = "annotations"
+_ID_PLACEHOLDER = -1
+_ID_SLOT = f'"id": {_ID_PLACEHOLDER}, '
+"""Where an annotation line built in a worker gets its id (see COCOExporter.shard_part)."""
 
 
 def annotation_file(dataset_root: Path, split: str) -> Path:
@@ -78,16 +83,40 @@ class COCOExporter(Exporter):
         self._images[split] = self._part(split, "images").open("w", encoding="utf-8")
         self._annotations[split] = self._part(split, "annotations").open("w", encoding="utf-8")
 
-    def add(self, sample: Sample) -> None:
+    def add(self, sample: Sample, part: bytes | None = None) -> None:
+        """Append the sample's records: ``part`` when a worker built them
+        (:meth:`shard_part`), else built here."""
         if sample.index <= self._last_index:
             # Ids are assigned in image order; out-of-order input would break determinism.
             raise ValueError(
                 f"samples must arrive in increasing index order, got {sample.index} "
                 f"after {self._last_index}"
             )
+        if part is None:
+            part = self.shard_part(sample)
         self._last_index = sample.index
         if sample.split not in self._images:
             self._open(sample.split)
+        # split("\n"), not splitlines(): ensure_ascii=False leaves U+2028 and friends raw.
+        image, *annotations = part.decode("utf-8").removesuffix("\n").split("\n")
+        self._images[sample.split].write(image + "\n")
+        out = self._annotations[sample.split]
+        for line in annotations:
+            head, _, tail = line.partition(_ID_SLOT)
+            out.write(f'{head}"id": {self._next_annotation_id}, {tail}\n')
+            self._next_annotation_id += 1
+
+    def add_part(self, sample: Sample, part: bytes) -> None:
+        self.add(sample, part)
+
+    def shard_part(self, sample: Sample) -> bytes:
+        """The sample's image record and its annotation records, one JSON line each.
+
+        An annotation id counts the annotations of every earlier image, which a worker
+        does not know: each annotation line holds :data:`_ID_SLOT` where ``"id": N`` goes
+        (sorted keys put ``id`` after ``crop_id``; a JSON string cannot contain the slot,
+        its quotes would be escaped), and :meth:`add_part` writes the number in.
+        """
         image_id = sample.index + 1
         image = {
             "id": image_id,
@@ -97,11 +126,10 @@ class COCOExporter(Exporter):
             "background_source": sample.background_source,
             "background_file": sample.background_file,
         }
-        self._images[sample.split].write(_dumps(image) + "\n")
-        out = self._annotations[sample.split]
+        lines = [_dumps(image)]
         for inst in sample.instances:
             ann = {
-                "id": self._next_annotation_id,
+                "id": _ID_PLACEHOLDER,
                 "image_id": image_id,
                 "category_id": self.info.category_id(inst.robot_type),
                 "bbox": _box(inst.bbox),
@@ -120,8 +148,11 @@ class COCOExporter(Exporter):
                 "crop_id": inst.crop_id,
             }
             _realism_attributes(ann["attributes"], inst)  # type: ignore[arg-type]
-            out.write(_dumps(ann) + "\n")
-            self._next_annotation_id += 1
+            line = _dumps(ann)
+            if line.count(_ID_SLOT) != 1:  # cannot happen with sorted keys; never guess
+                raise ValueError(f"annotation record without one id slot: {line[:80]}")
+            lines.append(line)
+        return ("\n".join(lines) + "\n").encode("utf-8")
 
     def close(self) -> None:
         for split in self.info.splits:

@@ -36,11 +36,16 @@ in a split with a quota is an error (it cannot be balanced).
 
 from __future__ import annotations
 
+import dataclasses
 import json
-from collections.abc import Mapping
+import os
+import shutil
+from collections import Counter
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from types import TracebackType
+from typing import IO, Any, Literal
 
 import cv2
 import numpy as np
@@ -56,6 +61,12 @@ from robcompose.rng import Stream, image_rng
 FOLDER = "stage2"
 CLASSES_NAME = "classes.json"
 INDEX_NAME = "index.jsonl"
+INDEX_PART_NAME = ".index.jsonl.part"
+CUT_DIR = ".cut"
+"""Under ``stage2/``: crops cut per sample (in the workers), named by image index, instance
+position and crop; renamed to their final names by the parent, the rest removed."""
+DEFERRED_NAME = ".deferred.jsonl.part"
+"""Under ``stage2/``: one line per instance of a quota split, until close()."""
 
 
 class Stage2Options(BaseModel):
@@ -147,7 +158,18 @@ def cut_square_crop(
 
 
 class Stage2Exporter(Exporter):
-    """Per robot type, jittered square crops with identity and heading labels."""
+    """Per robot type, jittered square crops with identity and heading labels.
+
+    The pixel work is per sample (:meth:`shard_part`, in the generate workers): it cuts and
+    encodes every crop whose existence does not depend on other images into
+    ``stage2/.cut/<type>/<split>/``; the parent only renames them to their annotation-id
+    names and streams the index rows. Under ``crops_per_identity`` how many crops an
+    instance gives depends on the whole split: the worker cuts each instance's first crop
+    (any instance the quota keeps gives at least that one), the parent spills one line per
+    instance to a file and, in :meth:`close`, keeps the first ``Q`` (renaming their crops),
+    or cuts the extra crops of an identity with fewer than ``Q`` instances from the frame.
+    The parent's memory is one count per (type, split, identity), not per instance.
+    """
 
     name = "stage2"
     folder = FOLDER
@@ -156,13 +178,84 @@ class Stage2Exporter(Exporter):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._opts = Stage2Options.model_validate(self.options.model_dump())
-        self._refs: list[_Ref] = []
-        self._samples: dict[int, Sample] = {}
-        self._n_instances: dict[int, int] = {}
         self._next_annotation_id = 1  # as the COCO exporter: 1-based, in image order
         self._last_index = -1
+        # Quota splits: visible instances per (type, split, identity) seen so far.
+        self._group_sizes: Counter[tuple[str, str, str]] = Counter()
+        self._rows: dict[tuple[str, str], IO[str]] = {}  # index rows, streamed
+        self._deferred: IO[str] | None = None  # quota splits' instances until close()
+        self._frame: tuple[int, Image] | None = None  # (index, frame) for extra crops
+
+    # -- per sample (worker) -----------------------------------------------------------------
+
+    def _first_cut(self, split: str) -> int:
+        """Crops :meth:`shard_part` cuts per visible instance of ``split``: all of them
+        without a quota, the first one under a quota (0 for a quota of 0)."""
+        quota = self._opts.quota(split)
+        if quota is None:
+            return self._opts.crops_per_instance or 1
+        return 1 if quota > 0 else 0
+
+    def _cut_path(self, ref: _Ref, j: int) -> str:
+        # Plain strings: in the parent, pathlib's joins would cost more than the renames.
+        name = f"{ref.index:09d}_{ref.position:04d}_{j:04d}.png"
+        return os.path.join(self.out_dir, CUT_DIR, ref.robot_type, ref.split, name)
+
+    def _refs(self, sample: Sample) -> Iterator[_Ref]:
+        """The sample's instances that can give crops (a visible pixel, a known identity);
+        ``annotation_id`` 0: only the parent knows it."""
+        known = self.info.identities
+        for position, inst in enumerate(sample.instances):
+            if inst.bbox[2] <= 0 or inst.bbox[3] <= 0:
+                continue  # nothing visible to crop
+            if inst.identity not in known.get(inst.robot_type, ()):
+                continue  # add_part refuses it, naming the frame
+            yield _Ref(
+                index=sample.index,
+                position=position,
+                annotation_id=0,
+                split=sample.split,
+                robot_type=inst.robot_type,
+                identity=inst.identity,
+                heading_deg=float(inst.heading_deg),
+                bbox=inst.bbox,
+            )
+
+    def shard_part(self, sample: Sample) -> bytes:
+        """Cut the sample's crops that exist whatever the other images are (see the class
+        docs) into ``stage2/.cut/``; the part is their windows, JSON
+        ``[[instance position, [[x, y, w, h], ...]], ...]``."""
+        if sample.split not in self.info.splits:
+            raise ValueError(f"sample split {sample.split!r} is not one of {self.info.splits}")
+        k = self._first_cut(sample.split)
+        refs = list(self._refs(sample)) if k else []
+        out: list[list[Any]] = []
+        if refs:
+            frame = read_image(self.image_path(sample))
+            lo, hi = self._opts.jitter_range
+            children = image_rng(self.info.seed, sample.index, Stream.EXPORT).spawn(
+                len(sample.instances)
+            )
+            for ref in refs:
+                # A Generator's draws of size (k, 4) are the first k rows of any larger
+                # draw: the parent's extra crops continue this sequence.
+                draws = children[ref.position].uniform(lo, hi, size=(k, 4))
+                windows = [jitter_window(ref.bbox, draws[j]) for j in range(k)]
+                for j, window in enumerate(windows):
+                    write_image(self._cut_path(ref, j), self._cut(frame, window))
+                out.append([ref.position, [list(w) for w in windows]])
+        return json.dumps(out).encode("ascii")
+
+    def _cut(self, frame: Image, window: tuple[int, int, int, int]) -> Image:
+        r, g, b = self._opts.pad_color
+        return cut_square_crop(frame, window, self._opts.size, (b, g, r))
+
+    # -- per sample (parent) -----------------------------------------------------------------
 
     def add(self, sample: Sample) -> None:
+        self.add_part(sample, self.shard_part(sample))
+
+    def add_part(self, sample: Sample, part: bytes) -> None:
         if sample.index <= self._last_index:
             raise ValueError(
                 f"samples must arrive in increasing index order, got {sample.index} "
@@ -171,45 +264,92 @@ class Stage2Exporter(Exporter):
         self._last_index = sample.index
         if sample.split not in self.info.splits:
             raise ValueError(f"sample split {sample.split!r} is not one of {self.info.splits}")
-        for position, inst in enumerate(sample.instances):
-            annotation_id = self._next_annotation_id
-            self._next_annotation_id += 1
-            if inst.bbox[2] <= 0 or inst.bbox[3] <= 0:
-                continue  # nothing visible to crop
-            if inst.identity not in self.info.identities.get(inst.robot_type, ()):
+        for inst in sample.instances:
+            known = self.info.identities.get(inst.robot_type, ())
+            if inst.bbox[2] > 0 and inst.bbox[3] > 0 and inst.identity not in known:
                 raise OutputError(
                     f"identity {inst.identity!r} of type {inst.robot_type!r} is not in the "
-                    f"dataset's identities {list(self.info.identities.get(inst.robot_type, ()))}",
+                    f"dataset's identities {list(known)}",
                     where=self.image_path(sample),
                 )
-            self._refs.append(
-                _Ref(
-                    index=sample.index,
-                    position=position,
-                    annotation_id=annotation_id,
-                    split=sample.split,
-                    robot_type=inst.robot_type,
-                    identity=inst.identity,
-                    heading_deg=float(inst.heading_deg),
-                    bbox=inst.bbox,
-                )
+        cut = {int(p): [tuple(w) for w in ws] for p, ws in json.loads(part)}
+        first_id = self._next_annotation_id
+        self._next_annotation_id += len(sample.instances)
+        quota = self._opts.quota(sample.split)
+        for ref in self._refs(sample):
+            ref = dataclasses.replace(ref, annotation_id=first_id + ref.position)
+            windows = cut.get(ref.position, [])
+            if quota is None:
+                count = self._opts.crops_per_instance or 1
+                self._emit(ref, count, windows, sample.file_name, len(sample.instances))
+                continue
+            self._group_sizes[(ref.robot_type, ref.split, ref.identity)] += 1
+            if self._deferred is None:
+                self.out_dir.mkdir(parents=True, exist_ok=True)
+                self._deferred = (self.out_dir / DEFERRED_NAME).open("w", encoding="utf-8")
+            line = {
+                "ref": dataclasses.asdict(ref),
+                "windows": windows,
+                "file_name": sample.file_name,
+                "n_instances": len(sample.instances),
+            }
+            self._deferred.write(json.dumps(line) + "\n")
+
+    def _emit(
+        self,
+        ref: _Ref,
+        count: int,
+        windows: Sequence[Sequence[int]],
+        file_name: str,
+        n_instances: int,
+    ) -> None:
+        """Place ref's ``count`` crops (renaming the worker's, cutting the rest) and write
+        their index rows."""
+        if count == 0:
+            return
+        key = (ref.robot_type, ref.split)
+        folder = os.path.join(self.out_dir, ref.robot_type, ref.split)
+        if key not in self._rows:
+            os.makedirs(os.path.join(folder, "images"), exist_ok=True)
+            self._rows[key] = open(  # noqa: SIM115 (closed in close() / __exit__)
+                os.path.join(folder, INDEX_PART_NAME), "w", encoding="utf-8"
             )
-        # Only what close() needs to find and re-read the frame.
-        self._samples[sample.index] = Sample(
-            index=sample.index,
-            split=sample.split,
-            file_name=sample.file_name,
-            width=sample.width,
-            height=sample.height,
-            background_source="",
-            background_file="",
-        )
-        self._n_instances[sample.index] = len(sample.instances)
+        rows = self._rows[key]
+        if count > len(windows):  # extra crops of an identity short of instances
+            lo, hi = self._opts.jitter_range
+            children = image_rng(self.info.seed, ref.index, Stream.EXPORT).spawn(n_instances)
+            draws = children[ref.position].uniform(lo, hi, size=(count, 4))
+        identities = self.info.identities[ref.robot_type]
+        for j in range(count):
+            file = f"images/{ref.annotation_id:08d}_{j:04d}.png"
+            target = os.path.join(folder, file)
+            if j < len(windows):
+                window = tuple(int(v) for v in windows[j])
+                os.replace(self._cut_path(ref, j), target)
+            else:
+                window = jitter_window(ref.bbox, draws[j])
+                write_image(target, self._cut(self._frame_of(ref.index, file_name), window))
+            row = {
+                "file": file,
+                "identity": ref.identity,
+                "identity_index": identities.index(ref.identity),
+                "heading_deg": ref.heading_deg,
+                "heading_bin": int(heading_to_bin(ref.heading_deg)),
+                "image_id": ref.index + 1,
+                "annotation_id": ref.annotation_id,
+                "crop_index": j,
+                "box_xywh": [float(v) for v in window],
+            }
+            rows.write(json.dumps(row, sort_keys=True) + "\n")
 
-    # -- planning ----------------------------------------------------------------------------
+    def _frame_of(self, index: int, file_name: str) -> Image:
+        if self._frame is None or self._frame[0] != index:
+            self._frame = (index, read_image(self.dataset_root / "images" / file_name))
+        return self._frame[1]
 
-    def crop_counts(self) -> list[int]:
-        """Crops of each recorded instance (same order as the instances were added)."""
+    # -- the end -----------------------------------------------------------------------------
+
+    def _check_quotas(self) -> None:
         if isinstance(self._opts.crops_per_identity, dict):
             unknown = sorted(set(self._opts.crops_per_identity) - set(self.info.splits))
             if unknown:
@@ -217,75 +357,47 @@ class Stage2Exporter(Exporter):
                     f"unknown split(s) {unknown} (the dataset's: {list(self.info.splits)})",
                     where="export_options.stage2.crops_per_identity",
                 )
-        per_instance = self._opts.crops_per_instance or 1
-        counts = [per_instance] * len(self._refs)
-        groups: dict[tuple[str, str, str], list[int]] = {}
-        for k, ref in enumerate(self._refs):
-            groups.setdefault((ref.robot_type, ref.split, ref.identity), []).append(k)
         for split in self.info.splits:
             quota = self._opts.quota(split)
-            if quota is None:
+            if not quota:
                 continue
             for robot_type in self.info.categories:
                 for identity in self.info.identities.get(robot_type, ()):
-                    members = groups.get((robot_type, split, identity), [])
-                    if not members and quota > 0:
+                    if self._group_sizes[(robot_type, split, identity)] == 0:
                         raise OutputError(
                             f"cannot give {quota} crops of {robot_type}/{identity} in split "
                             f"{split!r}: it has no visible instance (generate more images or "
                             "lower the quota)",
                             where="export_options.stage2.crops_per_identity",
                         )
-                    n = len(members)
-                    for rank, k in enumerate(members):
-                        if n >= quota:  # enough instances: the first `quota` in image order
-                            counts[k] = 1 if rank < quota else 0
-                        else:  # too few: extra jittered crops, the earliest get one more
-                            counts[k] = quota // n + (1 if rank < quota % n else 0)
-        return counts
 
-    # -- writing -----------------------------------------------------------------------------
+    def _emit_deferred(self) -> None:
+        """The quota splits' instances, streamed back from the spill file in image order."""
+        if self._deferred is None:
+            return
+        self._deferred.close()
+        self._deferred = None
+        ranks: Counter[tuple[str, str, str]] = Counter()
+        path = self.out_dir / DEFERRED_NAME
+        with path.open(encoding="utf-8") as f:
+            for text in f:
+                line = json.loads(text)
+                raw = line["ref"]
+                ref = _Ref(**{**raw, "bbox": tuple(raw["bbox"])})
+                group = (ref.robot_type, ref.split, ref.identity)
+                quota = self._opts.quota(ref.split)
+                assert quota is not None  # only quota splits are deferred
+                count = quota_crops(self._group_sizes[group], ranks[group], quota)
+                ranks[group] += 1
+                self._emit(ref, count, line["windows"], line["file_name"], line["n_instances"])
+        path.unlink()
 
     def close(self) -> None:
-        counts = self.crop_counts()
-        lo, hi = self._opts.jitter_range
-        r, g, b = self._opts.pad_color
-        rows: dict[tuple[str, str], list[dict[str, Any]]] = {
-            (t, s): [] for t in self.info.categories for s in self.info.splits
-        }
-        frame: Image | None = None
-        frame_index = -1
-        children: list[np.random.Generator] = []
-        for ref, count in zip(self._refs, counts, strict=True):
-            if count == 0:
-                continue
-            if ref.index != frame_index:
-                frame_index = ref.index
-                frame = read_image(self.image_path(self._samples[ref.index]))
-                base = image_rng(self.info.seed, ref.index, Stream.EXPORT)
-                children = base.spawn(self._n_instances[ref.index])
-            assert frame is not None
-            draws = children[ref.position].uniform(lo, hi, size=(count, 4))
-            identities = self.info.identities[ref.robot_type]
-            folder = self.out_dir / ref.robot_type / ref.split
-            for j in range(count):
-                window = jitter_window(ref.bbox, draws[j])
-                crop = cut_square_crop(frame, window, self._opts.size, (b, g, r))
-                file = f"images/{ref.annotation_id:08d}_{j:04d}.png"
-                write_image(folder / file, crop)
-                rows[(ref.robot_type, ref.split)].append(
-                    {
-                        "file": file,
-                        "identity": ref.identity,
-                        "identity_index": identities.index(ref.identity),
-                        "heading_deg": ref.heading_deg,
-                        "heading_bin": int(heading_to_bin(ref.heading_deg)),
-                        "image_id": ref.index + 1,
-                        "annotation_id": ref.annotation_id,
-                        "crop_index": j,
-                        "box_xywh": [float(v) for v in window],
-                    }
-                )
+        self._check_quotas()
+        self._emit_deferred()
+        shutil.rmtree(self.out_dir / CUT_DIR, ignore_errors=True)  # crops a quota left out
+        for rows in self._rows.values():
+            rows.close()
         for robot_type in self.info.categories:
             classes = list(self.info.identities.get(robot_type, ()))
             write_bytes_atomic(
@@ -293,13 +405,35 @@ class Stage2Exporter(Exporter):
                 (json.dumps(classes, ensure_ascii=False) + "\n").encode("utf-8"),
             )
             for split in self.info.splits:
-                lines = [
-                    json.dumps(row, sort_keys=True) + "\n" for row in rows[(robot_type, split)]
-                ]
-                (self.out_dir / robot_type / split / "images").mkdir(parents=True, exist_ok=True)
-                write_bytes_atomic(
-                    self.out_dir / robot_type / split / INDEX_NAME, "".join(lines).encode("utf-8")
-                )
+                folder = self.out_dir / robot_type / split
+                (folder / "images").mkdir(parents=True, exist_ok=True)
+                if (robot_type, split) in self._rows:
+                    os.replace(folder / INDEX_PART_NAME, folder / INDEX_NAME)
+                else:
+                    write_bytes_atomic(folder / INDEX_NAME, b"")
+        self._rows.clear()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is not None:  # failed run: release the files, finalise nothing
+            for rows in self._rows.values():
+                rows.close()
+            if self._deferred is not None:
+                self._deferred.close()
+        super().__exit__(exc_type, exc, tb)
+
+
+def quota_crops(n: int, rank: int, quota: int) -> int:
+    """Crops of the instance at ``rank`` (image order) of an identity with ``n`` instances
+    in a split with ``quota`` crops per identity: the first ``quota`` give one when
+    ``n >= quota``, else each gives ``quota // n`` and the first ``quota % n`` one more."""
+    if n >= quota:
+        return 1 if rank < quota else 0
+    return quota // n + (1 if rank < quota % n else 0)
 
 
 def read_index(path: str | Path) -> list[Mapping[str, Any]]:

@@ -18,6 +18,10 @@ tolerance), so each corner coordinate is clipped to [0, 1] (near the border the 
 quadrilateral is then the rectangle cut by the frame edge, no longer a rectangle).
 Numbers are written with 6 decimals (1e-6 of the frame side).
 
+In ``robcompose generate`` the label files and image links are made by the workers, in their
+shard's folder (:meth:`_UltralyticsExporter.shard_part`); the assembly hard-links them into
+the dataset with the frames, so the parent writes no per-image file of its own.
+
 ``data.yaml`` has no ``path:`` key: Ultralytics' ``check_det_dataset`` then takes the folder
 of the YAML file itself as the dataset root, so the export can be moved or read from any
 working directory (a *relative* ``path:`` would be resolved against Ultralytics'
@@ -92,8 +96,21 @@ class _UltralyticsExporter(Exporter):
         return self.out_dir / "labels" / sample.split / f"{Path(sample.file_name).stem}.txt"
 
     def add(self, sample: Sample) -> None:
+        self.add_part(sample, self.shard_part(sample))
+
+    def add_part(self, sample: Sample, part: bytes) -> None:
+        """Nothing left to do: :meth:`shard_part` wrote the sample's files."""
+        self._check_split(sample)
+
+    def _check_split(self, sample: Sample) -> None:
         if sample.split not in self.info.splits:
             raise ValueError(f"sample split {sample.split!r} is not one of {self.info.splits}")
+
+    def shard_part(self, sample: Sample) -> bytes:
+        """Write the sample's label file and image link under :attr:`out_dir` (in a generate
+        worker: the shard's folder, which the assembly links into the dataset as it is);
+        the part itself is empty."""
+        self._check_split(sample)
         lines = []
         for inst in sample.instances:
             if inst.bbox[2] <= 0 or inst.bbox[3] <= 0:
@@ -104,6 +121,7 @@ class _UltralyticsExporter(Exporter):
         self._place_image(sample)
         # An image without robots still gets its (empty) label file: explicit background.
         write_bytes_atomic(self.label_target(sample), "".join(lines).encode("utf-8"))
+        return b""
 
     def _place_image(self, sample: Sample) -> None:
         src, dst = self.image_path(sample), self.image_target(sample)
