@@ -11,6 +11,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pytest
 from composekit import base_recipe, make_backgrounds, recipe_from
 from pycocotools import mask as mask_utils
@@ -29,7 +30,7 @@ from robcompose.compose.decoys import open_decoys
 from robcompose.compose.plan import ImagePlan, Planner
 from robcompose.compose.render import render
 from robcompose.errors import RecipeError
-from robcompose.images import encode_image, write_image
+from robcompose.images import Image, encode_image, write_image
 from robcompose.realism import DecoySpec
 from robcompose.recipe import check_recipe_assets, parse_recipe
 
@@ -545,6 +546,105 @@ def test_shadows_fall_along_the_light_and_never_enter_labels(tmp_path: Path) -> 
         dx, dy = cols.mean() - rc.mean(), rows.mean() - rr.mean()
         measured = math.degrees(math.atan2(-dy, dx)) % 360.0
         assert angle_diff(measured, plan.shadow.direction_deg) < 25.0
+
+
+def _disc_alpha(h: int, w: int) -> Image:
+    alpha = np.zeros((h, w), np.uint8)
+    cv2.circle(alpha, (w // 2, h // 2), min(h, w) // 3, 255, -1)
+    return alpha
+
+
+def _full_resolution_keep(
+    alpha: Image, dx: int, dy: int, sigma: float, strength: float
+) -> tuple[int, npt.NDArray[np.float64]]:
+    """Reference shadow, independent of shadow_keep's reduction: the alpha shifted by whole
+    pixels on a big canvas, then a float Gaussian of std sigma, then 255 * (1 - s * shadow)."""
+    pad = int(4 * sigma) + abs(dx) + abs(dy) + 2
+    canvas = np.zeros((alpha.shape[0] + 2 * pad, alpha.shape[1] + 2 * pad), np.float64)
+    canvas[pad + dy : pad + dy + alpha.shape[0], pad + dx : pad + dx + alpha.shape[1]] = alpha
+    soft = cv2.GaussianBlur(canvas, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    return pad, 255.0 - strength * np.asarray(soft, np.float64)
+
+
+@pytest.mark.parametrize("sigma", [2.0, 4.5, 9.0, 16.0])
+def test_reduced_resolution_shadow_matches_a_full_resolution_blur(sigma: float) -> None:
+    alpha = _disc_alpha(150, 170)
+    dx, dy = 7, -4
+    ox, oy, keep = blend.shadow_keep(alpha, dx, dy, sigma, 0.6)
+    pad, ref = _full_resolution_keep(alpha, dx, dy, sigma, 0.6)
+    # Place the kernel's layer on the reference canvas (255 outside it, as documented).
+    got = np.full(ref.shape, 255.0)
+    y0, x0 = pad + oy, pad + ox
+    assert min(y0, x0) >= 0
+    got[y0 : y0 + keep.shape[0], x0 : x0 + keep.shape[1]] = keep
+    err = np.abs(got - ref)
+    # Same place, same spread: no shift from the block sampling, no cut-off support (a tent
+    # is not quite a Gaussian, and one sample per block aliases the rim a little).
+    assert err.max() < 0.1 * 255, err.max()
+    assert err.mean() < 0.01 * 255
+    dark_got = np.argwhere(got < 200).mean(axis=0)
+    dark_ref = np.argwhere(ref < 200).mean(axis=0)
+    assert np.abs(dark_got - dark_ref).max() < 0.5
+
+
+def test_fused_shadow_paste_equals_darken_then_composite() -> None:
+    rng = np.random.default_rng(np.random.SeedSequence(11))
+    frame = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    straight = rng.integers(0, 256, (50, 60, 3), dtype=np.uint8)
+    alpha = _disc_alpha(50, 60)
+    alpha = np.asarray(cv2.GaussianBlur(alpha, (5, 5), 0), np.uint8)  # soft rims
+    colour = blend.premultiplied_colour(straight, alpha)
+    ox, oy, keep = blend.shadow_keep(alpha, 6, 5, 5.0, 0.5)
+    for x0, y0 in ((40, 30), (-20, -15), (130, 95)):  # inside, cut top-left, cut bottom-right
+        fused = frame.copy()
+        blend.composite_shadowed(fused, x0, y0, colour, alpha, (x0 + ox, y0 + oy, keep))
+        ref = frame.astype(np.float64)
+        k = np.full(frame.shape[:2], 255.0)
+        sl = np.s_[
+            max(y0 + oy, 0) : y0 + oy + keep.shape[0], max(x0 + ox, 0) : x0 + ox + keep.shape[1]
+        ]
+        k[sl] = keep[max(-(y0 + oy), 0) :, max(-(x0 + ox), 0) :][: k[sl].shape[0], : k[sl].shape[1]]
+        ref *= (k / 255.0)[..., None]
+        a = np.zeros(frame.shape[:2])
+        c = np.zeros(frame.shape)
+        fy0, fx0 = max(y0, 0), max(x0, 0)
+        fy1, fx1 = min(y0 + 50, 120), min(x0 + 60, 160)
+        a[fy0:fy1, fx0:fx1] = alpha[fy0 - y0 : fy1 - y0, fx0 - x0 : fx1 - x0]
+        c[fy0:fy1, fx0:fx1] = colour[fy0 - y0 : fy1 - y0, fx0 - x0 : fx1 - x0]
+        ref = ref * (1.0 - a / 255.0)[..., None] + c
+        # uint8 arithmetic rounds twice: within two levels of the float formula.
+        assert np.abs(fused.astype(np.float64) - ref).max() <= 2.0
+
+
+def test_realism_kernels_do_not_depend_on_opencv_threads() -> None:
+    # Frame-sized inputs, so OpenCV's parallel loops really split the work.
+    rng = np.random.default_rng(np.random.SeedSequence(12))
+    frame = rng.integers(0, 256, (1200, 1600, 3), dtype=np.uint8)
+    alpha = np.asarray(cv2.GaussianBlur(_disc_alpha(900, 1100), (7, 7), 0), np.uint8)
+    straight = rng.integers(0, 256, (900, 1100, 3), dtype=np.uint8)
+    local = blend.merge_straight(straight, alpha)
+    a, b = blend.colour_map(local, frame[:900, :1100], 127, 0.6, 0.1, 1.2, 0.8)
+
+    def run() -> list[bytes]:
+        out = [blend.shadow_keep(alpha, 13.4, -7.6, s, 0.6)[2].tobytes() for s in (2.5, 9.0, 40)]
+        s2, a2 = blend.split_straight(local)
+        s2 = blend.map_straight(s2, a, b)
+        a2 = blend.feather_alpha(a2, 2.5)
+        colour = blend.premultiplied_colour(s2, a2)
+        f = frame.copy()
+        keep = blend.shadow_keep(a2, 20, 20, 30.0, 0.5)
+        blend.composite_shadowed(f, 100, 50, colour, a2, (100 + keep[0], 50 + keep[1], keep[2]))
+        return [*out, colour.tobytes(), f.tobytes()]
+
+    before = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(1)
+        one = run()
+        cv2.setNumThreads(2)
+        two = run()
+    finally:
+        cv2.setNumThreads(before)
+    assert one == two
 
 
 # --------------------------------------------------------------------------------------------

@@ -339,11 +339,11 @@ def tent_blur(image: Image, sigma: float) -> Image:
 
 
 SHADOW_SIGMA_PER_LEVEL = 1.5
-"""Shadows are blurred at 1/k resolution, k = floor(sigma / this) (at most
-:data:`SHADOW_MAX_REDUCTION`): one alpha sample per k x k block, a tent of std >= 1.4
+"""Shadows are blurred at 1/k resolution, k = floor(sigma / this) rounded down to odd (at
+most :data:`SHADOW_MAX_REDUCTION`): one alpha sample per k x k block, a tent of std >= 1.4
 low-res pixels and the bilinear enlargement give a smooth layer with no visible steps, at
 about 1/k^2 of the full-resolution blur's cost."""
-SHADOW_MAX_REDUCTION = 8
+SHADOW_MAX_REDUCTION = 7
 
 
 def shadow_keep(
@@ -362,6 +362,7 @@ def shadow_keep(
     # A whole-pixel shift: the blur that follows hides the half pixel, at no warp's cost.
     ix, iy = round(dx), round(dy)
     k = int(min(SHADOW_MAX_REDUCTION, max(1, sigma // SHADOW_SIGMA_PER_LEVEL)))
+    k -= 1 - k % 2  # odd: a block's centre sample sits on a pixel, so the layer does not shift
     if k == 1:
         margin = tent_width(sigma) - 1  # two boxes of width w spread w - 1 pixels
         dense = np.ascontiguousarray(alpha)
@@ -371,8 +372,7 @@ def shadow_keep(
         keep = cv2.convertScaleAbs(layer, alpha=-strength, beta=255.0)
         return ix - margin, iy - margin, np.asarray(keep, np.uint8)
     sigma_low = math.sqrt(max(sigma * sigma / (k * k) - 1.0 / 6.0, 0.25))
-    # Block centres (k // 2 for odd k: exact; half a pixel off for even k, under a blur of
-    # k * 1.4 pixels), read straight from the strided view: 1/k^2 of the pixels.
+    # Block centres, read straight from the strided view: 1/k^2 of the pixels.
     small = np.ascontiguousarray(alpha[k // 2 :: k, k // 2 :: k])
     sh, sw = small.shape
     margin = tent_width(sigma_low)  # the tent's spread (w - 1) plus one for the bilinear
