@@ -10,6 +10,7 @@ from array import array
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from itertools import accumulate
 from pathlib import Path
 from typing import TYPE_CHECKING, overload
@@ -17,6 +18,7 @@ from typing import TYPE_CHECKING, overload
 import cv2
 import numpy as np
 
+from robcompose.compose.blend import CropColour, crop_colour
 from robcompose.compose.functional import premultiply, resize_cover, window
 from robcompose.crops.library import CropLibrary, load_library
 from robcompose.errors import InputError
@@ -167,6 +169,11 @@ class PreparedCrop:
     record: CropRecord
     premultiplied: Image
     alpha_threshold: int  # mask = alpha > alpha_threshold (0..255)
+
+    @cached_property
+    def colour(self) -> CropColour | None:
+        """Colour statistics of its opaque pixels (colour matching and jitter), once."""
+        return crop_colour(self.premultiplied)
 
 
 class Assets:

@@ -12,7 +12,7 @@ its warped alpha *before* any of these run.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -30,9 +30,12 @@ def _odd(n: float) -> int:
     return k if k % 2 == 1 else k + 1
 
 
-def _straight_u8(local: Image) -> Image:
-    """Premultiplied BGRA -> straight BGR uint8 (0 where alpha is 0); SIMD, no floats."""
-    alpha3 = cv2.cvtColor(cv2.extractChannel(local, 3), cv2.COLOR_GRAY2BGR)
+def _straight_u8(local: Image, alpha: Image | None = None) -> Image:
+    """Premultiplied BGRA -> straight BGR uint8 (0 where alpha is 0); OpenCV SIMD ops.
+    ``alpha``: the crop's alpha channel when already extracted."""
+    if alpha is None:
+        alpha = np.asarray(cv2.extractChannel(local, 3), np.uint8)
+    alpha3 = cv2.cvtColor(alpha, cv2.COLOR_GRAY2BGR)
     return np.asarray(
         cv2.divide(cv2.cvtColor(local, cv2.COLOR_BGRA2BGR), alpha3, scale=255.0), np.uint8
     )
@@ -47,7 +50,8 @@ def _with_alpha(straight: Image, alpha: Image) -> Image:
 def split_straight(local: Image) -> tuple[Image, Image]:
     """Premultiplied BGRA -> (straight BGR, alpha), both uint8: the form colour and edge
     steps share, so a chain of them converts once each way."""
-    return _straight_u8(local), np.ascontiguousarray(local[..., 3])
+    alpha = np.asarray(cv2.extractChannel(local, 3), np.uint8)
+    return _straight_u8(local, alpha), alpha
 
 
 def merge_straight(straight: Image, alpha: Image) -> Image:
@@ -186,6 +190,41 @@ def _lab_moments(
     return mean.ravel() * _LAB8_SCALE + _LAB8_OFFSET, std.ravel() * _LAB8_SCALE
 
 
+class CropColour(NamedTuple):
+    """Colour statistics of a crop's opaque pixels (alpha >= 250, where straight colour
+    equals premultiplied): Lab mean and std (L in 0..100, a and b about 0) and the mean grey
+    (mean of B, G, R in 0..255)."""
+
+    lab_mean: NDArray[np.float64]
+    lab_std: NDArray[np.float64]
+    mean_grey: float
+
+
+def _grid(local: Image) -> tuple[int, Image]:
+    """``(step, grid)``: every ``step``-th pixel of a BGRA crop ``(h, w, 4)`` both ways, about
+    :data:`COLOUR_SAMPLES` of them, as a contiguous ``(hs, ws, 4)`` uint8 array."""
+    step = sample_step(local.shape[0], local.shape[1])
+    # A 4-byte pixel is one uint32: the strided gather copies words, not single bytes.
+    words = np.ascontiguousarray(np.ascontiguousarray(local).view(np.uint32)[::step, ::step])
+    return step, words.view(np.uint8).reshape(words.shape[0], words.shape[1], 4)
+
+
+def crop_colour(local: Image) -> CropColour | None:
+    """:class:`CropColour` of a premultiplied BGRA crop, measured on a grid of about
+    :data:`COLOUR_SAMPLES` points; None when it has no opaque pixel there. A warp moves and
+    resamples the crop but keeps these statistics (up to resampling), so the renderer
+    measures them once per library crop."""
+    _, grid4 = _grid(local)
+    opaque = (grid4[..., 3] >= 250).astype(np.uint8)
+    if not opaque.any():
+        return None
+    grid = np.asarray(cv2.cvtColor(grid4, cv2.COLOR_BGRA2BGR), np.uint8)
+    lab = np.asarray(cv2.cvtColor(grid, cv2.COLOR_BGR2Lab), np.uint8)
+    mean, std = _lab_moments(lab, opaque)
+    grey = float(np.mean(cv2.mean(grid, mask=opaque)[:3]))
+    return CropColour(mean, std, grey)
+
+
 def colour_map(
     local: Image,
     background: Image | None,
@@ -194,45 +233,37 @@ def colour_map(
     brightness: float = 0.0,
     contrast: float = 1.0,
     saturation: float = 1.0,
+    crop: CropColour | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The crop's colour change as one affine map of straight BGR, ``x' = A x + b``.
 
     Colour matching (``strength`` in [0, 1], against ``background``, the frame ROI under the
-    crop, aligned with ``local``): Lab mean and std of the crop's opaque pixels and of the
-    background are measured on a grid of about :data:`COLOUR_SAMPLES` points (the
-    background's on the grid points the crop leaves uncovered, its ring, when there are
-    enough); the crop's mean moves to ``m_c + strength * (m_b - m_c)`` in Lab and its
-    contrast is scaled by ``(std_b / std_c) ** strength`` of L (clamped to
-    :data:`COLOUR_GAIN_LIMITS`), applied about its mean colour. Then the jitter: ``contrast``
-    gain about the mean grey, ``saturation`` gain about each pixel's grey, ``brightness``
-    offset (fraction of 255)."""
+    crop, aligned with ``local``): the Lab mean and std of the crop's opaque pixels
+    (:func:`crop_colour`; ``crop`` when the caller has them, else measured on ``local``) and
+    of the background, on a grid of about :data:`COLOUR_SAMPLES` points (the grid points the
+    crop leaves uncovered, its ring, when there are enough); the crop's mean moves to
+    ``m_c + strength * (m_b - m_c)`` in Lab and its contrast is scaled by
+    ``(std_b / std_c) ** strength`` of L (clamped to :data:`COLOUR_GAIN_LIMITS`), applied
+    about its mean colour. Then the jitter: ``contrast`` gain about the mean grey,
+    ``saturation`` gain about each pixel's grey, ``brightness`` offset (fraction of 255)."""
     a = np.eye(3)
     b = np.zeros(3)
-    # Statistics from a sparse grid (about COLOUR_SAMPLES points): mean and std need no more.
-    step = sample_step(local.shape[0], local.shape[1])
-    # A 4-byte pixel is one uint32: the strided gather copies words, not single bytes.
-    words = np.ascontiguousarray(np.ascontiguousarray(local).view(np.uint32)[::step, ::step])
-    grid4 = words.view(np.uint8).reshape(words.shape[0], words.shape[1], 4)
-    grid = np.asarray(cv2.cvtColor(grid4, cv2.COLOR_BGRA2BGR), np.uint8)
-    grid_alpha = np.ascontiguousarray(grid4[..., 3])
-    opaque = (grid_alpha >= 250).astype(np.uint8)  # straight == premultiplied there
-    has_opaque = bool(cv2.countNonZero(opaque))
-    if (strength > 0 and background is not None and background.size) and has_opaque:
+    matching = strength > 0 and background is not None and background.size > 0
+    if crop is None and (matching or contrast != 1.0 or brightness != 0.0):
+        crop = crop_colour(local)
+    if matching and crop is not None and background is not None:
+        step = sample_step(local.shape[0], local.shape[1])
         bg = np.ascontiguousarray(background[::step, ::step])
         # The ring: grid points the crop leaves uncovered (the floor around the paste site);
         # the whole ROI when the crop covers nearly all of it.
+        grid_alpha = local[::step, ::step, 3]
         hh, ww = min(bg.shape[0], grid_alpha.shape[0]), min(bg.shape[1], grid_alpha.shape[1])
         ring = np.zeros(bg.shape[:2], np.uint8)
         ring[:hh, :ww] = grid_alpha[:hh, :ww] == 0
         use_ring = cv2.countNonZero(ring) >= MIN_RING_SAMPLES
-        if bg.shape == grid.shape:  # aligned (as the renderer passes them): one conversion
-            lab = np.asarray(cv2.cvtColor(np.vstack([grid, bg]), cv2.COLOR_BGR2Lab), np.uint8)
-            crop_lab, bg_lab = lab[: grid.shape[0]], lab[grid.shape[0] :]
-        else:
-            crop_lab = np.asarray(cv2.cvtColor(grid, cv2.COLOR_BGR2Lab), np.uint8)
-            bg_lab = np.asarray(cv2.cvtColor(bg, cv2.COLOR_BGR2Lab), np.uint8)
-        mc, sc = _lab_moments(crop_lab, opaque)
-        mb, sb = _lab_moments(bg_lab, ring if use_ring else None)
+        lab = np.asarray(cv2.cvtColor(bg, cv2.COLOR_BGR2Lab), np.uint8)
+        mb, sb = _lab_moments(lab, ring if use_ring else None)
+        mc, sc = crop.lab_mean, crop.lab_std
         target = mc + strength * (mb - mc)
         ratio = (float(sb[0]) / max(float(sc[0]), 1e-3)) ** strength
         gain = min(max(ratio, COLOUR_GAIN_LIMITS[0]), COLOUR_GAIN_LIMITS[1])
@@ -241,9 +272,7 @@ def colour_map(
         a = a * gain
         b = t_bgr - gain * m_bgr
     if contrast != 1.0 or brightness != 0.0:
-        mean_grey = 127.5
-        if has_opaque:
-            mean_grey = float(np.mean(cv2.mean(grid, mask=opaque)[:3]))
+        mean_grey = 127.5 if crop is None else crop.mean_grey
         a = a * contrast
         b = b * contrast + mean_grey * (1.0 - contrast) + brightness * 255.0
     if saturation != 1.0:

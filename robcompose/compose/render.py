@@ -21,7 +21,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from robcompose.compose.assets import Assets
+from robcompose.compose.assets import Assets, PreparedCrop
 from robcompose.compose.blend import (
     colour_map,
     composite_shadowed,
@@ -86,7 +86,7 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
         else:
             size = robot.scale * max(crop.record.width, crop.record.height)
             shadow = None if plan.shadow is None else _shadow(x0, y0, local, plan.shadow, size)
-            _paste_with_effects(frame, x0, y0, local, robot.effects, crop.alpha_threshold, shadow)
+            _paste_with_effects(frame, x0, y0, local, robot.effects, crop, shadow)
     above = [(d, _paste_decoy(frame, d, assets)) for d in plan.decoys if d.above]
 
     # Every pasted layer in paste order; each one's visible mask loses what later ones cover.
@@ -181,7 +181,7 @@ def _paste_with_effects(
     y0: int,
     local: Image,
     fx: RobotEffects | None,
-    threshold: int,
+    crop: PreparedCrop,
     shadow: tuple[int, int, Image] | None,
 ) -> None:
     """Photometric steps on the robot's own pixels, then its shadow and blend mode; all
@@ -196,6 +196,7 @@ def _paste_with_effects(
     if fx is None:  # shadow alone: straight to the fused paste
         composite_shadowed(frame, x0, y0, *_colour_alpha(local), shadow)
         return
+    threshold = crop.alpha_threshold
     # The background around the paste site: the frame under the ROI, read before writing.
     under = frame[sl[0], sl[1]]
     # Colour matching and jitter are one affine colour map; it and feathering share one
@@ -208,6 +209,7 @@ def _paste_with_effects(
         fx.brightness,
         fx.contrast,
         fx.saturation,
+        crop.colour,
     )
     straight: Image | None = None
     alpha: Image | None = None
