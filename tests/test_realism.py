@@ -634,7 +634,8 @@ def test_realism_kernels_do_not_depend_on_opencv_threads() -> None:
         f = frame.copy()
         keep = blend.shadow_keep(a2, 20, 20, 30.0, 0.5)
         blend.composite_shadowed(f, 100, 50, colour, a2, (100 + keep[0], 50 + keep[1], keep[2]))
-        return [*out, colour.tobytes(), f.tobytes()]
+        rescaled = blend.rescale_coverage(np.asarray(local[..., :3]), alpha, a2)
+        return [*out, colour.tobytes(), f.tobytes(), rescaled.tobytes()]
 
     before = cv2.getNumThreads()
     try:

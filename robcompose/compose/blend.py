@@ -65,6 +65,16 @@ def premultiplied_colour(straight: Image, alpha: Image) -> Image:
     return np.asarray(cv2.multiply(straight, a3, scale=1.0 / 255.0), np.uint8)
 
 
+def rescale_coverage(colour: Image, alpha: Image, new_alpha: Image) -> Image:
+    """Premultiplied BGR ``colour`` ``(h, w, 3)`` of coverage ``alpha`` -> the same straight
+    colour at coverage ``new_alpha`` (``<= alpha``): ``colour * new_alpha / alpha``, the
+    ratio in 1/255 steps (0 where ``alpha`` is 0), uint8 SIMD ops."""
+    ratio = cv2.divide(new_alpha, alpha, scale=255.0)
+    return np.asarray(
+        cv2.multiply(colour, cv2.cvtColor(ratio, cv2.COLOR_GRAY2BGR), scale=1.0 / 255.0), np.uint8
+    )
+
+
 def feather(local: Image, radius_px: float) -> Image:
     """Soften the crop's edge (see :func:`feather_alpha`); colour keeps its straight value,
     so only coverage changes."""

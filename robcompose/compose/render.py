@@ -35,6 +35,7 @@ from robcompose.compose.blend import (
     motion_blur,
     poisson_paste,
     premultiplied_colour,
+    rescale_coverage,
     shadow_keep,
     split_straight,
 )
@@ -214,6 +215,13 @@ def _paste_with_effects(
     straight: Image | None = None
     alpha: Image | None = None
     recolour = not is_identity(a, b)
+    if not recolour and fx.mode == "feather" and not fx.match_sharpness:
+        # Feather alone needs no straight colour: premultiplied colour * a' / a, one channel
+        # divided instead of three.
+        colour, alpha = _colour_alpha(local)
+        soft = feather_alpha(alpha, fx.feather_px)
+        composite_shadowed(frame, x0, y0, rescale_coverage(colour, alpha, soft), soft, shadow)
+        return
     if recolour or fx.mode == "feather":
         straight, alpha = split_straight(local)
         if recolour:
