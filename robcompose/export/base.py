@@ -91,6 +91,7 @@ class Exporter(ABC):
         self.info = info
         self.options = options if options is not None else self.Options()
         self.out_dir = dataset_root / self.folder
+        self._last_index = -1
 
     def image_path(self, sample: Sample) -> Path:
         """Where the sample's encoded frame lies."""
@@ -116,6 +117,18 @@ class Exporter(ABC):
     def add_part(self, sample: Sample, part: bytes) -> None:
         """Record one sample from its :meth:`shard_part` (same result as :meth:`add`)."""
         raise NotImplementedError(f"{self.name} has no per-sample parts")
+
+    def _accept_in_order(self, sample: Sample) -> None:
+        """Parent-side checks of one sample handed to :meth:`add_part`: indices strictly
+        increasing (records and ids follow image order) and a split of the dataset's."""
+        if sample.index <= self._last_index:
+            raise ValueError(
+                f"samples must arrive in increasing index order, got {sample.index} "
+                f"after {self._last_index}"
+            )
+        self._last_index = sample.index
+        if sample.split not in self.info.splits:
+            raise ValueError(f"sample split {sample.split!r} is not one of {self.info.splits}")
 
     def __enter__(self) -> Exporter:
         self.out_dir.mkdir(parents=True, exist_ok=True)

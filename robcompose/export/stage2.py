@@ -179,7 +179,6 @@ class Stage2Exporter(Exporter):
         super().__init__(*args, **kwargs)
         self._opts = Stage2Options.model_validate(self.options.model_dump())
         self._next_annotation_id = 1  # as the COCO exporter: 1-based, in image order
-        self._last_index = -1
         # Quota splits: visible instances per (type, split, identity) seen so far.
         self._group_sizes: Counter[tuple[str, str, str]] = Counter()
         self._rows: dict[tuple[str, str], IO[str]] = {}  # index rows, streamed
@@ -256,14 +255,7 @@ class Stage2Exporter(Exporter):
         self.add_part(sample, self.shard_part(sample))
 
     def add_part(self, sample: Sample, part: bytes) -> None:
-        if sample.index <= self._last_index:
-            raise ValueError(
-                f"samples must arrive in increasing index order, got {sample.index} "
-                f"after {self._last_index}"
-            )
-        self._last_index = sample.index
-        if sample.split not in self.info.splits:
-            raise ValueError(f"sample split {sample.split!r} is not one of {self.info.splits}")
+        self._accept_in_order(sample)
         for inst in sample.instances:
             known = self.info.identities.get(inst.robot_type, ())
             if inst.bbox[2] > 0 and inst.bbox[3] > 0 and inst.identity not in known:

@@ -307,7 +307,6 @@ class TFRecordExporter(Exporter):
         # Open shard files per split (written under a partial name, renamed in close()).
         self._files: dict[str, list[IO[bytes]]] = {}
         self._counts: dict[str, int] = {}
-        self._last_index = -1
         example_class()  # fail at the start, not after the first image, without the extra
         _crc32c(b"")
 
@@ -321,14 +320,7 @@ class TFRecordExporter(Exporter):
         return frame_record(serialize_example(self.example_features(sample), EXAMPLE_KINDS))
 
     def add_part(self, sample: Sample, part: bytes) -> None:
-        if sample.index <= self._last_index:
-            raise ValueError(
-                f"samples must arrive in increasing index order, got {sample.index} "
-                f"after {self._last_index}"
-            )
-        self._last_index = sample.index
-        if sample.split not in self.info.splits:
-            raise ValueError(f"sample split {sample.split!r} is not one of {self.info.splits}")
+        self._accept_in_order(sample)
         position = self._counts.get(sample.split, 0)
         self._shard_file(sample.split, position).write(part)
         self._counts[sample.split] = position + 1
