@@ -743,6 +743,17 @@ def _common_train_options(f: Callable[..., Any]) -> Callable[..., Any]:
     return f
 
 
+def _alpha_option(*, default: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--alpha`` of both train commands; only the default differs between the stages."""
+    return click.option(
+        "--alpha",
+        type=click.Choice(["0.25", "0.5", "0.75", "1.0"]),
+        default=default,
+        show_default=True,
+        help="MobileNetV2 width multiplier.",
+    )
+
+
 @cli.group("train")
 def train_group() -> None:
     """Train the paper's networks on a robcompose dataset (needs robcompose[train])."""
@@ -751,13 +762,7 @@ def train_group() -> None:
 @train_group.command("stage1")
 @_common_train_options
 @click.option("--batch", type=click.IntRange(min=2), default=16, show_default=True)
-@click.option(
-    "--alpha",
-    type=click.Choice(["0.25", "0.5", "0.75", "1.0"]),
-    default="1.0",
-    show_default=True,
-    help="MobileNetV2 width multiplier.",
-)
+@_alpha_option(default="1.0")
 @click.option(
     "--arch",
     type=click.Choice(["ssd_mobilenet_v2", "ssdlite320_mobilenet_v3_large"]),
@@ -803,13 +808,7 @@ def train_stage1_command(**kw: Any) -> None:
 @_common_train_options
 @click.option("--type", "robot_type", required=True, help="Robot type (stage2/<type>/).")
 @click.option("--batch", type=click.IntRange(min=2), default=32, show_default=True)
-@click.option(
-    "--alpha",
-    type=click.Choice(["0.25", "0.5", "0.75", "1.0"]),
-    default="0.5",
-    show_default=True,
-    help="MobileNetV2 width multiplier.",
-)
+@_alpha_option(default="0.5")
 @click.option(
     "--heading",
     type=click.Choice(["bins", "regression"]),
