@@ -24,7 +24,7 @@ from export_helpers import (
 from pycocotools.coco import COCO
 from pydantic import ValidationError
 
-from robcompose.errors import OutputError
+from robcompose.errors import OutputError, RecipeError
 from robcompose.export.base import DatasetInfo
 from robcompose.export.coco import annotation_file
 from robcompose.export.stage2 import Stage2Exporter, Stage2Options, cut_square_crop, read_index
@@ -207,10 +207,10 @@ def test_quota_below_count_takes_first_instances(built: Built) -> None:
 
 
 def test_quota_for_a_missing_identity_is_an_error(built: Built) -> None:
-    with pytest.raises(OutputError, match=r"sphero/red in split 'val'") as err:
+    with pytest.raises(RecipeError, match=r"sphero/red in split 'val'") as err:
         export(built, crops_per_identity=3)
     assert "export_options.stage2.crops_per_identity" in str(err.value)
-    with pytest.raises(OutputError, match=r"unknown split\(s\) \['tran'\]"):
+    with pytest.raises(RecipeError, match=r"unknown split\(s\) \['tran'\]"):
         export(built, crops_per_identity={"tran": 3})
 
 

@@ -51,7 +51,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, PositiveInt, model_validator
 
-from robcompose.errors import OutputError
+from robcompose.errors import OutputError, RecipeError
 from robcompose.export.base import Exporter
 from robcompose.geometry import heading_to_bin
 from robcompose.images import Image, read_image, write_bytes_atomic, write_image
@@ -345,7 +345,7 @@ class Stage2Exporter(Exporter):
         if isinstance(self._opts.crops_per_identity, dict):
             unknown = sorted(set(self._opts.crops_per_identity) - set(self.info.splits))
             if unknown:
-                raise OutputError(
+                raise RecipeError(
                     f"unknown split(s) {unknown} (the dataset's: {list(self.info.splits)})",
                     where="export_options.stage2.crops_per_identity",
                 )
@@ -356,7 +356,7 @@ class Stage2Exporter(Exporter):
             for robot_type in self.info.categories:
                 for identity in self.info.identities.get(robot_type, ()):
                     if self._group_sizes[(robot_type, split, identity)] == 0:
-                        raise OutputError(
+                        raise RecipeError(
                             f"cannot give {quota} crops of {robot_type}/{identity} in split "
                             f"{split!r}: it has no visible instance (generate more images or "
                             "lower the quota)",
