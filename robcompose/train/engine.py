@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -153,6 +153,61 @@ def _optional_val(make: Any, split: str | None, marker: Path | None) -> Any:
 # --------------------------------------------------------------------------------------------
 
 
+def _train_epochs(
+    model: nn.Module,
+    config: Any,
+    optimizer: torch.optim.Optimizer,
+    schedule: torch.optim.lr_scheduler.LRScheduler,
+    loader: DataLoader[Any],
+    opts: TrainOptions,
+    out: Path,
+    desc: str,
+    batch_loss: Callable[[Any], torch.Tensor],
+    validate: Callable[[float], tuple[dict[str, Any], float]] | None,
+) -> list[dict[str, Any]]:
+    """The epoch loop both stages share: ``batch_loss`` turns one loader batch into the loss
+    to step on; ``validate`` (None without a validation set) takes the default score (minus
+    the mean training loss) and returns the validation metrics and the epoch's score. Writes
+    ``last.pt``, ``best.pt`` (highest score) and ``metrics.json`` after every epoch."""
+    history: list[dict[str, Any]] = []
+    best = -math.inf
+    for epoch in range(1, opts.epochs + 1):
+        model.train()
+        losses: list[float] = []
+        bar = tqdm(
+            _steps(loader, opts.max_steps),
+            desc=f"{desc} epoch {epoch}",
+            disable=not opts.progress,
+            leave=False,
+            total=min(len(loader), opts.max_steps or len(loader)),
+        )
+        for batch in bar:
+            loss = batch_loss(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            schedule.step()
+            losses.append(float(loss.detach()))
+            bar.set_postfix(loss=f"{losses[-1]:.3f}")
+        record: dict[str, Any] = {
+            "epoch": epoch,
+            "steps": len(losses),
+            "train_loss": float(np.mean(losses)) if losses else None,
+            "step_losses": losses,
+            "lr": float(optimizer.param_groups[0]["lr"]),
+        }
+        score = -float(np.mean(losses)) if losses else -math.inf
+        if validate is not None:
+            record["val"], score = validate(score)
+        history.append(record)
+        save_checkpoint(out / "last.pt", model, config, epoch=epoch)
+        if score > best:
+            best = score
+            save_checkpoint(out / "best.pt", model, config, epoch=epoch)
+        _write_json(out / "metrics.json", history)
+    return history
+
+
 @torch.no_grad()
 def predict_stage2(
     model: nn.Module, config: Stage2Config, images: torch.Tensor
@@ -275,46 +330,30 @@ def train_stage2(
         optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
         schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
         loader = _loader(train_set, opts)
-        history: list[dict[str, Any]] = []
-        best = -math.inf
-        for epoch in range(1, opts.epochs + 1):
-            model.train()
-            losses: list[float] = []
-            bar = tqdm(
-                _steps(loader, opts.max_steps),
-                desc=f"stage2 {robot_type} epoch {epoch}",
-                disable=not opts.progress,
-                leave=False,
-                total=min(len(loader), opts.max_steps or len(loader)),
-            )
-            for images, target in bar:
-                target = {k: v.to(opts.device) for k, v in target.items()}
-                output = model(images.to(opts.device))
-                loss, _parts = stage2_loss(output, target, heading)
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-                schedule.step()
-                losses.append(float(loss.detach()))
-                bar.set_postfix(loss=f"{losses[-1]:.3f}")
-            record: dict[str, Any] = {
-                "epoch": epoch,
-                "steps": len(losses),
-                "train_loss": float(np.mean(losses)) if losses else None,
-                "step_losses": losses,
-                "lr": float(optimizer.param_groups[0]["lr"]),
-            }
-            score = -float(np.mean(losses)) if losses else -math.inf
-            if val_set is not None and len(val_set):
-                val, _ = evaluate_stage2(model, config, val_set, device=opts.device)
-                record["val"] = val
-                score = val["identity_accuracy"] - val["heading_mae_deg"] / 360.0
-            history.append(record)
-            save_checkpoint(out / "last.pt", model, config, epoch=epoch)
-            if score > best:
-                best = score
-                save_checkpoint(out / "best.pt", model, config, epoch=epoch)
-            _write_json(out / "metrics.json", history)
+
+        def batch_loss(batch: Any) -> torch.Tensor:
+            images, target = batch
+            target = {k: v.to(opts.device) for k, v in target.items()}
+            output = model(images.to(opts.device))
+            loss, _parts = stage2_loss(output, target, heading)
+            return loss
+
+        def validate(_score: float) -> tuple[dict[str, Any], float]:
+            val, _ = evaluate_stage2(model, config, val_set, device=opts.device)
+            return val, val["identity_accuracy"] - val["heading_mae_deg"] / 360.0
+
+        history = _train_epochs(
+            model,
+            config,
+            optimizer,
+            schedule,
+            loader,
+            opts,
+            out,
+            f"stage2 {robot_type}",
+            batch_loss,
+            validate if val_set is not None and len(val_set) else None,
+        )
     return history
 
 
@@ -427,47 +466,30 @@ def train_stage1(
         )
         schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
         loader = _loader(train_set, opts, detection_collate)
-        history: list[dict[str, Any]] = []
-        best = -math.inf
-        for epoch in range(1, opts.epochs + 1):
-            model.train()
-            losses: list[float] = []
-            bar = tqdm(
-                _steps(loader, opts.max_steps),
-                desc=f"stage1 epoch {epoch}",
-                disable=not opts.progress,
-                leave=False,
-                total=min(len(loader), opts.max_steps or len(loader)),
-            )
-            for images, targets in bar:
-                images = [im.to(opts.device) for im in images]
-                targets = [{k: v.to(opts.device) for k, v in t.items()} for t in targets]
-                parts = model(images, targets)
-                loss = parts["bbox_regression"] + parts["classification"]
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-                schedule.step()
-                losses.append(float(loss.detach()))
-                bar.set_postfix(loss=f"{losses[-1]:.3f}")
-            record: dict[str, Any] = {
-                "epoch": epoch,
-                "steps": len(losses),
-                "train_loss": float(np.mean(losses)) if losses else None,
-                "step_losses": losses,
-                "lr": float(optimizer.param_groups[0]["lr"]),
-            }
-            score = -float(np.mean(losses)) if losses else -math.inf
-            if val_set is not None and len(val_set):
-                val, _ = evaluate_stage1(model, config, val_set, device=opts.device)
-                record["val"] = val
-                score = val["map"] if val["map"] is not None else score
-            history.append(record)
-            save_checkpoint(out / "last.pt", model, config, epoch=epoch)
-            if score > best:
-                best = score
-                save_checkpoint(out / "best.pt", model, config, epoch=epoch)
-            _write_json(out / "metrics.json", history)
+
+        def batch_loss(batch: Any) -> torch.Tensor:
+            images, targets = batch
+            images = [im.to(opts.device) for im in images]
+            targets = [{k: v.to(opts.device) for k, v in t.items()} for t in targets]
+            parts = model(images, targets)
+            return parts["bbox_regression"] + parts["classification"]
+
+        def validate(score: float) -> tuple[dict[str, Any], float]:
+            val, _ = evaluate_stage1(model, config, val_set, device=opts.device)
+            return val, val["map"] if val["map"] is not None else score
+
+        history = _train_epochs(
+            model,
+            config,
+            optimizer,
+            schedule,
+            loader,
+            opts,
+            out,
+            "stage1",
+            batch_loss,
+            validate if val_set is not None and len(val_set) else None,
+        )
     return history
 
 
