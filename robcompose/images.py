@@ -6,6 +6,7 @@ Arrays are ``uint8``; colour images are BGR (OpenCV order) ``(H, W, 3)``, with a
 
 from __future__ import annotations
 
+import functools
 import os
 import struct
 import tempfile
@@ -21,8 +22,14 @@ from robcompose.errors import InputError, OutputError
 
 Image = NDArray[np.uint8]
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)  # reading the umask needs setting it; restored at once
+
+@functools.cache
+def _umask() -> int:
+    """The process umask, read once on first use (reading it means setting it back)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
@@ -206,7 +213,7 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         # mkstemp creates 0600 files; give the final file the usual umask-derived mode.
-        os.chmod(tmp, 0o666 & ~_UMASK)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
