@@ -124,6 +124,24 @@ def to_opencv_affine(matrix: ArrayLike) -> FloatArray:
     return out
 
 
+def to_opencv_homography(matrix: ArrayLike) -> FloatArray:
+    """Convert a pixel-corner-frame homography (3x3) to OpenCV's pixel-centre convention
+    (for ``warpPerspective``): the same half-pixel conjugation as :func:`to_opencv_affine`,
+    ``T(-1/2) M T(+1/2)``."""
+    m = np.asarray(matrix, dtype=np.float64).reshape(3, 3)
+    shift = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
+    back = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
+    return np.asarray(back @ m @ shift, np.float64)
+
+
+def homography_points(matrix: ArrayLike, points: ArrayLike) -> FloatArray:
+    """Points ``(..., 2)`` mapped through a 3x3 homography (homogeneous divide)."""
+    m = np.asarray(matrix, dtype=np.float64).reshape(3, 3)
+    p = np.asarray(points, dtype=np.float64)
+    v = p @ m[:, :2].T + m[:, 2]
+    return np.asarray(v[..., :2] / v[..., 2:3], np.float64)
+
+
 def rotated_bounds(
     width: float, height: float, rotation_deg: float, scale: float = 1.0
 ) -> tuple[float, float]:

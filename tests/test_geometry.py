@@ -80,6 +80,27 @@ def test_rotation_matrix_moves_a_marked_spot_where_the_heading_says(r: float, s:
     assert np.hypot(mx - cx, my - cy) == pytest.approx(20 * s, abs=0.05)
 
 
+def test_homography_warp_puts_a_spot_where_the_matrix_maps_it() -> None:
+    # A Gaussian spot at a known corner-frame point, warped by a projective matrix with
+    # OpenCV through to_opencv_homography, must land at homography_points(M, spot),
+    # measured from the output pixels (a half-pixel slip would show as 0.5 px).
+    size = 121
+    yy, xx = np.mgrid[0:size, 0:size] + 0.5
+    spot = (40.0, 70.0)
+    img = np.exp(-((xx - spot[0]) ** 2 + (yy - spot[1]) ** 2) / (2 * 1.5**2)).astype(np.float32)
+    m = np.array([[0.9, 0.15, 12.0], [-0.1, 1.05, 4.0], [4e-4, -6e-4, 1.0]])
+    out = cv2.warpPerspective(img, g.to_opencv_homography(m), (size, size), flags=cv2.INTER_LINEAR)
+    w = out.astype(np.float64)
+    got = ((w * xx).sum() / w.sum(), (w * yy).sum() / w.sum())
+    want = g.homography_points(m, spot)
+    assert np.hypot(got[0] - want[0], got[1] - want[1]) < 0.05
+    # An affine M warps exactly as warpAffine with to_opencv_affine does.
+    a = np.vstack([g.rotation_matrix((60.0, 60.0), 33.0, 1.2), [0.0, 0.0, 1.0]])
+    via_h = cv2.warpPerspective(img, g.to_opencv_homography(a), (size, size))
+    via_a = cv2.warpAffine(img, g.to_opencv_affine(a[:2]), (size, size))
+    assert np.abs(via_h - via_a).max() < 1e-4
+
+
 @given(
     st.lists(st.floats(-1e4, 1e4), min_size=2, max_size=2),
     st.lists(st.floats(0, 1e4), min_size=2, max_size=2),

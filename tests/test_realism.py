@@ -566,7 +566,7 @@ def _full_resolution_keep(
     return pad, 255.0 - strength * np.asarray(soft, np.float64)
 
 
-@pytest.mark.parametrize("sigma", [2.0, 4.5, 9.0, 16.0])
+@pytest.mark.parametrize("sigma", [2.0, 3.0, 3.7, 4.5, 9.0, 16.0])
 def test_reduced_resolution_shadow_matches_a_full_resolution_blur(sigma: float) -> None:
     alpha = _disc_alpha(150, 170)
     dx, dy = 7, -4
@@ -876,7 +876,15 @@ def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
         # The crop is the arrow's full 120 px length: size_cm is its longest side.
         size_cm = robot.scale * 120.0 / (math.sqrt(area) * factor)
         assert 20.0 - 1e-6 <= size_cm <= 30.0 + 1e-6
-        assert math.isclose(length, robot.scale * 120.0, abs_tol=2.5)
+        # Along its heading the arrow is foreshortened by the camera: its length is the
+        # image distance between its two ends on the top plane (rays meeting the floor at
+        # F' -+ factor * size_cm / 2 along the floor heading).
+        d = np.array([math.cos(math.radians(fh)), math.sin(math.radians(fh))])
+        ends = [
+            apply_homography(h, *(np.array([rx, ry]) + e * factor * size_cm / 2 * d))
+            for e in (-1, 1)
+        ]
+        assert math.isclose(length, math.dist(*ends), abs_tol=2.5)
         # The box centre maps back to the floor position (the paper's 3D position).
         x, y, w, hh = inst.bbox
         back = floor_position(
@@ -887,16 +895,12 @@ def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
         near = 0.1 * robot.scale * 120.0 + 1.0
         assert abs((x + w / 2) - robot.center_x) < near
         assert abs((y + hh / 2) - robot.center_y) < near
-        assert (
-            angle_diff(fh, floor_heading(np.linalg.inv(h), back_px(h, fx, fy), inst.heading_deg))
-            < 1e-3
-        )
+        # The floor heading is the image heading's direction mapped back at the crop's
+        # centre (the robot's top), where the camera sees the front.
+        centre = (robot.center_x, robot.center_y)
+        assert angle_diff(fh, floor_heading(np.linalg.inv(h), centre, inst.heading_deg)) < 1e-4
         checked += 1
     assert checked >= 6
-
-
-def back_px(h: np.ndarray, fx: float, fy: float) -> tuple[float, float]:
-    return apply_homography(h, fx, fy)
 
 
 def test_camera_recipe_errors_name_the_field(tmp_path: Path) -> None:
@@ -1056,6 +1060,109 @@ def test_posed_camera_matches_opencv_projection() -> None:
     assert np.allclose(got, top, atol=1e-6)
     back = floor_position(h_inv, (float(top[0]), float(top[1])), nadir, 250.0, 60.0)
     assert np.allclose(back, (150.0, 20.0), atol=1e-6)
+
+
+def _tilted_pose(tilt_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(K, rvec, tvec)`` of a camera 250 cm over floor point (100, 80) looking down,
+    tilted by ``tilt_deg`` about its x axis (floor z up; solvePnP's convention)."""
+    k = np.array([[500.0, 0.0, 160.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
+    tilt, _ = cv2.Rodrigues(np.array([math.radians(tilt_deg), 0.0, 0.2]))
+    r = tilt @ np.diag([1.0, -1.0, -1.0])
+    t = -r @ np.array([100.0, 80.0, 250.0])
+    rvec, _ = cv2.Rodrigues(r)
+    return k, rvec.ravel(), t
+
+
+# The arrow crop's outline (tests/composekit.arrow_crop, 120 x 40 px, pixel-corner frame).
+ARROW_OUTLINE = [
+    (0.0, 0.0), (36.0, 0.0), (36.0, 40 / 3), (72.0, 40 / 3), (72.0, 0.0), (120.0, 20.0),
+    (72.0, 40.0), (72.0, 80 / 3), (36.0, 80 / 3), (36.0, 40.0), (0.0, 40.0),
+]  # fmt: skip
+
+
+def test_camera_foreshortens_tall_robots_as_opencv_projects_them(tmp_path: Path) -> None:
+    """A tall robot under a camera tilted 35 degrees: the pasted arrow's pixels cover the
+    polygon cv2.projectPoints makes of the robot's top (the crop laid flat at its height,
+    unmirrored), its heading measured from pixels is the label, and the foreshortening is
+    real (a similarity paste would not match)."""
+    k, rvec, tvec = _tilted_pose(35.0)
+    make_backgrounds(tmp_path / "bg_cam", "black", 1, (320, 240))
+    camera = {
+        "intrinsics": {"fx": 500.0, "fy": 500.0, "cx": 160.0, "cy": 120.0},
+        "floor_pose": {"rvec": rvec.tolist(), "tvec_cm": tvec.tolist()},
+    }
+    data = arrow_recipe(
+        tmp_path,
+        image_size=[320, 240],
+        backgrounds=[{"name": "cam", "path": "bg_cam", "camera": camera}],
+        robot_types={
+            "arrow": {"size_px": [60, 90], "physical": {"size_cm": [80, 95], "height_cm": 40.0}}
+        },
+        robots_per_image=[1, 1],
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    ious: list[float] = []
+    flat_ious: list[float] = []
+    for i in range(16):
+        plan = planner.plan(i)
+        if not plan.robots:
+            continue
+        robot = plan.robots[0]
+        assert robot.floor is not None
+        assert robot.warp is not None
+        fx, fy, altitude, floor_deg = robot.floor
+        frame, sample = render(plan, assets)
+        (inst,) = sample.instances
+        mask = decoded(inst)
+        # The robot's top in 3D: the crop laid flat at height 40 cm over (fx, fy), front
+        # along the floor heading, cm per crop px from the pasted scale at the centre.
+        z = altitude + 40.0
+        cm_per_px = robot.scale / (pixels_per_cm_at_top(k, rvec, tvec, fx, fy, z))
+        front = np.array([math.cos(math.radians(floor_deg)), math.sin(math.radians(floor_deg))])
+        side = np.array([-front[1], front[0]])
+        best = None
+        for sign in (1.0, -1.0):  # the unmirrored one: same turning sense as in the crop
+            pts3 = [
+                (*(np.array([fx, fy]) + cm_per_px * ((u - 60) * front + sign * (v - 20) * side)), z)
+                for u, v in ARROW_OUTLINE
+            ]
+            img, _ = cv2.projectPoints(np.array(pts3, np.float64), rvec, tvec, k, None)
+            poly = img.reshape(-1, 2)
+            if best is None or signed_area(poly) * signed_area(ARROW_OUTLINE) > 0:
+                best = poly
+        assert best is not None
+        drawn = np.zeros(mask.shape, np.uint8)
+        cv2.fillPoly(drawn, [np.round(best * 16 - 8).astype(np.int32)], 1, cv2.LINE_8, shift=4)
+        projected = drawn > 0
+        iou = (mask & projected).sum() / (mask | projected).sum()
+        # The same robot pasted as a similarity (scale + rotation at the same centre).
+        flat_plan = replace(plan, robots=(replace(robot, warp=None),))
+        flat = decoded(render(flat_plan, assets)[1].instances[0])
+        flat_iou = (flat & projected).sum() / (flat | projected).sum()
+        assert iou > 0.945, (i, iou)
+        ious.append(iou)
+        flat_ious.append(flat_iou)
+        assert angle_diff(measured_heading(frame, mask), inst.heading_deg) < 1.5
+    assert len(ious) >= 8
+    # Foreshortening is real here: without it the pasted shapes match clearly worse.
+    assert np.mean(ious) > np.mean(flat_ious) + 0.08, (np.mean(ious), np.mean(flat_ious))
+
+
+def pixels_per_cm_at_top(
+    k: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, x: float, y: float, z: float
+) -> float:
+    """Image px per cm of the horizontal plane at height ``z`` around ``(x, y, z)``, from
+    cv2.projectPoints of a 1 cm square (the geometric mean of its two sides' scales)."""
+    sq = np.array([[x, y, z], [x + 1, y, z], [x + 1, y + 1, z], [x, y + 1, z]], np.float64)
+    img, _ = cv2.projectPoints(sq, rvec, tvec, k, None)
+    return math.sqrt(abs(signed_area(img.reshape(-1, 2))))
+
+
+def signed_area(poly: Any) -> float:
+    p = np.asarray(poly, np.float64)
+    x, y = p[:, 0], p[:, 1]
+    return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
 def test_posed_camera_in_a_recipe(tmp_path: Path) -> None:

@@ -377,7 +377,7 @@ def tent_blur(image: Image, sigma: float) -> Image:
     return np.asarray(cv2.blur(once, (w, w)), np.uint8)
 
 
-SHADOW_SIGMA_PER_LEVEL = 1.5
+SHADOW_SIGMA_PER_LEVEL = 1.0
 """Shadows are blurred at 1/k resolution, k = floor(sigma / this) rounded down to odd (at
 most :data:`SHADOW_MAX_REDUCTION`): one alpha sample per k x k block, a tent of std >= 1.4
 low-res pixels and the bilinear enlargement give a smooth layer with no visible steps, at

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robcompose.errors import RecipeError
-from robcompose.geometry import heading_to_vector, normalize_heading
+from robcompose.geometry import heading_to_vector, homography_points, normalize_heading
 from robcompose.realism import CameraSpec
 
 Matrix = NDArray[np.float64]
@@ -106,19 +106,24 @@ def camera_geometry(
 
 
 def apply_homography(h: Matrix, x: float, y: float) -> tuple[float, float]:
+    """One point ``(x, y)`` through ``h`` (see :func:`robcompose.geometry.homography_points`)."""
+    u, v = homography_points(h, (x, y))
+    return float(u), float(v)
+
+
+def jacobian(h: Matrix, x: float, y: float) -> Matrix:
+    """2x2 derivative of the map ``h`` at ``(x, y)``: ``(H[:2, :2] - u H[2, :2]) / w`` with
+    ``(u, w)`` the mapped point and its homogeneous weight."""
     v = h @ np.array([x, y, 1.0])
-    return float(v[0] / v[2]), float(v[1] / v[2])
+    w = v[2]
+    u = v[:2] / w
+    return np.asarray((h[:2, :2] - np.outer(u, h[2, :2])) / w, np.float64)
 
 
 def pixels_per_cm(h: Matrix, floor_x: float, floor_y: float) -> float:
     """Image pixels per floor centimetre at a floor point: ``sqrt(|det J|)`` of the floor ->
     image map's Jacobian there (the geometric mean of its two local scales)."""
-    v = h @ np.array([floor_x, floor_y, 1.0])
-    w = v[2]
-    u = v[:2] / w
-    # d(u)/d(X, Y) = (H[:2, :2] - u * H[2, :2]) / w
-    jac = (h[:2, :2] - np.outer(u, h[2, :2])) / w
-    return float(math.sqrt(abs(np.linalg.det(jac))))
+    return float(math.sqrt(abs(np.linalg.det(jacobian(h, floor_x, floor_y)))))
 
 
 def window_transform(sx: float, sy: float, ox: float, oy: float) -> Matrix:
@@ -147,14 +152,12 @@ def lift(
     )
 
 
-def floor_heading(h_inv: Matrix, base_xy: tuple[float, float], heading_deg: float) -> float:
-    """Floor heading (degrees from floor +X towards +Y, [0, 360)) of a robot whose image
-    heading is ``heading_deg`` at image point ``base_xy``; ``h_inv`` maps image -> floor."""
-    dx, dy = heading_to_vector(heading_deg)
-    step = 0.5  # pixels: small against the homography's curvature, large against rounding
-    x0, y0 = apply_homography(h_inv, *base_xy)
-    x1, y1 = apply_homography(h_inv, base_xy[0] + step * dx, base_xy[1] + step * dy)
-    return float(normalize_heading(math.degrees(math.atan2(y1 - y0, x1 - x0))))
+def floor_heading(h_inv: Matrix, point_px: tuple[float, float], heading_deg: float) -> float:
+    """Floor heading (degrees from floor +X towards +Y, [0, 360)) of the image direction
+    with heading ``heading_deg`` at image point ``point_px``; ``h_inv`` maps image -> floor
+    (the direction is mapped by its Jacobian there)."""
+    dx, dy = jacobian(h_inv, *point_px) @ heading_to_vector(heading_deg)
+    return float(normalize_heading(math.degrees(math.atan2(dy, dx))))
 
 
 def raised_point(
@@ -170,6 +173,49 @@ def raised_point(
     foot = apply_homography(h_inv, *nadir_px)
     ray_floor = lift(floor, foot, factor)
     return apply_homography(h, *ray_floor), floor, ray_floor
+
+
+def top_plane_warp(
+    h: Matrix,
+    floor_xy: tuple[float, float],
+    foot_xy: tuple[float, float],
+    factor: float,
+    cm_per_crop_px: float,
+    heading_deg: float,
+    crop_size: tuple[int, int],
+) -> tuple[Matrix, float]:
+    """Where the camera sees a crop of a robot's top: ``(M, floor_heading_deg)``.
+
+    The crop (``crop_size`` = (w, h) px, aligned: front along +x) is the robot's top, a flat
+    plane ``factor`` (:func:`height_factor`) above the floor point ``floor_xy`` cm, at
+    ``cm_per_crop_px`` cm per crop pixel, its centre over ``floor_xy``. ``M`` (3x3, crop px
+    -> image px, pixel-corner frames) is that plane seen through ``h``: the floor homography
+    after the scaling about ``foot_xy`` (the floor point below the camera) by ``factor``, so
+    the crop is foreshortened as the camera would see it, not only moved and scaled. Its
+    front points along the floor direction whose image at the crop's centre has image
+    heading ``heading_deg``; that floor direction is returned as the floor heading (degrees
+    from floor +X towards floor +Y, [0, 360)). Crop y maps to the floor side that keeps the
+    image unmirrored (``det`` of the image Jacobian > 0)."""
+    fx, fy = floor_xy
+    k = factor
+    scale_about_foot = np.array(
+        [[k, 0.0, foot_xy[0] * (1.0 - k)], [0.0, k, foot_xy[1] * (1.0 - k)], [0.0, 0.0, 1.0]]
+    )
+    top = h @ scale_about_foot  # top-plane floor cm -> image px
+    jac = jacobian(top, fx, fy)
+    dx, dy = np.linalg.solve(jac, heading_to_vector(heading_deg))
+    norm = math.hypot(dx, dy)
+    c, s = dx / norm, dy / norm
+    side = 1.0 if np.linalg.det(jac) > 0 else -1.0
+    lin = cm_per_crop_px * np.array([[c, -side * s], [s, side * c]])
+    w, hh = crop_size
+    centre = np.array([w / 2.0, hh / 2.0])
+    crop_to_floor = np.eye(3)
+    crop_to_floor[:2, :2] = lin
+    crop_to_floor[:2, 2] = np.array([fx, fy]) - lin @ centre
+    m = top @ crop_to_floor
+    heading_floor = float(normalize_heading(math.degrees(math.atan2(s, c))))
+    return np.asarray(m / m[2, 2], np.float64), heading_floor
 
 
 def floor_position(
@@ -249,3 +295,32 @@ def draw_floor_grid(
     for u, v in image_px:
         cv2.circle(out, (round(u), round(v)), 6, (0, 0, 255), 2, cv2.LINE_AA)
     return out
+
+
+def _yaml_number(value: float) -> str:
+    """``value`` with 10 significant digits as a YAML 1.1 float or int: PyYAML reads
+    ``1e-05`` as a string, so an exponent without a decimal point gets ``.0``."""
+    text = f"{value:.10g}"
+    if "e" in text and "." not in text:
+        mantissa, exponent = text.split("e")
+        text = f"{mantissa}.0e{exponent}"
+    return text
+
+
+def camera_block_yaml(h: Matrix, height_cm: float | None) -> str:
+    """The recipe's camera block (``backgrounds[].camera``) for the floor cm -> image px
+    homography ``h`` (3x3) and the camera height over the floor (cm; omitted when None), as
+    YAML text ending in a newline: ``camera:`` then ``homography`` (rows, 10 significant
+    digits) and ``height_cm``. What ``robcompose calibrate`` prints and the workbench saves."""
+    rows = ", ".join("[" + ", ".join(_yaml_number(v) for v in row) + "]" for row in h.tolist())
+    lines = ["camera:", f"  homography: [{rows}]   # floor cm -> image px"]
+    if height_cm is not None:
+        lines.append(f"  height_cm: {_yaml_number(height_cm)}")
+    return "\n".join(lines) + "\n"
+
+
+def reprojection_summary(errors: Sequence[float]) -> str:
+    """One line of :func:`reprojection_errors` (image px): the max, then each point's."""
+    return f"reprojection error, px: max {max(errors):.3f}, per point: " + ", ".join(
+        f"{e:.3f}" for e in errors
+    )

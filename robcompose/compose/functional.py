@@ -20,10 +20,18 @@ import numpy as np
 from numpy.typing import NDArray
 from pycocotools import mask as mask_utils
 
-from robcompose.geometry import rotated_bounds, rotation_matrix, to_opencv_affine
+from robcompose.geometry import (
+    homography_points,
+    rotated_bounds,
+    rotation_matrix,
+    to_opencv_affine,
+    to_opencv_homography,
+)
 from robcompose.images import Image
 
 BoolMask = NDArray[np.bool_]
+Roi = tuple[int, int, int, int]
+"""``(x0, y0, w, h)`` in frame pixels: top-left pixel and size."""
 
 PRESCALE_BELOW = 0.75
 """Shrinking by more than this first resizes with INTER_AREA (box filter), so the rotation's
@@ -66,30 +74,80 @@ def placement_roi(
     return x0, y0, x1 - x0, y1 - y0
 
 
+def perspective_roi(crop_w: int, crop_h: int, homography: NDArray[np.float64]) -> Roi:
+    """Integer frame ROI ``(x0, y0, w, h)`` of a crop warped by ``homography`` (3x3, crop px
+    -> frame px, pixel-corner frames): the bounds of its four mapped corners (a homography
+    maps the crop's edges to straight lines) plus one pixel of bilinear spread."""
+    corners = homography_points(
+        homography, [(0.0, 0.0), (crop_w, 0.0), (crop_w, crop_h), (0.0, crop_h)]
+    )
+    x0, y0 = (math.floor(float(v)) - 1 for v in corners.min(axis=0))
+    x1, y1 = (math.ceil(float(v)) + 1 for v in corners.max(axis=0))
+    return x0, y0, x1 - x0, y1 - y0
+
+
+def roi_of(
+    crop_w: int,
+    crop_h: int,
+    scale: float,
+    rotation_deg: float,
+    center_xy: tuple[float, float],
+    homography: NDArray[np.float64] | None = None,
+) -> Roi:
+    """The ROI of a placement: :func:`perspective_roi` when it has a ``homography``, else
+    :func:`placement_roi`."""
+    if homography is not None:
+        return perspective_roi(crop_w, crop_h, homography)
+    return placement_roi(crop_w, crop_h, scale, rotation_deg, center_xy)
+
+
 def warp_to_roi(
-    src: Image, scale: float, rotation_deg: float, center_xy: tuple[float, float]
+    src: Image,
+    scale: float,
+    rotation_deg: float,
+    center_xy: tuple[float, float],
+    homography: NDArray[np.float64] | None = None,
 ) -> tuple[int, int, Image]:
     """Warp ``src`` (``(h, w)`` or ``(h, w, C)`` uint8, premultiplied if it has colour) into
-    its placement ROI; returns ``(x0, y0, local)``. Bilinear, zeros outside the crop."""
+    its placement ROI; returns ``(x0, y0, local)``. Bilinear, zeros outside the crop.
+
+    The placement is the similarity of :func:`placement_matrix`, or, with ``homography``
+    (3x3 crop px -> frame px, e.g. a camera's view of a robot's top), that projective map;
+    ``scale`` is then its local scale at the crop's centre (only used to decide the
+    pre-shrink)."""
     h, w = src.shape[:2]
-    x0, y0, rw, rh = placement_roi(w, h, scale, rotation_deg, center_xy)
-    m = placement_matrix(w, h, scale, rotation_deg, center_xy)
+    x0, y0, rw, rh = roi_of(w, h, scale, rotation_deg, center_xy, homography)
+    if homography is None:
+        m = np.vstack([placement_matrix(w, h, scale, rotation_deg, center_xy), [0.0, 0.0, 1.0]])
+    else:
+        m = np.array(homography, np.float64)
     image = src
     if scale < PRESCALE_BELOW:
         sw, sh = max(1, round(w * scale)), max(1, round(h * scale))
         image = np.asarray(cv2.resize(src, (sw, sh), interpolation=cv2.INTER_AREA), np.uint8)
         # cv2.resize maps pixel corners to pixel corners: a pure scale in our frame.
         m = m @ np.array([[w / sw, 0.0, 0.0], [0.0, h / sh, 0.0], [0.0, 0.0, 1.0]])
-    m[0, 2] -= x0
-    m[1, 2] -= y0
-    local: Image = cv2.warpAffine(  # type: ignore[assignment]
-        image,
-        to_opencv_affine(m),
-        (rw, rh),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=(0, 0, 0, 0),
-    )
+    m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ m
+    border = (0, 0, 0, 0)
+    local: Image
+    if homography is None:
+        local = cv2.warpAffine(  # type: ignore[assignment]
+            image,
+            to_opencv_affine(m[:2]),
+            (rw, rh),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=border,
+        )
+    else:
+        local = cv2.warpPerspective(  # type: ignore[assignment]
+            image,
+            to_opencv_homography(m),
+            (rw, rh),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=border,
+        )
     return x0, y0, local
 
 

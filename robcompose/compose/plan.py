@@ -35,22 +35,23 @@ from numpy.typing import NDArray
 
 from robcompose.compose.assets import Assets, PreparedCrop
 from robcompose.compose.camera import (
-    floor_heading,
+    apply_homography,
     height_factor,
     pixels_per_cm,
     raised_point,
+    top_plane_warp,
 )
 from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD, DECOY_CATEGORY
 from robcompose.compose.functional import (
     BoolMask,
     inside_frame,
     overlap,
-    placement_roi,
+    roi_of,
     warp_to_roi,
 )
 from robcompose.compose.placement import FrameContext, FrameContexts, draw_point
 from robcompose.errors import RecipeError
-from robcompose.geometry import rotated_bounds
+from robcompose.geometry import homography_points, rotated_bounds
 from robcompose.realism import BlendSpec, PhysicalSize, ShadowSpec
 from robcompose.records import CropRecord
 from robcompose.rng import Stream, image_rng, schedule_rng
@@ -205,7 +206,11 @@ class RobotPlacement:
     """One robot to paste: crop, scale (crop px -> frame px), rotation counter-clockwise on
     screen in degrees (= its heading, crops being aligned), centre in frame pixels
     (pixel-corner frame). With realism options: its blending ``effects``, and ``floor`` =
-    ``(X_cm, Y_cm, altitude_cm, floor_heading_deg)`` where the source has a camera."""
+    ``(X_cm, Y_cm, altitude_cm, floor_heading_deg)`` where the source has a camera, with
+    ``warp`` the camera's view of the crop (3x3 crop px -> frame px, row-major, pixel-corner
+    frames; :func:`robcompose.compose.camera.top_plane_warp`): the pasted crop is then
+    foreshortened, ``scale`` and ``rotation_deg`` being its local scale and image heading at
+    its centre."""
 
     crop_id: str
     robot_type: str
@@ -216,6 +221,12 @@ class RobotPlacement:
     center_y: float
     effects: RobotEffects | None = None
     floor: tuple[float, float, float, float] | None = None
+    warp: tuple[float, ...] | None = None
+
+    @property
+    def homography(self) -> NDArray[np.float64] | None:
+        """``warp`` as a 3x3 array, or None for a plain similarity placement."""
+        return None if self.warp is None else np.asarray(self.warp, np.float64).reshape(3, 3)
 
     def to_json(self) -> list[Any]:
         out: list[Any] = [
@@ -232,6 +243,8 @@ class RobotPlacement:
             extra["fx"] = self.effects.to_json()
         if self.floor is not None:
             extra["floor"] = list(self.floor)
+        if self.warp is not None:
+            extra["warp"] = list(self.warp)
         if extra:  # plans without realism options keep their old 7-item form
             out.append(extra)
         return out
@@ -242,6 +255,7 @@ class RobotPlacement:
         extra: Mapping[str, Any] = data[7] if len(data) > 7 else {}
         fx = extra.get("fx")
         floor = extra.get("floor")
+        warp = extra.get("warp")
         return cls(
             str(c),
             str(t),
@@ -252,6 +266,7 @@ class RobotPlacement:
             float(y),
             effects=None if fx is None else RobotEffects.from_json(fx),
             floor=None if floor is None else tuple(float(v) for v in floor),  # type: ignore[arg-type]
+            warp=None if warp is None else tuple(float(v) for v in warp),
         )
 
 
@@ -369,12 +384,18 @@ class _Placed:
     is accepted from rectangles alone."""
 
     def __init__(
-        self, crop: PreparedCrop, scale: float, rotation: float, center: tuple[float, float]
+        self,
+        crop: PreparedCrop,
+        scale: float,
+        rotation: float,
+        center: tuple[float, float],
+        homography: NDArray[np.float64] | None = None,
     ) -> None:
         self.crop, self.scale, self.rotation, self.center = crop, scale, rotation, center
+        self.homography = homography
         rec = crop.record
-        self.x0, self.y0, self.w, self.h = placement_roi(
-            rec.width, rec.height, scale, rotation, center
+        self.x0, self.y0, self.w, self.h = roi_of(
+            rec.width, rec.height, scale, rotation, center, homography
         )
         self._mask: BoolMask | None = None
         self._covered: BoolMask | None = None  # covered by robots pasted later
@@ -383,7 +404,9 @@ class _Placed:
     def mask(self) -> BoolMask:
         if self._mask is None:
             alpha = self.crop.premultiplied[..., 3]
-            x0, y0, local = warp_to_roi(alpha, self.scale, self.rotation, self.center)
+            x0, y0, local = warp_to_roi(
+                alpha, self.scale, self.rotation, self.center, self.homography
+            )
             assert (x0, y0) == (self.x0, self.y0)
             self._mask = local > self.crop.alpha_threshold
         return self._mask
@@ -514,6 +537,7 @@ class Planner:
                 continue
             cx, cy, new, floor = found
             placed.append(new)
+            warp = None if new.homography is None else tuple(new.homography.ravel().tolist())
             robots.append(
                 RobotPlacement(
                     record.id,
@@ -524,6 +548,7 @@ class Planner:
                     cx,
                     cy,
                     floor=floor,
+                    warp=warp,
                 )
             )
         decoys: tuple[DecoyPlacement, ...] = ()
@@ -569,9 +594,11 @@ class Planner:
         allowed = None if ctx is None else ctx.allowed
         for _ in range(r.placement_attempts):
             floor: tuple[float, float, float, float] | None = None
+            homography: NDArray[np.float64] | None = None
             if pose is not None and ctx is not None and ctx.camera is not None:
                 # The base point stands on the floor (mask); the crop shows the robot's top,
-                # seen larger and further from the nadir by the height factor.
+                # seen larger and further from the nadir by the height factor, and
+                # foreshortened by the camera (the top plane's homography).
                 base = draw_point(rng, allowed, width, (0.0, width, 0.0, height))
                 if base is None:
                     continue
@@ -581,12 +608,23 @@ class Planner:
                 )
                 px = pose.size_cm * pixels_per_cm(cam.h, *ray) * pose.factor
                 scale = px / max(w, h)
-                bw, bh = rotated_bounds(w, h, rotation, scale)
-                if not r.allow_truncation and not (
-                    bw / 2.0 <= cx <= width - bw / 2.0 and bh / 2.0 <= cy <= height - bh / 2.0
-                ):
-                    continue
-                floor = (fx, fy, pose.altitude_cm, floor_heading(cam.h_inv, base, rotation))
+                homography, heading_floor = top_plane_warp(
+                    cam.h,
+                    (fx, fy),
+                    apply_homography(cam.h_inv, *cam.nadir),
+                    pose.factor,
+                    pose.size_cm / max(w, h),
+                    rotation,
+                    (w, h),
+                )
+                if not r.allow_truncation:
+                    corners = homography_points(
+                        homography, [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
+                    )
+                    lo, hi = corners.min(axis=0), corners.max(axis=0)
+                    if lo[0] < 0 or lo[1] < 0 or hi[0] > width or hi[1] > height:
+                        continue
+                floor = (fx, fy, pose.altitude_cm, heading_floor)
             else:
                 if r.allow_truncation:
                     bounds = (0.0, float(width), 0.0, float(height))
@@ -601,7 +639,7 @@ class Planner:
                 if point is None:
                     continue
                 cx, cy = point
-            new = _Placed(crop, scale, rotation, (cx, cy))
+            new = _Placed(crop, scale, rotation, (cx, cy), homography)
             met = [p for p in placed if p.meets(new)]
             if not new.inside(width, height):
                 total = new.total

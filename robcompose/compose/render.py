@@ -78,7 +78,11 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
     for robot in plan.robots:
         crop = assets.crop(robot.crop_id)
         x0, y0, local = warp_to_roi(
-            crop.premultiplied, robot.scale, robot.rotation_deg, (robot.center_x, robot.center_y)
+            crop.premultiplied,
+            robot.scale,
+            robot.rotation_deg,
+            (robot.center_x, robot.center_y),
+            robot.homography,
         )
         # The label mask, from the robot's own warped alpha before any effect.
         pasted.append((x0, y0, local[..., 3] > crop.alpha_threshold))
