@@ -549,10 +549,12 @@ def calibrate_command(
 ) -> None:
     """Floor homography from typed point pairs; prints the recipe's camera block."""
     from robcompose.compose.camera import (
+        camera_block_yaml,
         draw_floor_grid,
         homography_from_points,
         parse_point_pair,
         reprojection_errors,
+        reprojection_summary,
     )
     from robcompose.images import read_image, write_image
 
@@ -573,16 +575,8 @@ def calibrate_command(
         h = homography_from_points(image_px, floor_cm)
     except ValueError as exc:
         raise RobcomposeError(str(exc), where="--point") from None
-    rows = ", ".join("[" + ", ".join(f"{v:.10g}" for v in row) + "]" for row in h.tolist())
-    click.echo("camera:")
-    click.echo(f"  homography: [{rows}]   # floor cm -> image px")
-    if height_cm is not None:
-        click.echo(f"  height_cm: {height_cm:g}")
-    errors = reprojection_errors(h, image_px, floor_cm)
-    click.echo(
-        f"# reprojection error, px: max {max(errors):.3f}, per point: "
-        + ", ".join(f"{e:.3f}" for e in errors)
-    )
+    click.echo(camera_block_yaml(h, height_cm), nl=False)
+    click.echo("# " + reprojection_summary(reprojection_errors(h, image_px, floor_cm)))
     if image is not None and out_path is not None:
         write_image(out_path, draw_floor_grid(image, h, floor_cm, image_px, grid_cm))
         click.echo(f"# check image: {out_path}")

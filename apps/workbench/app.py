@@ -37,7 +37,7 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
     """The workbench Blocks for ``project`` (nothing is launched)."""
     import gradio as gr
 
-    from apps.workbench.views import align, auto_crop, frames, manual_mask, recipe
+    from apps.workbench.views import align, auto_crop, calibrate, frames, manual_mask, recipe
 
     with gr.Blocks(title="robcompose workbench", analytics_enabled=False) as demo:
         gr.Markdown(f"# robcompose workbench\nProject folder: `{project.root}`")
@@ -51,6 +51,8 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
                 align.build(project, demo)
             with gr.Tab("Recipe and preview", id="recipe"):
                 recipe.build(project, demo)
+            with gr.Tab("Calibrate camera", id="calibrate"):
+                calibrate.build(project, frame_panel, demo)
         frame_panel.wire(demo)
     return demo
 

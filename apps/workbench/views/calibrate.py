@@ -1,0 +1,603 @@
+"""Calibrate camera: click floor marks on a background, type their floor centimetres, fit the
+floor homography and save the recipe's camera block.
+
+The maths is :mod:`robcompose.compose.camera`'s, the code path of ``robcompose calibrate``:
+``homography_from_points`` fits floor cm -> image px, ``reprojection_errors`` and
+``reprojection_summary`` report, ``draw_floor_grid`` draws the check image and
+``camera_block_yaml`` writes the block the CLI prints.
+
+State: the marked points live in the page's table only (one browser session; a page refresh
+empties it). **Save to project** writes ``PROJECT/calibration/<background stem>.yaml``: the
+camera block plus ``marked_points`` (the pairs), which **Load saved points** reads back.
+
+Clicks: the picture is sent at the background's own resolution, or shrunk to at most
+:data:`DISPLAY_MAX_PX` on its longer side; the browser may show it smaller still. Gradio's
+``SelectData.index`` is the click position in the *sent* picture's pixels, rounded to the
+nearest integer (its frontend undoes the browser's scaling), so ``index * (image size / sent
+size)`` is the click in the background's pixels, pixel-corner frame (CONVENTIONS.md), as a
+float: within half a sent pixel plus the click's own error (about one screen pixel).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import gradio as gr
+import numpy as np
+import yaml
+
+from apps.workbench.display import to_rgb
+from apps.workbench.project import Project, clean_upload_name, safe_name
+from apps.workbench.views.common import need, user_errors
+from apps.workbench.views.frames import FramesPanel
+from robcompose.compose.camera import (
+    Matrix,
+    camera_block_yaml,
+    draw_floor_grid,
+    homography_from_points,
+    reprojection_errors,
+    reprojection_summary,
+)
+from robcompose.errors import InputError
+from robcompose.images import Image, read_image, write_bytes_atomic
+
+CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
+UPLOAD_SET = "calibration"  # uploads/calibration/: backgrounds uploaded in this view
+DISPLAY_MAX_PX = 1600  # longer side of the picture sent to the browser
+HEADERS = ["#", "u (px)", "v (px)", "X (cm)", "Y (cm)"]
+MAX_GRID_LINES = 400  # per direction: a finer grid is unreadable and slow to draw
+MARK_BGR = (0, 230, 255)  # yellow, outlined in black: visible on light and dark floors
+
+USAGE = """\
+**Use it in a recipe:** the saved file's `camera:` block goes under the background source whose
+images come from this camera (the homography is in the background's own pixels):
+
+```yaml
+backgrounds:
+  - name: lab
+    path: ../uploads/empty
+    camera:
+      homography: [[...], [...], [...]]   # floor cm -> image px
+      height_cm: 250
+```
+
+Robot types with `physical: {size_cm: [min, max]}` are then sized by their floor position
+(docs/realism.md). The same block comes from `robcompose calibrate --point U,V=X,Y ...`.
+"""
+
+
+@dataclass(frozen=True)
+class Mark:
+    """One marked point: image pixel ``(u, v)`` (background's pixel-corner frame, float) and
+    its floor position ``(x_cm, y_cm)`` (None until typed)."""
+
+    u: float
+    v: float
+    x_cm: float | None = None
+    y_cm: float | None = None
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A fitted floor homography ``h`` (3x3, floor cm -> image px) over ``marks`` and each
+    mark's reprojection error in image px."""
+
+    h: Matrix
+    marks: tuple[Mark, ...]
+    errors: tuple[float, ...]
+
+    @property
+    def image_px(self) -> list[tuple[float, float]]:
+        return [(m.u, m.v) for m in self.marks]
+
+    @property
+    def floor_cm(self) -> list[tuple[float, float]]:
+        return [(float(m.x_cm or 0.0), float(m.y_cm or 0.0)) for m in self.marks]
+
+
+# -- the background and its calibration file ---------------------------------------------------
+
+
+def background_path(project: Project, set_name: str | None, frame: str | None) -> Path:
+    """The frame ``frame`` of the project's set ``set_name`` (InputError if not there)."""
+    name = need(frame, "background frame")
+    paths = {p.name: p for p in project.frames(need(set_name, "background set"))}
+    if name not in paths:
+        raise InputError("no such frame in the set", where=f"background {set_name}/{name}")
+    return paths[name]
+
+
+def calibration_path(project: Project, background: Path) -> Path:
+    """``PROJECT/calibration/<background stem>.yaml``."""
+    stem = safe_name(background.stem, what="background")
+    return project.resolve(Path(CALIBRATION_DIR) / f"{stem}.yaml")
+
+
+def import_background(project: Project, upload: str | None) -> str:
+    """Copy an uploaded image into ``uploads/calibration/`` (the frames panel's checks);
+    the same file uploaded again is reused. Returns the frame's name in that set."""
+    if not upload:
+        raise InputError("no file given", where="background upload")
+    source = Path(upload)
+    name = clean_upload_name(source.name)
+    existing = project.uploads / UPLOAD_SET / name
+    if existing.is_file() and existing.read_bytes() == source.read_bytes():
+        return name
+    (target,) = project.import_frames(UPLOAD_SET, [source])
+    return target.name
+
+
+# -- the table of marks ---------------------------------------------------------------------
+
+
+def _cell(value: Any, where: str) -> float | None:
+    """A table cell as a finite float; None for an empty one."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"not a number: {value!r}", where=where) from None
+    if math.isnan(number):
+        return None
+    if not math.isfinite(number):
+        raise InputError(f"must be finite, got {value!r}", where=where)
+    return number
+
+
+def parse_marks(rows: Any) -> list[Mark]:
+    """The table's rows ``[#, u, v, X, Y]`` as marks; wholly empty rows are skipped, the
+    ``#`` column is ignored (it is renumbered). InputError names the point and column."""
+    if rows is None:
+        return []
+    if isinstance(rows, dict):  # the client's {"headers": ..., "data": ...} form
+        rows = rows.get("data") or []
+    marks: list[Mark] = []
+    for k, row in enumerate(rows, start=1):
+        cells = [*list(row)[1:5], None, None, None, None][:4]
+        values = [
+            _cell(cell, f"point #{k} {header}")
+            for cell, header in zip(cells, HEADERS[1:], strict=True)
+        ]
+        if all(v is None for v in values):
+            continue
+        u, v, x, y = values
+        if u is None or v is None:
+            raise InputError("u and v (image px) must both be given", where=f"point #{k}")
+        marks.append(Mark(u, v, x, y))
+    return marks
+
+
+def table_rows(marks: list[Mark]) -> list[list[Any]]:
+    """Marks -> table rows ``[#, u, v, X, Y]`` (u, v to 1/1000 px; empty floor cells None)."""
+    return [[k, round(m.u, 3), round(m.v, 3), m.x_cm, m.y_cm] for k, m in enumerate(marks, 1)]
+
+
+# -- showing the background and mapping clicks ------------------------------------------------
+
+
+def shown_size(width: int, height: int) -> tuple[int, int]:
+    """Size ``(w, h)`` of the picture sent to the browser for a ``width`` x ``height`` image."""
+    scale = min(1.0, DISPLAY_MAX_PX / max(width, height, 1))
+    return max(1, round(width * scale)), max(1, round(height * scale))
+
+
+def click_to_image(
+    index: tuple[float, float], image_wh: tuple[int, int], shown_wh: tuple[int, int]
+) -> tuple[float, float]:
+    """Gradio's ``SelectData.index`` on the sent picture (its pixels, the click rounded to
+    the nearest integer) -> background pixel ``(u, v)``, pixel-corner frame, float. A resize
+    maps corners to corners, so each axis scales by image size / sent size."""
+    return (
+        float(index[0]) * image_wh[0] / shown_wh[0],
+        float(index[1]) * image_wh[1] / shown_wh[1],
+    )
+
+
+def draw_marks(shown: Image, marks: list[Mark], image_wh: tuple[int, int]) -> Image:
+    """A copy of ``shown`` (BGR, the sent picture) with each mark as a numbered cross and ring.
+
+    The cross's centre is the mark's exact position (sub-pixel, OpenCV's ``shift``), drawn
+    big enough to stay visible when the browser shows the picture smaller.
+    """
+    out = shown.copy()
+    sx, sy = shown.shape[1] / image_wh[0], shown.shape[0] / image_wh[1]
+    size = max(6, round(max(out.shape[:2]) / 100))
+    thick = max(1, size // 6)
+    font = 0.35 * thick + 0.2
+
+    def fixed(x: float, y: float) -> tuple[int, int]:
+        return round(x * 16), round(y * 16)  # 4 fractional bits
+
+    for k, m in enumerate(marks, start=1):
+        # Pixel-corner frame -> OpenCV's pixel-centre frame: minus half a pixel.
+        x, y = m.u * sx - 0.5, m.v * sy - 0.5
+        text_at = (round(x + size), round(y - size))
+        for colour, width in (((0, 0, 0), thick + 2), (MARK_BGR, thick)):
+            cv2.line(out, fixed(x - size, y), fixed(x + size, y), colour, width, cv2.LINE_AA, 4)
+            cv2.line(out, fixed(x, y - size), fixed(x, y + size), colour, width, cv2.LINE_AA, 4)
+            cv2.circle(out, fixed(x, y), size * 16 // 2, colour, width, cv2.LINE_AA, 4)
+            cv2.putText(
+                out, str(k), text_at, cv2.FONT_HERSHEY_SIMPLEX, font, colour, width, cv2.LINE_AA
+            )
+    return out
+
+
+def render(project: Project, set_name: str | None, frame: str | None, rows: Any) -> Any:
+    """The background with the table's marks drawn, as the RGB picture sent to the browser;
+    None without a background."""
+    if not set_name or not frame:
+        return None
+    image = read_image(background_path(project, set_name, frame))
+    image_wh = (image.shape[1], image.shape[0])
+    shown = cv2.resize(image, shown_size(*image_wh), interpolation=cv2.INTER_AREA)
+    return to_rgb(draw_marks(np.asarray(shown, np.uint8), parse_marks(rows), image_wh))
+
+
+def add_click(
+    project: Project, set_name: str | None, frame: str | None, rows: Any, index: Any
+) -> list[Mark]:
+    """The table's marks plus one at the click ``index`` (gradio's, on the sent picture)."""
+    if index is None or len(index) != 2:
+        raise InputError("click inside the picture", where="background")
+    image = read_image(background_path(project, set_name, frame))
+    image_wh = (image.shape[1], image.shape[0])
+    u, v = click_to_image((float(index[0]), float(index[1])), image_wh, shown_size(*image_wh))
+    return [*parse_marks(rows), Mark(u, v)]
+
+
+# -- fitting and saving ------------------------------------------------------------------------
+
+_COLLINEAR = re.compile(r"^(floor|image) points (\d+), (\d+), (\d+) are collinear$")
+
+
+def _numbered(message: str) -> str:
+    """``homography_from_points``' message with the table's 1-based point numbers."""
+    match = _COLLINEAR.match(message)
+    if not match:
+        return message
+    kind, *ids = match.groups()
+    numbers = ", ".join(f"#{int(i) + 1}" for i in ids)
+    return f"{kind} points {numbers} lie on one line: mark points spread over the floor"
+
+
+def fit_marks(marks: list[Mark]) -> Fit:
+    """Fit floor cm -> image px over the marks (>= 4, each with its floor X, Y typed)."""
+    for k, m in enumerate(marks, start=1):
+        if m.x_cm is None or m.y_cm is None:
+            raise InputError("type its floor X and Y (cm) in the table", where=f"point #{k}")
+    if len(marks) < 4:
+        raise InputError(
+            f"need at least 4 points, got {len(marks)}: click more floor marks", where="points"
+        )
+    image_px = [(m.u, m.v) for m in marks]
+    floor_cm = [(float(m.x_cm or 0.0), float(m.y_cm or 0.0)) for m in marks]
+    try:
+        h = homography_from_points(image_px, floor_cm)
+    except ValueError as exc:
+        raise InputError(_numbered(str(exc)), where="points") from None
+    errors = tuple(reprojection_errors(h, image_px, floor_cm))
+    return Fit(h, tuple(marks), errors)
+
+
+def check_height(height_cm: float | None) -> float | None:
+    """The camera height field: None (empty) or a positive number of cm."""
+    if height_cm is None:
+        return None
+    value = float(height_cm)
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(f"must be > 0, got {height_cm}", where="camera height (cm)")
+    return value
+
+
+def check_image(image: Image, fit: Fit, grid_cm: float | None) -> Image:
+    """``draw_floor_grid`` on the background (BGR), shrunk like the clicked picture."""
+    step = float(grid_cm) if grid_cm is not None else float("nan")
+    if not (math.isfinite(step) and step > 0):
+        raise InputError(f"must be > 0, got {grid_cm}", where="grid step (cm)")
+    floor = fit.floor_cm
+    span = max(
+        max(p[0] for p in floor) - min(p[0] for p in floor),
+        max(p[1] for p in floor) - min(p[1] for p in floor),
+    )
+    if span / step + 1 > MAX_GRID_LINES:
+        raise InputError(
+            f"gives over {MAX_GRID_LINES} lines over the points' {span:g} cm; choose a larger step",
+            where="grid step (cm)",
+        )
+    drawn = draw_floor_grid(image, fit.h, floor, fit.image_px, step)
+    size = shown_size(image.shape[1], image.shape[0])
+    return np.ascontiguousarray(cv2.resize(drawn, size, interpolation=cv2.INTER_AREA))
+
+
+def error_report(fit: Fit) -> str:
+    """The reprojection line of ``robcompose calibrate`` plus a hint on a bad point."""
+    line = reprojection_summary(fit.errors)
+    worst = int(np.argmax(fit.errors))
+    if fit.errors[worst] > 2.0:
+        line += f"; point #{worst + 1} is {fit.errors[worst]:.1f} px off: check its u, v and X, Y"
+    return line
+
+
+def calibration_text(project: Project, background: Path, fit: Fit, height_cm: float) -> str:
+    """The saved file: a comment naming the background, the camera block, the marks."""
+    pairs = [[[m.u, m.v], [m.x_cm, m.y_cm]] for m in fit.marks]
+    marks = yaml.safe_dump({"marked_points": pairs}, default_flow_style=None, sort_keys=False)
+    return (
+        f"# Camera calibration of {project.relative(background)} (robcompose workbench).\n"
+        "# Put the camera block under backgrounds[].camera of a recipe whose images come from\n"
+        "# this camera; marked_points ([[u, v], [X, Y]]: image px, floor cm) is for the\n"
+        "# workbench's Load saved points and is not part of a recipe.\n"
+        + camera_block_yaml(fit.h, height_cm)
+        + marks
+    )
+
+
+def save_calibration(
+    project: Project,
+    set_name: str | None,
+    frame: str | None,
+    rows: Any,
+    height_cm: float | None,
+    overwrite: bool,
+) -> str:
+    """Fit the table's marks and write ``calibration/<stem>.yaml`` atomically; a different
+    existing file is replaced only with ``overwrite``. Returns a status line."""
+    background = background_path(project, set_name, frame)
+    height = check_height(height_cm)
+    if height is None:
+        raise InputError(
+            "is required in a recipe's camera block (backgrounds[].camera.height_cm)",
+            where="camera height (cm)",
+        )
+    fit = fit_marks(parse_marks(rows))
+    data = calibration_text(project, background, fit, height).encode("utf-8")
+    path = calibration_path(project, background)
+    shown = project.relative(path) if path.exists() else f"{CALIBRATION_DIR}/{path.name}"
+    if path.is_file() and path.read_bytes() == data:
+        return f"`{shown}` already holds this calibration (unchanged)."
+    if path.exists() and not overwrite:
+        raise InputError(
+            "exists with another calibration; tick 'Overwrite' to replace it", where=shown
+        )
+    write_bytes_atomic(path, data)
+    return f"Saved `{shown}` ({len(fit.marks)} points, max error {max(fit.errors):.3f} px)."
+
+
+def load_marks(project: Project, set_name: str | None, frame: str | None) -> list[Mark]:
+    """The ``marked_points`` of the background's saved calibration file."""
+    background = background_path(project, set_name, frame)
+    path = calibration_path(project, background)
+    where = f"{CALIBRATION_DIR}/{path.name}"
+    if not path.is_file():
+        raise InputError("no saved calibration for this background", where=where)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        pairs = data["marked_points"]
+        marks = [Mark(float(u), float(v), float(x), float(y)) for (u, v), (x, y) in pairs]
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, ValueError):
+        raise InputError(
+            "has no readable marked_points list of [[u, v], [X, Y]]", where=where
+        ) from None
+    return marks
+
+
+def describe(project: Project, set_name: str | None, frame: str | None) -> str:
+    """A status line for the chosen background: its size and any saved calibration."""
+    if not set_name or not frame:
+        return "Choose a background: a frame of a project set, or upload one."
+    background = background_path(project, set_name, frame)
+    image = read_image(background)
+    w, h = image.shape[1], image.shape[0]
+    sw, _ = shown_size(w, h)
+    line = f"`{project.relative(background)}`: {w}x{h} px"
+    line += "" if sw == w else f" (sent at {sw / w:.0%}; clicks are mapped back to {w}x{h})"
+    path = calibration_path(project, background)
+    if path.is_file():
+        line += f"; saved calibration `{project.relative(path)}` (Load saved points to edit it)"
+    return line + "."
+
+
+# -- the view ------------------------------------------------------------------------------
+
+
+def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
+    sets = project.frame_sets()
+    first_set = sets[0] if sets else None
+    frames = [p.name for p in project.frames(first_set)] if first_set else []
+    first_frame = frames[0] if frames else None
+    gr.Markdown(
+        "Click floor marks (tape crosses, tile corners) on a background of the camera, type"
+        " their floor positions in cm in the table, **Fit**, check the grid, **Save to"
+        " project**. The points stay in this page until saved."
+    )
+    with gr.Row():
+        set_choice = frame_panel.register(
+            gr.Dropdown(
+                sets,
+                value=first_set,
+                label="Background set",
+                allow_custom_value=True,
+                elem_id="calibrate-set",
+            )
+        )
+        frame_choice = gr.Dropdown(
+            frames,
+            value=first_frame,
+            label="Background frame",
+            allow_custom_value=True,
+            elem_id="calibrate-frame",
+        )
+        upload = gr.File(
+            label=f"...or upload a background (added to set `{UPLOAD_SET}`)",
+            file_count="single",
+            file_types=["image"],
+            type="filepath",
+            elem_id="calibrate-upload",
+        )
+    info = gr.Markdown(elem_classes=["wb-status"], elem_id="calibrate-info")
+    with gr.Row():
+        with gr.Column(scale=3):
+            image = gr.Image(
+                label="Click a floor mark to add a point",
+                type="numpy",
+                format="png",
+                interactive=False,
+                height=560,
+                elem_id="calibrate-image",
+            )
+        with gr.Column(scale=2):
+            table = gr.Dataframe(
+                headers=HEADERS,
+                value=[],
+                datatype=["number"] * 5,
+                type="array",
+                column_count=5,
+                static_columns=[0],
+                interactive=True,
+                label="Points: image px (u, v; editable) and floor cm (X, Y; type them)",
+                elem_id="calibrate-table",
+            )
+            with gr.Row():
+                undo = gr.Button("Remove last", size="sm", elem_id="calibrate-undo")
+                clear = gr.Button("Clear", size="sm", elem_id="calibrate-clear")
+                load = gr.Button("Load saved points", size="sm", elem_id="calibrate-load")
+            with gr.Row():
+                height = gr.Number(
+                    None,
+                    label="Camera height over the floor (cm; needed to save)",
+                    minimum=0,
+                    elem_id="calibrate-height",
+                )
+                grid = gr.Number(50.0, label="Grid step (cm)", minimum=0, elem_id="calibrate-grid")
+            fit_button = gr.Button("Fit", variant="primary", elem_id="calibrate-fit")
+            report = gr.Markdown(elem_classes=["wb-status"], elem_id="calibrate-errors")
+    with gr.Row():
+        with gr.Column(scale=3):
+            check = gr.Image(
+                label="Check: the fitted floor grid (green) and the points (red)",
+                type="numpy",
+                format="png",
+                interactive=False,
+                height=560,
+                elem_id="calibrate-check",
+            )
+        with gr.Column(scale=2):
+            block = gr.Code(
+                "", language="yaml", label="Camera block (recipe)", elem_id="calibrate-yaml"
+            )
+            overwrite = gr.Checkbox(
+                False,
+                label="Overwrite a different saved calibration",
+                elem_id="calibrate-overwrite",
+            )
+            save_button = gr.Button("Save to project", elem_id="calibrate-save")
+            status = gr.Markdown(elem_classes=["wb-status"], elem_id="calibrate-status")
+            gr.Markdown(USAGE)
+
+    @user_errors
+    def on_set(set_name: str | None, frame: str | None) -> Any:
+        names = [p.name for p in project.frames(set_name)] if set_name else []
+        return gr.update(choices=names, value=frame if frame in names else next(iter(names), None))
+
+    @user_errors
+    def on_frame(set_name: str | None, frame: str | None, rows: Any) -> tuple[Any, str]:
+        return render(project, set_name, frame, rows), describe(project, set_name, frame)
+
+    @user_errors
+    def on_upload(upload: str | None) -> tuple[Any, ...]:
+        name = import_background(project, upload)
+        choices = project.frame_sets()
+        others = [gr.update(choices=choices) for _ in panel_dropdowns]
+        frames = [p.name for p in project.frames(UPLOAD_SET)]
+        return (
+            *others,
+            gr.update(choices=choices, value=UPLOAD_SET),
+            gr.update(choices=frames, value=name),
+            None,
+        )
+
+    @user_errors
+    def on_click(
+        set_name: str | None, frame: str | None, rows: Any, evt: gr.SelectData
+    ) -> tuple[list[list[Any]], Any]:
+        marks = add_click(project, set_name, frame, rows, evt.index)
+        new_rows = table_rows(marks)
+        return new_rows, render(project, set_name, frame, new_rows)
+
+    @user_errors
+    def on_edit(set_name: str | None, frame: str | None, rows: Any) -> tuple[Any, Any]:
+        new_rows = table_rows(parse_marks(rows))
+        return new_rows, render(project, set_name, frame, new_rows)
+
+    @user_errors
+    def on_undo(set_name: str | None, frame: str | None, rows: Any) -> tuple[Any, Any]:
+        new_rows = table_rows(parse_marks(rows)[:-1])
+        return new_rows, render(project, set_name, frame, new_rows)
+
+    @user_errors
+    def on_clear(set_name: str | None, frame: str | None) -> tuple[Any, Any]:
+        return [], render(project, set_name, frame, [])
+
+    @user_errors
+    def on_load(set_name: str | None, frame: str | None) -> tuple[Any, Any]:
+        new_rows = table_rows(load_marks(project, set_name, frame))
+        return new_rows, render(project, set_name, frame, new_rows)
+
+    @user_errors
+    def on_fit(
+        set_name: str | None,
+        frame: str | None,
+        rows: Any,
+        height_cm: float | None,
+        grid_cm: float | None,
+    ) -> tuple[str, Any, str]:
+        background = read_image(background_path(project, set_name, frame))
+        fit = fit_marks(parse_marks(rows))
+        drawn = check_image(background, fit, grid_cm)
+        return error_report(fit), to_rgb(drawn), camera_block_yaml(fit.h, check_height(height_cm))
+
+    @user_errors
+    def on_save(
+        set_name: str | None,
+        frame: str | None,
+        rows: Any,
+        height_cm: float | None,
+        overwrite: bool,
+    ) -> str:
+        return save_calibration(project, set_name, frame, rows, height_cm, overwrite)
+
+    # The dropdowns registered before this view (the other views' set choices) follow an
+    # upload, as they follow the frames panel's imports.
+    panel_dropdowns = [d for d in frame_panel.dropdowns if d is not set_choice]
+    where = [set_choice, frame_choice]
+    set_choice.change(on_set, where, [frame_choice])
+    # The folder may have changed since the page was built: refresh the frame list and
+    # the picture on every page load (the set choices follow the frames panel's refresh).
+    demo.load(on_set, where, [frame_choice]).then(on_frame, [*where, table], [image, info])
+    frame_choice.change(on_frame, [*where, table], [image, info], api_name="calibrate_show")
+    upload.upload(
+        on_upload,
+        [upload],
+        [*panel_dropdowns, set_choice, frame_choice, upload],
+        api_name="calibrate_upload",
+    )
+    image.select(on_click, [*where, table], [table, image], api_name="calibrate_click")
+    table.input(on_edit, [*where, table], [table, image], api_name="calibrate_edit")
+    undo.click(on_undo, [*where, table], [table, image], api_name="calibrate_undo")
+    clear.click(on_clear, where, [table, image], api_name="calibrate_clear")
+    load.click(on_load, where, [table, image], api_name="calibrate_load")
+    fit_button.click(
+        on_fit,
+        [*where, table, height, grid],
+        [report, check, block],
+        api_name="calibrate_fit",
+    )
+    save_button.click(
+        on_save, [*where, table, height, overwrite], [status], api_name="calibrate_save"
+    )

@@ -1,0 +1,326 @@
+"""The workbench's Calibrate camera view through gradio_client, against ``robcompose app``.
+
+The backgrounds are code-drawn: a 10 cm checkerboard on the floor, warped into the image by a
+known tilted homography ``H_TRUE`` (floor cm -> image px, pixel-corner frame). Clicks are
+sent as the browser sends them (the select event with gradio's ``index``); the fitted
+homography is compared with ``H_TRUE`` (never with the code's own formulas), the saved file
+is loaded into a recipe and validated with its assets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("gradio")
+gradio_client = pytest.importorskip("gradio_client")
+
+from app_harness import served_app  # noqa: E402
+
+from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
+from robcompose.recipe import load_recipe  # noqa: E402
+
+Client = gradio_client.Client
+handle_file = gradio_client.handle_file
+AppError = gradio_client.exceptions.AppError
+
+HEADERS = ["#", "u (px)", "v (px)", "X (cm)", "Y (cm)"]
+BOARD_CM = (80.0, 60.0)  # the checkerboard's floor extent, 10 cm squares
+SQUARE_CM = 10.0
+# The board's outer corners land on whole pixels of a 400x300 image: a tilted view.
+CORNERS_CM = [(0.0, 0.0), (80.0, 0.0), (80.0, 60.0), (0.0, 60.0)]
+CORNERS_PX = [(62.0, 48.0), (338.0, 35.0), (371.0, 262.0), (30.0, 247.0)]
+H_TRUE = cv2.getPerspectiveTransform(np.float32(CORNERS_CM), np.float32(CORNERS_PX)).astype(
+    np.float64
+)
+
+
+def _map(h: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` floor cm -> ``(N, 2)`` image px through ``h``."""
+    p = np.c_[points, np.ones(len(points))] @ h.T
+    return p[:, :2] / p[:, 2:]
+
+
+def _grid_cm() -> np.ndarray:
+    """Every checkerboard corner, floor cm, ``(63, 2)``."""
+    xs = np.arange(0.0, BOARD_CM[0] + 1e-9, SQUARE_CM)
+    ys = np.arange(0.0, BOARD_CM[1] + 1e-9, SQUARE_CM)
+    return np.array([(x, y) for y in ys for x in xs])
+
+
+def draw_board(size: tuple[int, int], h: np.ndarray, px_per_cm: int = 8) -> np.ndarray:
+    """BGR ``(H, W, 3)``: a grey floor with the checkerboard seen through ``h``.
+
+    The board is drawn at ``px_per_cm`` in its own image, whose pixel-corner point ``b`` is
+    floor ``b / px_per_cm`` cm; OpenCV's warp works on pixel centres, so the warp matrix is
+    ``C H S^-1 C^-1`` with ``S`` the cm -> board-corner scale and ``C`` the half-pixel shift.
+    """
+    w_b, h_b = int(BOARD_CM[0] * px_per_cm), int(BOARD_CM[1] * px_per_cm)
+    yy, xx = np.mgrid[0:h_b, 0:w_b]
+    square = int(SQUARE_CM * px_per_cm)
+    board = np.where((yy // square + xx // square) % 2 == 0, 235, 25).astype(np.uint8)
+    board = cv2.cvtColor(board, cv2.COLOR_GRAY2BGR)
+    shift = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
+    scale = np.diag([float(px_per_cm), float(px_per_cm), 1.0])
+    m = shift @ h @ np.linalg.inv(scale) @ np.linalg.inv(shift)
+    out = np.full((size[1], size[0], 3), 128, np.uint8)
+    return cv2.warpPerspective(
+        board, m, size, dst=out, flags=cv2.INTER_AREA, borderMode=cv2.BORDER_TRANSPARENT
+    )
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, Path, Path]]:
+    base = tmp_path_factory.mktemp("calib")
+    board = base / "lab_floor.png"
+    cv2.imwrite(str(board), draw_board((400, 300), H_TRUE))
+    project = base / "project"
+    with served_app(project) as url:
+        client = Client(url, verbose=False, download_files=str(base / "downloads"))
+        yield client, project, board
+
+
+def _table(rows: list[list[Any]]) -> dict[str, Any]:
+    return {"headers": HEADERS, "data": rows, "metadata": None}
+
+
+def _rows(table: Any) -> list[list[Any]]:
+    return [list(r) for r in (table["data"] if isinstance(table, dict) else table)]
+
+
+def _image(value: Any) -> np.ndarray:
+    return cv2.imread(str(value["path"] if isinstance(value, dict) else value))
+
+
+def _click(client: Any, set_name: str, frame: str, rows: list[list[Any]], x: int, y: int) -> Any:
+    """The select event of a click on the picture, with the ``event_data`` the browser
+    sends (``index`` in the sent picture's pixels), as ``gradio.load`` forwards it."""
+    fn_index = next(i for i, e in client.endpoints.items() if e.api_name == "/calibrate_click")
+    call = client.endpoints[fn_index].make_end_to_end_fn(client.new_helper(fn_index))
+    return call(set_name, frame, _table(rows), event_data={"index": [x, y], "value": None})
+
+
+def _fit(client: Any, set_name: str, frame: str, rows: list[list[Any]], height: Any = None):  # type: ignore[no-untyped-def]
+    return client.predict(set_name, frame, _table(rows), height, 10.0, api_name="/calibrate_fit")
+
+
+def _mark_centre(shown: np.ndarray, x: float, y: float, r: int) -> tuple[float, float]:
+    """Centroid (pixel-corner frame) of the yellow mark pixels within ``r`` of ``(x, y)``."""
+    c, k = int(np.floor(x)), int(np.floor(y))
+    window = shown[k - r : k + r + 1, c - r : c + r + 1].astype(int)
+    yellow = (window[..., 2] > 200) & (window[..., 1] > 180) & (window[..., 0] < 90)
+    ys, xs = np.nonzero(yellow)
+    return float(xs.mean() + 0.5 + c - r), float(ys.mean() + 0.5 + k - r)
+
+
+def _near(mask: np.ndarray, u: float, v: float, r: int = 1) -> bool:
+    """Any ``mask`` pixel within ``r`` pixels of the pixel holding corner-frame ``(u, v)``."""
+    c, k = int(np.floor(u)), int(np.floor(v))
+    return bool(mask[k - r : k + r + 1, c - r : c + r + 1].any())
+
+
+def _homography(block: str) -> np.ndarray:
+    return np.asarray(yaml.safe_load(block)["camera"]["homography"], np.float64)
+
+
+def test_test_board_corners_are_where_h_true_puts_them(tmp_path: Path) -> None:
+    """The drawn image itself: OpenCV's corner finder sees the inner corners at H_TRUE."""
+    image = cv2.cvtColor(draw_board((400, 300), H_TRUE), cv2.COLOR_BGR2GRAY)
+    found, corners = cv2.findChessboardCornersSB(image, (7, 5), flags=cv2.CALIB_CB_ACCURACY)
+    assert found
+    inner = np.array([(x, y) for y in range(10, 60, 10) for x in range(10, 80, 10)], float)
+    truth = _map(H_TRUE, inner)
+    got = corners.reshape(-1, 2) + 0.5  # OpenCV's pixel-centre frame -> pixel corners
+    # The finder's order may start at either end of the board.
+    d = min(np.abs(got - truth).max(), np.abs(got[::-1] - truth).max())
+    assert d < 0.3
+
+
+def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
+    served: tuple[Any, Path, Path],
+) -> None:
+    client, project, board = served
+    client.predict(handle_file(board), api_name="/calibrate_upload")
+    assert (project / "uploads" / "calibration" / "lab_floor.png").read_bytes() == (
+        board.read_bytes()
+    )
+    picture, info = client.predict(
+        "calibration", "lab_floor.png", _table([]), api_name="/calibrate_show"
+    )
+    assert "400x300 px" in info
+    assert np.array_equal(_image(picture), cv2.imread(str(board)))  # no marks yet, full size
+
+    rows: list[list[Any]] = []
+    for x, y in CORNERS_PX:
+        rows, picture = _click(client, "calibration", "lab_floor.png", rows, int(x), int(y))
+        rows = _rows(rows)
+    assert [r[0] for r in rows] == [1, 2, 3, 4]
+    assert [(r[1], r[2]) for r in rows] == CORNERS_PX  # a 400x300 picture is sent as is
+    # The marks are drawn where clicked: the cross and ring around each point (the number
+    # sits further out, up and right) are centred on it.
+    shown = _image(picture)
+    for x, y in CORNERS_PX:
+        cx, cy = _mark_centre(shown, x, y, 5)
+        assert abs(cx - x) < 0.5
+        assert abs(cy - y) < 0.5
+
+    with pytest.raises(AppError, match=r"point #1: type its floor X and Y"):
+        _fit(client, "calibration", "lab_floor.png", rows)
+    for row, (x_cm, y_cm) in zip(rows, CORNERS_CM, strict=True):
+        row[3], row[4] = x_cm, y_cm
+    report, check, block = _fit(client, "calibration", "lab_floor.png", rows, 250.0)
+    h = _homography(block)
+    assert yaml.safe_load(block)["camera"]["height_cm"] == 250
+    grid = _grid_cm()
+    assert np.abs(_map(h, grid) - _map(H_TRUE, grid)).max() < 0.5
+    assert report.startswith("reprojection error, px: max 0.000")
+    # The check image's green grid runs along the board's true lines.
+    green = _image(check)
+    line = green[..., 1].astype(int) - green[..., 2].astype(int) > 60
+    along = _map(H_TRUE, np.array([[40.0, y] for y in np.linspace(5.0, 55.0, 11)]))
+    assert all(_near(line, u, v) for u, v in along)
+    assert not _near(line, *_map(H_TRUE, np.array([[45.0, 35.0]]))[0])  # a square's middle
+
+    status = client.predict(
+        "calibration", "lab_floor.png", _table(rows), 250.0, False, api_name="/calibrate_save"
+    )
+    saved = project / "calibration" / "lab_floor.yaml"
+    assert "Saved `calibration/lab_floor.yaml`" in status
+    text = saved.read_text()
+    assert block in text  # the file holds the block shown in the view
+    again = client.predict(
+        "calibration", "lab_floor.png", _table(rows), 250.0, False, api_name="/calibrate_save"
+    )
+    assert "unchanged" in again
+
+    # The saved camera block makes a recipe that validates with its assets.
+    CropLibrary.open(project / "library", create=True).add(
+        [
+            NewCrop(
+                rgba=np.full((12, 20, 4), 255, np.uint8),
+                robot_type="sphero",
+                identity="red",
+                method="manual",
+                source_frame="synthetic.png",
+                source_box=(0, 0, 20, 12),
+                source_heading_deg=0.0,
+            )
+        ]
+    )
+    camera = yaml.safe_load(text)["camera"]
+    recipe = {
+        "seed": 0,
+        "count": 2,
+        "image_size": [400, 300],
+        "library": "../library",
+        "backgrounds": [{"name": "lab", "path": "../uploads/calibration", "camera": camera}],
+        "robot_types": {"sphero": {"size_px": [20, 24], "physical": {"size_cm": [7, 8]}}},
+        "exports": ["coco"],
+    }
+    path = project / "recipes" / "calibrated.yaml"
+    path.write_text(yaml.safe_dump(recipe))
+    loaded = load_recipe(path)
+    assert loaded.backgrounds[0].camera is not None
+    assert np.allclose(np.asarray(loaded.backgrounds[0].camera.homography), h)
+
+    # Load saved points restores the table.
+    restored, _ = client.predict("calibration", "lab_floor.png", api_name="/calibrate_load")
+    assert _rows(restored) == rows
+
+    # A different calibration is not written over the saved one without "overwrite".
+    moved = [list(r) for r in rows]
+    moved[0][1] += 1.0
+    with pytest.raises(AppError, match=r"calibration/lab_floor\.yaml: exists with another"):
+        client.predict(
+            "calibration", "lab_floor.png", _table(moved), 250.0, False, api_name="/calibrate_save"
+        )
+    assert saved.read_text() == text
+    client.predict(
+        "calibration", "lab_floor.png", _table(moved), 250.0, True, api_name="/calibrate_save"
+    )
+    assert saved.read_text() != text
+
+
+def test_sub_pixel_points_by_editing_the_table(served: tuple[Any, Path, Path]) -> None:
+    """Clicks land on whole pixels; typed u, v refine them to the true inner corners, and
+    more than four points fit by least squares."""
+    client, project, board = served
+    client.predict(handle_file(board), api_name="/calibrate_upload")  # the same file: reused
+    assert [p.name for p in (project / "uploads" / "calibration").iterdir()] == ["lab_floor.png"]
+    floor = np.array(
+        [(10.0, 10.0), (70.0, 10.0), (70.0, 50.0), (10.0, 50.0), (40.0, 20.0), (30.0, 45.0)]
+    )
+    truth = _map(H_TRUE, floor)
+    rows: list[list[Any]] = []
+    for u, v in truth:
+        rows, _ = _click(client, "calibration", "lab_floor.png", rows, round(u), round(v))
+        rows = _rows(rows)
+    for row, (u, v), (x_cm, y_cm) in zip(rows, truth, floor, strict=True):
+        assert abs(row[1] - u) <= 0.5
+        assert abs(row[2] - v) <= 0.5
+        row[1], row[2], row[3], row[4] = float(u), float(v), x_cm, y_cm
+    edited, _ = client.predict(
+        "calibration", "lab_floor.png", _table(rows), api_name="/calibrate_edit"
+    )
+    assert np.allclose(np.array(_rows(edited))[:, 1:3].astype(float), truth, atol=1e-3)
+    report, _, block = _fit(client, "calibration", "lab_floor.png", _rows(edited))
+    assert float(report.split("max ")[1].split(",")[0]) < 0.01
+    grid = _grid_cm()
+    assert np.abs(_map(_homography(block), grid) - _map(H_TRUE, grid)).max() < 0.01
+    assert "height_cm" not in block  # no height typed: the block has none (saving needs it)
+    with pytest.raises(AppError, match=r"camera height \(cm\): is required"):
+        client.predict(
+            "calibration", "lab_floor.png", _table(rows), None, False, api_name="/calibrate_save"
+        )
+    undone, _ = client.predict(
+        "calibration", "lab_floor.png", _table(rows), api_name="/calibrate_undo"
+    )
+    assert _rows(undone) == [list(r) for r in _rows(edited)[:-1]]
+    cleared, _ = client.predict("calibration", "lab_floor.png", api_name="/calibrate_clear")
+    assert _rows(cleared) == []
+
+
+def test_scaled_picture_maps_clicks_to_the_backgrounds_pixels(
+    served: tuple[Any, Path, Path],
+) -> None:
+    """A 2000x1500 background is sent at 1600x1200: a click's index scales by 1.25."""
+    client, project, _ = served
+    big_h = np.diag([5.0, 5.0, 1.0]) @ H_TRUE
+    folder = project / "uploads" / "big"
+    folder.mkdir(parents=True)
+    cv2.imwrite(str(folder / "wide.png"), draw_board((2000, 1500), big_h))
+    picture, info = client.predict("big", "wide.png", _table([]), api_name="/calibrate_show")
+    assert _image(picture).shape == (1200, 1600, 3)
+    assert "2000x1500 px (sent at 80%" in info
+    rows, picture = _click(client, "big", "wide.png", [], 800, 333)
+    assert _rows(rows) == [[1, 1000.0, 416.25, None, None]]
+    cx, cy = _mark_centre(_image(picture), 800.0, 333.0, 12)
+    assert abs(cx - 800.0) < 0.5
+    assert abs(cy - 333.0) < 0.5
+
+
+def test_too_few_and_collinear_points_are_one_line_errors(
+    served: tuple[Any, Path, Path],
+) -> None:
+    client, _, board = served
+    client.predict(handle_file(board), api_name="/calibrate_upload")
+    three = [[1, 62.0, 48.0, 0.0, 0.0], [2, 338.0, 35.0, 80.0, 0.0], [3, 371.0, 262.0, 80, 60]]
+    with pytest.raises(AppError) as err:
+        _fit(client, "calibration", "lab_floor.png", three)
+    assert str(err.value) == "points: need at least 4 points, got 3: click more floor marks"
+    collinear = [*three[:2], [3, 200.0, 41.5, 40.0, 0.0], [4, 30.0, 247.0, 0.0, 60.0]]
+    with pytest.raises(AppError) as err:
+        _fit(client, "calibration", "lab_floor.png", collinear)
+    assert str(err.value) == (
+        "points: floor points #1, #2, #3 lie on one line: mark points spread over the floor"
+    )
+    bad = [*three, [4, 30.0, "abc", 0.0, 60.0]]
+    with pytest.raises(AppError) as err:
+        _fit(client, "calibration", "lab_floor.png", bad)
+    assert "\n" not in str(err.value)
