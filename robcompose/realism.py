@@ -99,6 +99,11 @@ class DecoySpec(_Model):
         description="Also label decoys, as category 'decoy' (identity: the COCO category),"
         " for analysis; default: decoys carry no label.",
     )
+    blend: bool = Field(
+        False,
+        description="Paste decoys like robots: the recipe's blending (a mode and photometric"
+        " values drawn per decoy) and cast shadows (the image's light); default: plain alpha.",
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -355,6 +355,48 @@ def test_decoys_beneath_never_change_labels(tmp_path: Path) -> None:
         assert sample.instances == bare.instances
 
 
+def test_blended_decoys_cast_shadows_and_keep_robot_labels(tmp_path: Path) -> None:
+    """decoys.blend: decoys get the image's shadows and the blending draws; robots keep their
+    placements, effects and labels; decoy shadows are measured on a white floor."""
+    coco = make_coco(tmp_path / "coco")
+    write_image(tmp_path / "bg_white" / "bg_0.png", np.full((160, 200, 3), 255, np.uint8))
+    decoys = {
+        "annotations": str(coco),
+        "images": str(tmp_path / "coco" / "imgs"),
+        "per_image": [2, 3],
+        "size_px": [40, 60],
+        "min_area_px": 50,
+        "above_probability": 0.0,
+    }
+    common = {
+        "backgrounds": [{"name": "white", "path": "bg_white"}],
+        "shadows": {"offset": [0.2, 0.25], "blur": [0.02, 0.03], "strength": [0.6, 0.6]},
+        "blending": {"modes": {"feather": 1}, "colour_match": [0.3, 0.3]},
+    }
+    on = Assets(
+        recipe_from(tmp_path, arrow_recipe(tmp_path, decoys={**decoys, "blend": True}, **common))
+    )
+    off = Assets(recipe_from(tmp_path, arrow_recipe(tmp_path, decoys=decoys, **common)))
+    shadowed = 0
+    for i in range(6):
+        plan_on, plan_off = Planner(on).plan(i), Planner(off).plan(i)
+        assert plan_on.robots == plan_off.robots  # decoy draws come after the robots'
+        assert [replace(d, effects=None) for d in plan_on.decoys] == list(plan_off.decoys)
+        assert all(d.effects is not None and d.effects.mode == "feather" for d in plan_on.decoys)
+        frame_on, sample_on = render(plan_on, on)
+        frame_off, sample_off = render(plan_off, off)
+        assert sample_on.instances == sample_off.instances
+        # Pixels darkened only with blended decoys: their shadows on the white floor, off
+        # every robot and decoy (both frames agree there on what is floor).
+        floor = frame_off.astype(int).min(axis=2) == 255
+        darker = floor & (frame_on.astype(int).sum(axis=2) < 3 * 235)
+        robots = np.zeros(floor.shape, bool)
+        for inst in sample_on.instances:
+            robots |= cv2.dilate(decoded(inst).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        shadowed += int((darker & ~robots).sum())
+    assert shadowed > 50
+
+
 @pytest.mark.skipif(not COCO_REAL.is_dir(), reason="no ../shared/realdata")
 def test_real_coco_decoys_match_their_masks(tmp_path: Path) -> None:
     spec = decoy_spec(annotations=str(COCO_REAL / "instances_subset.json"), images=str(COCO_REAL))
@@ -664,6 +706,7 @@ def _all_options(tmp_path: Path, seed: int = 5) -> dict[str, Any]:
             "images": str(tmp_path / "coco" / "imgs"),
             "per_image": [1, 3],
             "min_area_px": 50,
+            "blend": True,
         },
         blending={
             "modes": {"alpha": 1, "feather": 1, "poisson": 1, "motion": 1},
@@ -701,7 +744,9 @@ def test_every_option_deterministic_and_seeded(tmp_path: Path) -> None:
         assert [r.to_json()[:7] for r in with_fx.robots] == [
             r.to_json()[:7] for r in without.robots
         ]
-        assert with_fx.decoys == without.decoys
+        # Decoys keep their placements; only their effects come with blending.
+        assert [replace(d, effects=None) for d in with_fx.decoys] == list(without.decoys)
+        assert all(d.effects is not None for d in with_fx.decoys)
         assert with_fx.shadow == without.shadow
 
 

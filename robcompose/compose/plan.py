@@ -281,9 +281,10 @@ class DecoyPlacement:
     center_x: float
     center_y: float
     above: bool
+    effects: RobotEffects | None = None
 
     def to_json(self) -> list[Any]:
-        return [
+        out: list[Any] = [
             self.decoy_id,
             self.scale,
             self.rotation_deg,
@@ -291,11 +292,16 @@ class DecoyPlacement:
             self.center_y,
             self.above,
         ]
+        if self.effects is not None:  # decoys.blend: an optional 7th item, as for robots
+            out.append({"fx": self.effects.to_json()})
+        return out
 
     @classmethod
     def from_json(cls, data: Sequence[Any]) -> DecoyPlacement:
-        d, s, r, x, y, a = data
-        return cls(str(d), float(s), float(r), float(x), float(y), bool(a))
+        d, s, r, x, y, a = data[:6]
+        fx = data[6].get("fx") if len(data) > 6 else None
+        effects = None if fx is None else RobotEffects.from_json(fx)
+        return cls(str(d), float(s), float(r), float(x), float(y), bool(a), effects)
 
 
 @dataclass(frozen=True)
@@ -561,6 +567,11 @@ class Planner:
                 shadow = draw_shadow(photo, r.shadows)
             if r.blending is not None:
                 robots = [replace(rb, effects=draw_effects(photo, r.blending)) for rb in robots]
+                if r.decoys is not None and r.decoys.blend:
+                    # Drawn after every robot's: the robots' values do not move.
+                    decoys = tuple(
+                        replace(d, effects=draw_effects(photo, r.blending)) for d in decoys
+                    )
         return ImagePlan(
             index, split, source, bg_file, wx, wy, tuple(robots), dropped, decoys, shadow
         )

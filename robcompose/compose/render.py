@@ -11,7 +11,8 @@ front along +x). A robot with no visible pixel left gets no label.
 Realism options (docs/realism.md) change pixels, never labels: decoys beneath the robots
 are pasted first; each robot's cast shadow darkens the frame just before the robot is
 pasted; blending and photometric steps act on the robot's warped ROI after its mask was
-taken; decoys above the robots are pasted last and subtract from the robots' visible masks. With
+taken; decoys above the robots are pasted last and subtract from the robots' visible masks
+(with ``decoys.blend`` decoys get their effects and shadows the same way). With
 ``decoys.label``, decoys are labelled too (category ``decoy``, identity = COCO category),
 their visible masks made the same way; instances then follow paste order.
 """
@@ -21,8 +22,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from robcompose.compose.assets import Assets, PreparedCrop
+from robcompose.compose.assets import Assets
 from robcompose.compose.blend import (
+    CropColour,
     colour_map,
     composite_shadowed,
     darken,
@@ -73,7 +75,7 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
     frame = assets.background_frame(
         plan.background_source, plan.background_file, plan.window_x, plan.window_y
     )
-    below = [(d, _paste_decoy(frame, d, assets)) for d in plan.decoys if not d.above]
+    below = [(d, _paste_decoy(frame, d, plan.shadow, assets)) for d in plan.decoys if not d.above]
     pasted: list[tuple[int, int, BoolMask]] = []
     for robot in plan.robots:
         crop = assets.crop(robot.crop_id)
@@ -86,13 +88,19 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
         )
         # The label mask, from the robot's own warped alpha before any effect.
         pasted.append((x0, y0, local[..., 3] > crop.alpha_threshold))
-        if plan.shadow is None and robot.effects is None:
-            composite_premultiplied(frame, x0, y0, local)
-        else:
-            size = robot.scale * max(crop.record.width, crop.record.height)
-            shadow = None if plan.shadow is None else _shadow(x0, y0, local, plan.shadow, size)
-            _paste_with_effects(frame, x0, y0, local, robot.effects, crop, shadow)
-    above = [(d, _paste_decoy(frame, d, assets)) for d in plan.decoys if d.above]
+        size = robot.scale * max(crop.record.width, crop.record.height)
+        _paste(
+            frame,
+            x0,
+            y0,
+            local,
+            robot.effects,
+            plan.shadow,
+            size,
+            crop.alpha_threshold,
+            crop.colour,
+        )
+    above = [(d, _paste_decoy(frame, d, plan.shadow, assets)) for d in plan.decoys if d.above]
 
     # Every pasted layer in paste order; each one's visible mask loses what later ones cover.
     layers: list[tuple[RobotPlacement | DecoyPlacement, tuple[int, int, BoolMask]]] = [
@@ -158,15 +166,44 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
     return frame, sample
 
 
-def _paste_decoy(frame: Image, decoy: DecoyPlacement, assets: Assets) -> tuple[int, int, BoolMask]:
-    """Paste one decoy (plain alpha); returns its covering mask ``(x0, y0, mask)``."""
-    assert assets.decoys is not None
-    pixels = assets.decoys.premultiplied(decoy.decoy_id)
+def _paste_decoy(
+    frame: Image, decoy: DecoyPlacement, light: ShadowPlan | None, assets: Assets
+) -> tuple[int, int, BoolMask]:
+    """Paste one decoy (plain alpha, or like a robot with ``decoys.blend``: its effects and
+    a shadow under the image's ``light``); returns its covering mask ``(x0, y0, mask)``."""
+    decoys = assets.decoys
+    assert decoys is not None
+    assert assets.recipe.decoys is not None
+    pixels = decoys.premultiplied(decoy.decoy_id)
     x0, y0, local = warp_to_roi(
         pixels, decoy.scale, decoy.rotation_deg, (decoy.center_x, decoy.center_y)
     )
-    composite_premultiplied(frame, x0, y0, local)
-    return x0, y0, local[..., 3] > DECOY_ALPHA_THRESHOLD
+    mask = local[..., 3] > DECOY_ALPHA_THRESHOLD
+    light = light if assets.recipe.decoys.blend else None
+    size = decoy.scale * max(pixels.shape[:2])
+    _paste(frame, x0, y0, local, decoy.effects, light, size, DECOY_ALPHA_THRESHOLD, None)
+    return x0, y0, mask
+
+
+def _paste(
+    frame: Image,
+    x0: int,
+    y0: int,
+    local: Image,
+    fx: RobotEffects | None,
+    light: ShadowPlan | None,
+    size_px: float,
+    threshold: int,
+    colour: CropColour | None,
+) -> None:
+    """Paste a warped crop ``local`` (premultiplied BGRA at frame pixel ``(x0, y0)``): plain
+    alpha, or with its effects and its cast shadow under ``light`` (``size_px`` its pasted
+    longest side, ``threshold`` its mask threshold, ``colour`` its statistics if known)."""
+    if light is None and fx is None:
+        composite_premultiplied(frame, x0, y0, local)
+        return
+    shadow = None if light is None else _shadow(x0, y0, local, light, size_px)
+    _paste_with_effects(frame, x0, y0, local, fx, threshold, colour, shadow)
 
 
 def _shadow(
@@ -186,7 +223,8 @@ def _paste_with_effects(
     y0: int,
     local: Image,
     fx: RobotEffects | None,
-    crop: PreparedCrop,
+    threshold: int,
+    crop_colour: CropColour | None,
     shadow: tuple[int, int, Image] | None,
 ) -> None:
     """Photometric steps on the robot's own pixels, then its shadow and blend mode; all
@@ -201,7 +239,6 @@ def _paste_with_effects(
     if fx is None:  # shadow alone: straight to the fused paste
         composite_shadowed(frame, x0, y0, *_colour_alpha(local), shadow)
         return
-    threshold = crop.alpha_threshold
     # The background around the paste site: the frame under the ROI, read before writing.
     under = frame[sl[0], sl[1]]
     # Colour matching and jitter are one affine colour map; it and feathering share one
@@ -214,7 +251,7 @@ def _paste_with_effects(
         fx.brightness,
         fx.contrast,
         fx.saturation,
-        crop.colour,
+        crop_colour,
     )
     straight: Image | None = None
     alpha: Image | None = None
