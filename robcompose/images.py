@@ -128,15 +128,19 @@ def check_pixel_limit(header: ImageHeader | None, where: str | Path) -> None:
         )
 
 
-def read_image(path: str | Path, *, mode: str = "color", opaque: bool = False) -> Image:
+def read_image(
+    path: str | Path, *, mode: str = "color", opaque: bool = False, recording: bool = False
+) -> Image:
     """Read an image file (EXIF orientation applied in ``color``/``gray`` mode, 16-bit
     scaled to 8).
 
     ``mode``: ``"color"`` -> BGR ``(H, W, 3)``; ``"unchanged"`` -> as stored (grey, BGR or
     BGRA); ``"gray"`` -> ``(H, W)``. With ``opaque`` an image whose alpha channel makes any
-    pixel transparent is refused (a camera frame or background has no such pixels). Raises
-    :class:`InputError` naming the file when it is missing, not a file, larger than
-    :data:`MAX_IMAGE_PIXELS`, or cannot be decoded (truncated, corrupt, not an image).
+    pixel transparent is refused (a camera frame or background has no such pixels). With
+    ``recording`` (a setup recording's frame, read in ``color`` mode) the file must be what
+    a colour camera stores, see :func:`check_recording`. Raises :class:`InputError` naming
+    the file when it is missing, not a file, larger than :data:`MAX_IMAGE_PIXELS`, or cannot
+    be decoded (truncated, corrupt, not an image).
     """
     p = Path(path)
     if not p.exists():
@@ -148,9 +152,13 @@ def read_image(path: str | Path, *, mode: str = "color", opaque: bool = False) -
         "unchanged": cv2.IMREAD_UNCHANGED,
         "gray": cv2.IMREAD_GRAYSCALE,
     }[mode]
+    if recording:  # decode as stored, to see depth and channels (same decoding cost)
+        flags = cv2.IMREAD_UNCHANGED
     data = np.fromfile(str(p), dtype=np.uint8)
     header = read_header(data[: 1 << 16].tobytes())
     check_pixel_limit(header, p)
+    if recording and data[:2].tobytes() == b"\xff\xd8":
+        check_recording(p, orientation=jpeg_orientation(data[: 1 << 16].tobytes()))
     if opaque and header is not None and header.alpha:
         _check_opaque(p, data)
     try:
@@ -161,11 +169,47 @@ def read_image(path: str | Path, *, mode: str = "color", opaque: bool = False) -
         raise InputError("cannot decode image (corrupt, truncated or not an image)", where=p)
     if _is_truncated(p, data):
         raise InputError("image file is truncated", where=p)
+    if recording:
+        check_recording(p, stored=image)
+        if image.shape[2] == 4:  # opaque BGRA (checked above): the colour is the frame
+            image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
     if image.dtype == np.uint16:  # 16-bit PNG/TIFF: scale to 8 bits
         image = (image // 257).astype(np.uint8)
     elif image.dtype != np.uint8:
         raise InputError(f"unsupported pixel type {image.dtype}", where=p)
     return np.ascontiguousarray(image, dtype=np.uint8)
+
+
+def check_recording(
+    path: Path, *, stored: NDArray[np.generic] | None = None, orientation: int = 1
+) -> None:
+    """Refuse a setup-recording frame that is not what a colour camera stores: 16-bit
+    (robcompose cannot know how the camera scaled 10-, 12- or 16-bit values), grey (the
+    stage-2 network reads identities from LED colours), or EXIF-rotated (headings and masks
+    refer to the pixels as stored, which viewers show turned). ``stored``: the image decoded
+    as stored; ``orientation``: a JPEG's EXIF Orientation. Backgrounds of generated frames
+    are not recordings: they accept all three (decoded as a viewer shows them)."""
+    if orientation != 1:
+        raise InputError(
+            f"JPEG with EXIF orientation {orientation} (viewers show it turned): a recording's "
+            "masks and headings refer to its stored pixels; rotate the pixels and drop the "
+            "tag first (e.g. exiftran -ai FILE)",
+            where=path,
+        )
+    if stored is None:
+        return
+    if stored.dtype != np.uint8:
+        raise InputError(
+            f"{stored.dtype.itemsize * 8}-bit image: setup recordings must be 8-bit colour "
+            "frames (convert it to 8 bits with your camera's own scaling first)",
+            where=path,
+        )
+    if stored.ndim == 2 or stored.shape[2] == 1:
+        raise InputError(
+            "grey (single-channel) image: setup recordings must be colour frames (identities "
+            "are read from the robots' colours); record in colour",
+            where=path,
+        )
 
 
 def _check_opaque(path: Path, data: NDArray[np.uint8]) -> None:

@@ -1,6 +1,8 @@
 """The bad-input corpus (tests/badinputs/): every case exits 1 with one line naming the file
-or recipe field, no traceback, and leaves every file as it was. Awkward but valid inputs
-(16-bit, grey, EXIF-rotated images) are accepted and decoded as a viewer shows them."""
+or recipe field, no traceback, and leaves every file as it was. 16-bit, grey and EXIF-rotated
+images are refused as setup recordings (crop frames, their empty background, workbench
+uploads), where labels are read from their stored pixels; as backgrounds of generated frames
+they are accepted and decoded as a viewer shows them (tested below)."""
 
 from __future__ import annotations
 
@@ -51,7 +53,7 @@ def test_corpus_covers_the_issue_list() -> None:
         "truncated", "zero_bytes", "with_alpha", "without_alpha", "huge", "mask_wrong_size",
         "mask_empty", "mask_all_white", "unknown_key", "wrong_type", "nan", "negative",
         "inverted", "larger_than_frame", "more_robots_than_fit", "library_empty",
-        "missing_file", "duplicate_crop_ids", "folder_exists",
+        "missing_file", "duplicate_crop_ids", "folder_exists", "16bit", "grey", "exif_rotated",
     )  # fmt: skip
     for kind in kinds:
         assert any(kind in name for name in CASES), kind

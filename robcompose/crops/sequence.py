@@ -108,7 +108,9 @@ def open_frames(
             )
         seen[f.stem] = f
     sources = [str(f) for f in files]
-    return FrameSequence(names, sources, lambda: (read_image(f, opaque=True) for f in files))
+    return FrameSequence(
+        names, sources, lambda: (read_image(f, opaque=True, recording=True) for f in files)
+    )
 
 
 def frames_from_images(
@@ -137,7 +139,7 @@ def load_backgrounds(paths: Sequence[str | Path], *, option: str = "--background
     if video.suffix.lower() in VIDEO_SUFFIXES:  # open_frames allows one video only
         images = list(iter_video_frames(video, keep))
     else:
-        images = [read_image(s, opaque=True) for s in sources]
+        images = [read_image(s, opaque=True, recording=True) for s in sources]
     for image, source in zip(images[1:], sources[1:], strict=True):
         if image.shape != images[0].shape:
             raise InputError(

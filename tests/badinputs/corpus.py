@@ -395,3 +395,53 @@ def _(tmp: Path) -> Case:
         "--heading", "0", "--out", str(tmp / "lib"),
     ]  # fmt: skip
     return Case(argv, "frame_1.png")
+
+
+# ---- crop recordings: what a colour camera does not store --------------------------------------
+# (Backgrounds of generated frames accept all three: tests/test_badinputs.py "accepted".)
+
+
+def _replace_frame(tmp: Path, data: bytes, suffix: str = ".png") -> list[Path]:
+    frames = _frames(tmp)
+    frames[1].unlink()
+    frames[1] = frames[1].with_suffix(suffix)
+    frames[1].write_bytes(data)
+    return frames
+
+
+def _frame_pixels() -> np.ndarray:
+    frame = np.full((120, 160, 3), 90, np.uint8)
+    cv2.rectangle(frame, (60, 40), (99, 69), (20, 200, 240), -1)
+    return frame
+
+
+@case("frame_16bit_png")
+def _(tmp: Path) -> Case:
+    frames = _replace_frame(tmp, png_bytes(_frame_pixels().astype(np.uint16) * 257))
+    return Case(_manual(tmp, _square_mask(), frames), "frame_1.png")
+
+
+@case("frame_grey_png")
+def _(tmp: Path) -> Case:
+    grey = cv2.cvtColor(_frame_pixels(), cv2.COLOR_BGR2GRAY)
+    frames = _replace_frame(tmp, png_bytes(grey))
+    return Case(_manual(tmp, _square_mask(), frames), "frame_1.png")
+
+
+@case("frame_exif_rotated_jpeg")
+def _(tmp: Path) -> Case:
+    stored = cv2.rotate(_frame_pixels(), cv2.ROTATE_90_COUNTERCLOCKWISE)
+    frames = _replace_frame(tmp, exif_rotated_jpeg(stored, 6), ".jpg")
+    return Case(_manual(tmp, _square_mask(), frames), "frame_1.jpg")
+
+
+@case("crop_auto_background_grey")
+def _(tmp: Path) -> Case:
+    frames = _frames(tmp)
+    (tmp / "empty_floor.png").write_bytes(png_bytes(np.full((120, 160), 90, np.uint8)))
+    argv = [
+        "crop", "auto", "--background", str(tmp / "empty_floor.png"),
+        "--frames", *map(str, frames), "--type", "arrow", "--identity", "a",
+        "--heading", "0", "--out", str(tmp / "lib"),
+    ]  # fmt: skip
+    return Case(argv, "empty_floor.png")
