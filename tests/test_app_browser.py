@@ -13,7 +13,9 @@ browser comes from ``apt-get install chromium``).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,11 +24,13 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 pytest.importorskip("gradio")
 sync_api = pytest.importorskip("playwright.sync_api")
 
 from app_harness import recording, served_app  # noqa: E402
+from calib_board import H_TRUE, draw_board, map_h  # noqa: E402
 
 from robcompose.crops.library import CropLibrary  # noqa: E402
 from robcompose.geometry import heading_difference  # noqa: E402
@@ -211,3 +215,104 @@ def test_workbench_in_a_browser(page: Any, tmp_path: Path) -> None:
         _wait_text(page, "#recipe-status", "Dataset of 20 images written")
         assert (project / "datasets" / "recipe" / "annotations" / "instances_train.json").is_file()
     assert (tmp_path / "workbench-align.png").stat().st_size > 10_000
+
+
+def _click_picture(page: Any, selector: str, point: np.ndarray) -> float:
+    """Click the picture of the image component ``selector`` at ``point`` (its own sent
+    pixels, corner frame): the browser shows it scaled to fit and centred in the img box.
+    Returns the scale (CSS px per picture pixel)."""
+    image = page.locator(f"{selector} img").first
+    image.scroll_into_view_if_needed()
+    width, height, natural_w, natural_h = page.evaluate(
+        "(sel) => { const i = document.querySelector(sel + ' img');"
+        " const r = i.getBoundingClientRect();"
+        " return [r.width, r.height, i.naturalWidth, i.naturalHeight]; }",
+        selector,
+    )
+    scale = min(width / natural_w, height / natural_h)
+    x = (width - natural_w * scale) / 2 + float(point[0]) * scale
+    y = (height - natural_h * scale) / 2 + float(point[1]) * scale
+    image.click(position={"x": x, "y": y})
+    return float(scale)
+
+
+def _first_point(page: Any) -> tuple[float, float]:
+    """u, v of the table's point #1, read from the table's text once it shows them."""
+    row = r"Y \(cm\)\s+1\s+([0-9.]+)\s+([0-9.]+)"
+    page.wait_for_function(
+        "(pattern) => new RegExp(pattern).test("
+        "document.querySelector('#calibrate-table').innerText)",
+        arg=row,
+    )
+    found = re.search(row, page.locator("#calibrate-table").inner_text())
+    assert found is not None
+    return float(found.group(1)), float(found.group(2))
+
+
+def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path) -> None:
+    """A real click on a checkerboard corner of a 2000x1500 background, which the server
+    sends at 1600x1200 and the browser shows smaller still: the table gets the corner's
+    pixel in the background's own resolution. Then saved points, Fit, a screenshot."""
+    project = tmp_path / "project"
+    big_h = np.diag([5.0, 5.0, 1.0]) @ H_TRUE  # floor cm -> px of the 2000x1500 background
+    (project / "uploads" / "lab").mkdir(parents=True)
+    cv2.imwrite(str(project / "uploads" / "lab" / "floor.png"), draw_board((2000, 1500), big_h))
+    floor = [(0.0, 0.0), (80.0, 0.0), (80.0, 60.0), (0.0, 60.0), (40.0, 20.0)]
+    pairs = [
+        [[float(u), float(v)], list(f)]
+        for (u, v), f in zip(map_h(big_h, np.array(floor)), floor, strict=True)
+    ]
+    (project / "calibration").mkdir()
+    (project / "calibration" / "floor.yaml").write_text(
+        yaml.safe_dump({"marked_points": pairs}, default_flow_style=None)
+    )
+    with served_app(project) as url:
+        page.goto(url)
+        page.get_by_role("tab", name="Calibrate camera").click()
+        _wait_text(page, "#calibrate-info", "2000x1500 px (sent at 80%")
+        page.wait_for_function(
+            "document.querySelector('#calibrate-image img')?.complete"
+            " && document.querySelector('#calibrate-image img').naturalWidth === 1600"
+        )
+        # The inner corner at floor (30, 20) cm, in background px; the picture is sent at
+        # 80 %, so it is at target * 0.8 there.
+        (target,) = map_h(big_h, np.array([[30.0, 20.0]]))
+        shown = _click_picture(page, "#calibrate-image", target * 0.8)
+        assert shown < 0.9  # the browser really shows the picture scaled down
+        u, v = _first_point(page)
+        # Within one screen pixel plus gradio's rounding to a sent pixel, in background px.
+        tolerance = (1.0 / shown + 0.5) / 0.8
+        assert abs(u - target[0]) <= tolerance, (u, target, tolerance)
+        assert abs(v - target[1]) <= tolerance, (v, target, tolerance)
+
+        # The x10 zoom on the new point: 40 background px from (floor(u) - 20, floor(v) - 20).
+        page.wait_for_function(
+            "document.querySelector('#calibrate-zoom img')?.complete"
+            " && document.querySelector('#calibrate-zoom img').naturalWidth === 400"
+        )
+        origin = np.floor([u, v]) - 20
+        zoom_shown = _click_picture(page, "#calibrate-zoom", (target - origin) * 10)
+        with contextlib.suppress(sync_api.TimeoutError):  # unless the point stays put
+            page.wait_for_function(
+                "(old) => !document.querySelector('#calibrate-table').innerText.includes(old)",
+                arg=f"1\n{u:g}\n{v:g}\n",
+                timeout=10_000,
+            )
+        u, v = _first_point(page)
+        tolerance = (1.0 / zoom_shown + 0.5) / 10
+        assert abs(u - target[0]) <= tolerance, (u, target, tolerance)
+        assert abs(v - target[1]) <= tolerance, (v, target, tolerance)
+
+        page.locator("#calibrate-load").click()
+        page.wait_for_function(
+            "(pattern) => new RegExp(pattern).test("
+            "document.querySelector('#calibrate-table').innerText)",
+            arg=r"\s5\s+[0-9.]+\s+[0-9.]+\s+40\s+20",  # the fifth saved point, floor (40, 20)
+        )
+        _fill(page, "calibrate-height", "250")
+        _fill(page, "calibrate-grid", "10")
+        page.locator("#calibrate-fit").click()
+        _wait_text(page, "#calibrate-errors", "reprojection error, px: max 0.000")
+        page.locator("#calibrate-check img").first.wait_for()
+        assert "height_cm: 250" in page.locator("#calibrate-yaml").inner_text()
+        _shot(page, tmp_path, "workbench-calibrate")

@@ -22,6 +22,14 @@ pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
 
 from app_harness import served_app  # noqa: E402
+from calib_board import (  # noqa: E402
+    CORNERS_CM,
+    CORNERS_PX,
+    H_TRUE,
+    draw_board,
+    grid_cm,
+    map_h,
+)
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
 from robcompose.recipe import load_recipe  # noqa: E402
@@ -31,48 +39,6 @@ handle_file = gradio_client.handle_file
 AppError = gradio_client.exceptions.AppError
 
 HEADERS = ["#", "u (px)", "v (px)", "X (cm)", "Y (cm)"]
-BOARD_CM = (80.0, 60.0)  # the checkerboard's floor extent, 10 cm squares
-SQUARE_CM = 10.0
-# The board's outer corners land on whole pixels of a 400x300 image: a tilted view.
-CORNERS_CM = [(0.0, 0.0), (80.0, 0.0), (80.0, 60.0), (0.0, 60.0)]
-CORNERS_PX = [(62.0, 48.0), (338.0, 35.0), (371.0, 262.0), (30.0, 247.0)]
-H_TRUE = cv2.getPerspectiveTransform(np.float32(CORNERS_CM), np.float32(CORNERS_PX)).astype(
-    np.float64
-)
-
-
-def _map(h: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``(N, 2)`` floor cm -> ``(N, 2)`` image px through ``h``."""
-    p = np.c_[points, np.ones(len(points))] @ h.T
-    return p[:, :2] / p[:, 2:]
-
-
-def _grid_cm() -> np.ndarray:
-    """Every checkerboard corner, floor cm, ``(63, 2)``."""
-    xs = np.arange(0.0, BOARD_CM[0] + 1e-9, SQUARE_CM)
-    ys = np.arange(0.0, BOARD_CM[1] + 1e-9, SQUARE_CM)
-    return np.array([(x, y) for y in ys for x in xs])
-
-
-def draw_board(size: tuple[int, int], h: np.ndarray, px_per_cm: int = 8) -> np.ndarray:
-    """BGR ``(H, W, 3)``: a grey floor with the checkerboard seen through ``h``.
-
-    The board is drawn at ``px_per_cm`` in its own image, whose pixel-corner point ``b`` is
-    floor ``b / px_per_cm`` cm; OpenCV's warp works on pixel centres, so the warp matrix is
-    ``C H S^-1 C^-1`` with ``S`` the cm -> board-corner scale and ``C`` the half-pixel shift.
-    """
-    w_b, h_b = int(BOARD_CM[0] * px_per_cm), int(BOARD_CM[1] * px_per_cm)
-    yy, xx = np.mgrid[0:h_b, 0:w_b]
-    square = int(SQUARE_CM * px_per_cm)
-    board = np.where((yy // square + xx // square) % 2 == 0, 235, 25).astype(np.uint8)
-    board = cv2.cvtColor(board, cv2.COLOR_GRAY2BGR)
-    shift = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
-    scale = np.diag([float(px_per_cm), float(px_per_cm), 1.0])
-    m = shift @ h @ np.linalg.inv(scale) @ np.linalg.inv(shift)
-    out = np.full((size[1], size[0], 3), 128, np.uint8)
-    return cv2.warpPerspective(
-        board, m, size, dst=out, flags=cv2.INTER_AREA, borderMode=cv2.BORDER_TRANSPARENT
-    )
 
 
 @pytest.fixture(scope="module")
@@ -98,12 +64,17 @@ def _image(value: Any) -> np.ndarray:
     return cv2.imread(str(value["path"] if isinstance(value, dict) else value))
 
 
-def _click(client: Any, set_name: str, frame: str, rows: list[list[Any]], x: int, y: int) -> Any:
-    """The select event of a click on the picture, with the ``event_data`` the browser
-    sends (``index`` in the sent picture's pixels), as ``gradio.load`` forwards it."""
-    fn_index = next(i for i, e in client.endpoints.items() if e.api_name == "/calibrate_click")
+def _select(client: Any, api_name: str, index: list[int], *inputs: Any) -> Any:
+    """A select event (a click on a picture) with the ``event_data`` the browser sends:
+    ``index`` in the sent picture's pixels. Sent as ``gradio.load`` forwards it."""
+    fn_index = next(i for i, e in client.endpoints.items() if e.api_name == api_name)
     call = client.endpoints[fn_index].make_end_to_end_fn(client.new_helper(fn_index))
-    return call(set_name, frame, _table(rows), event_data={"index": [x, y], "value": None})
+    return call(*inputs, event_data={"index": index, "value": None})
+
+
+def _click(client: Any, set_name: str, frame: str, rows: list[list[Any]], x: int, y: int) -> Any:
+    """A click on the background picture at sent pixel ``(x, y)``."""
+    return _select(client, "/calibrate_click", [x, y], set_name, frame, _table(rows))
 
 
 def _fit(client: Any, set_name: str, frame: str, rows: list[list[Any]], height: Any = None):  # type: ignore[no-untyped-def]
@@ -135,7 +106,7 @@ def test_test_board_corners_are_where_h_true_puts_them(tmp_path: Path) -> None:
     found, corners = cv2.findChessboardCornersSB(image, (7, 5), flags=cv2.CALIB_CB_ACCURACY)
     assert found
     inner = np.array([(x, y) for y in range(10, 60, 10) for x in range(10, 80, 10)], float)
-    truth = _map(H_TRUE, inner)
+    truth = map_h(H_TRUE, inner)
     got = corners.reshape(-1, 2) + 0.5  # OpenCV's pixel-centre frame -> pixel corners
     # The finder's order may start at either end of the board.
     d = min(np.abs(got - truth).max(), np.abs(got[::-1] - truth).max())
@@ -150,15 +121,15 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     assert (project / "uploads" / "calibration" / "lab_floor.png").read_bytes() == (
         board.read_bytes()
     )
-    picture, info = client.predict(
-        "calibration", "lab_floor.png", _table([]), api_name="/calibrate_show"
+    picture, _, info = client.predict(
+        "calibration", "lab_floor.png", _table([]), None, api_name="/calibrate_show"
     )
     assert "400x300 px" in info
     assert np.array_equal(_image(picture), cv2.imread(str(board)))  # no marks yet, full size
 
     rows: list[list[Any]] = []
     for x, y in CORNERS_PX:
-        rows, picture = _click(client, "calibration", "lab_floor.png", rows, int(x), int(y))
+        rows, picture, _, _ = _click(client, "calibration", "lab_floor.png", rows, int(x), int(y))
         rows = _rows(rows)
     assert [r[0] for r in rows] == [1, 2, 3, 4]
     assert [(r[1], r[2]) for r in rows] == CORNERS_PX  # a 400x300 picture is sent as is
@@ -177,15 +148,15 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     report, check, block = _fit(client, "calibration", "lab_floor.png", rows, 250.0)
     h = _homography(block)
     assert yaml.safe_load(block)["camera"]["height_cm"] == 250
-    grid = _grid_cm()
-    assert np.abs(_map(h, grid) - _map(H_TRUE, grid)).max() < 0.5
+    grid = grid_cm()
+    assert np.abs(map_h(h, grid) - map_h(H_TRUE, grid)).max() < 0.5
     assert report.startswith("reprojection error, px: max 0.000")
     # The check image's green grid runs along the board's true lines.
     green = _image(check)
     line = green[..., 1].astype(int) - green[..., 2].astype(int) > 60
-    along = _map(H_TRUE, np.array([[40.0, y] for y in np.linspace(5.0, 55.0, 11)]))
+    along = map_h(H_TRUE, np.array([[40.0, y] for y in np.linspace(5.0, 55.0, 11)]))
     assert all(_near(line, u, v) for u, v in along)
-    assert not _near(line, *_map(H_TRUE, np.array([[45.0, 35.0]]))[0])  # a square's middle
+    assert not _near(line, *map_h(H_TRUE, np.array([[45.0, 35.0]]))[0])  # a square's middle
 
     status = client.predict(
         "calibration", "lab_floor.png", _table(rows), 250.0, False, api_name="/calibrate_save"
@@ -230,7 +201,7 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     assert np.allclose(np.asarray(loaded.backgrounds[0].camera.homography), h)
 
     # Load saved points restores the table.
-    restored, _ = client.predict("calibration", "lab_floor.png", api_name="/calibrate_load")
+    restored, *_ = client.predict("calibration", "lab_floor.png", api_name="/calibrate_load")
     assert _rows(restored) == rows
 
     # A different calibration is not written over the saved one without "overwrite".
@@ -247,42 +218,75 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     assert saved.read_text() != text
 
 
-def test_sub_pixel_points_by_editing_the_table(served: tuple[Any, Path, Path]) -> None:
-    """Clicks land on whole pixels; typed u, v refine them to the true inner corners, and
-    more than four points fit by least squares."""
+def test_zoom_clicks_and_typed_values_reach_sub_pixel(served: tuple[Any, Path, Path]) -> None:
+    """Clicks on the picture land on whole pixels; a click on the x10 zoom moves the point to
+    a tenth of a pixel, typed u, v are taken as given; six points fit by least squares."""
     client, project, board = served
     client.predict(handle_file(board), api_name="/calibrate_upload")  # the same file: reused
     assert [p.name for p in (project / "uploads" / "calibration").iterdir()] == ["lab_floor.png"]
     floor = np.array(
         [(10.0, 10.0), (70.0, 10.0), (70.0, 50.0), (10.0, 50.0), (40.0, 20.0), (30.0, 45.0)]
     )
-    truth = _map(H_TRUE, floor)
+    truth = map_h(H_TRUE, floor)
     rows: list[list[Any]] = []
     for u, v in truth:
-        rows, _ = _click(client, "calibration", "lab_floor.png", rows, round(u), round(v))
+        rows, _, zoom, focus = _click(
+            client, "calibration", "lab_floor.png", rows, round(u), round(v)
+        )
         rows = _rows(rows)
+        assert focus == len(rows)  # the zoom follows the newest point
     for row, (u, v), (x_cm, y_cm) in zip(rows, truth, floor, strict=True):
         assert abs(row[1] - u) <= 0.5
         assert abs(row[2] - v) <= 0.5
-        row[1], row[2], row[3], row[4] = float(u), float(v), x_cm, y_cm
-    edited, _ = client.predict(
-        "calibration", "lab_floor.png", _table(rows), api_name="/calibrate_edit"
+        row[3], row[4] = x_cm, y_cm
+
+    # The zoom on point #6: 40x40 background pixels around its pixel, each a 10x10 block.
+    background = cv2.imread(str(board))
+    picture = _image(zoom)
+    assert picture.shape == (400, 400, 3)
+    x0, y0 = int(np.floor(rows[5][1])) - 20, int(np.floor(rows[5][2])) - 20
+    for i, j in ((0, 0), (3, 35), (37, 2), (39, 39)):  # blocks away from the drawn cross
+        assert (
+            picture[10 * j : 10 * j + 10, 10 * i : 10 * i + 10] == background[y0 + j, x0 + i]
+        ).all()
+
+    # Points #1-#3 refined by a click on their zoom at the true corner (to a zoom pixel).
+    for k in (1, 2, 3):
+        zoomed = client.predict(
+            "calibration", "lab_floor.png", _table(rows), k, api_name="/calibrate_zoom"
+        )
+        assert _image(zoomed).shape == (400, 400, 3)
+        x0, y0 = int(np.floor(rows[k - 1][1])) - 20, int(np.floor(rows[k - 1][2])) - 20
+        u, v = truth[k - 1]
+        index = [round((u - x0) * 10), round((v - y0) * 10)]
+        rows, _, _, focus = _select(
+            client, "/calibrate_zoom_click", index, "calibration", "lab_floor.png", _table(rows), k
+        )
+        rows = _rows(rows)
+        assert focus == k
+        assert abs(rows[k - 1][1] - u) <= 0.05
+        assert abs(rows[k - 1][2] - v) <= 0.05
+    # Points #4-#6 typed exactly.
+    for row, (u, v) in list(zip(rows, truth, strict=True))[3:]:
+        row[1], row[2] = float(u), float(v)
+    edited, *_ = client.predict(
+        "calibration", "lab_floor.png", _table(rows), None, api_name="/calibrate_edit"
     )
-    assert np.allclose(np.array(_rows(edited))[:, 1:3].astype(float), truth, atol=1e-3)
+    assert np.allclose(np.array(_rows(edited))[3:, 1:3].astype(float), truth[3:], atol=1e-3)
     report, _, block = _fit(client, "calibration", "lab_floor.png", _rows(edited))
-    assert float(report.split("max ")[1].split(",")[0]) < 0.01
-    grid = _grid_cm()
-    assert np.abs(_map(_homography(block), grid) - _map(H_TRUE, grid)).max() < 0.01
+    assert float(report.split("max ")[1].split(",")[0]) < 0.1
+    grid = grid_cm()
+    assert np.abs(map_h(_homography(block), grid) - map_h(H_TRUE, grid)).max() < 0.1
     assert "height_cm" not in block  # no height typed: the block has none (saving needs it)
     with pytest.raises(AppError, match=r"camera height \(cm\): is required"):
         client.predict(
             "calibration", "lab_floor.png", _table(rows), None, False, api_name="/calibrate_save"
         )
-    undone, _ = client.predict(
-        "calibration", "lab_floor.png", _table(rows), api_name="/calibrate_undo"
+    undone, *_ = client.predict(
+        "calibration", "lab_floor.png", _table(rows), 6, api_name="/calibrate_undo"
     )
     assert _rows(undone) == [list(r) for r in _rows(edited)[:-1]]
-    cleared, _ = client.predict("calibration", "lab_floor.png", api_name="/calibrate_clear")
+    cleared, *_ = client.predict("calibration", "lab_floor.png", api_name="/calibrate_clear")
     assert _rows(cleared) == []
 
 
@@ -295,10 +299,12 @@ def test_scaled_picture_maps_clicks_to_the_backgrounds_pixels(
     folder = project / "uploads" / "big"
     folder.mkdir(parents=True)
     cv2.imwrite(str(folder / "wide.png"), draw_board((2000, 1500), big_h))
-    picture, info = client.predict("big", "wide.png", _table([]), api_name="/calibrate_show")
+    picture, _, info = client.predict(
+        "big", "wide.png", _table([]), None, api_name="/calibrate_show"
+    )
     assert _image(picture).shape == (1200, 1600, 3)
     assert "2000x1500 px (sent at 80%" in info
-    rows, picture = _click(client, "big", "wide.png", [], 800, 333)
+    rows, picture, _, _ = _click(client, "big", "wide.png", [], 800, 333)
     assert _rows(rows) == [[1, 1000.0, 416.25, None, None]]
     cx, cy = _mark_centre(_image(picture), 800.0, 333.0, 12)
     assert abs(cx - 800.0) < 0.5

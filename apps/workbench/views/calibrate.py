@@ -52,6 +52,8 @@ DISPLAY_MAX_PX = 1600  # longer side of the picture sent to the browser
 HEADERS = ["#", "u (px)", "v (px)", "X (cm)", "Y (cm)"]
 MAX_GRID_LINES = 400  # per direction: a finer grid is unreadable and slow to draw
 MARK_BGR = (0, 230, 255)  # yellow, outlined in black: visible on light and dark floors
+ZOOM = 10  # the zoom picture's enlargement: clicks there land on 1/10 px steps
+ZOOM_WINDOW_PX = 40  # background pixels across the zoom picture (400 px sent)
 
 USAGE = """\
 **Use it in a recipe:** the saved file's `camera:` block goes under the background source whose
@@ -207,7 +209,7 @@ def draw_marks(shown: Image, marks: list[Mark], image_wh: tuple[int, int]) -> Im
     """
     out = shown.copy()
     sx, sy = shown.shape[1] / image_wh[0], shown.shape[0] / image_wh[1]
-    size = max(6, round(max(out.shape[:2]) / 100))
+    size = max(6, round(max(out.shape[:2]) / 70))
     thick = max(1, size // 6)
     font = 0.35 * thick + 0.2
 
@@ -251,6 +253,65 @@ def add_click(
     return [*parse_marks(rows), Mark(u, v)]
 
 
+def zoom_origin(mark: Mark) -> tuple[int, int]:
+    """Background pixel ``(x0, y0)`` at the zoom picture's top-left corner: the
+    :data:`ZOOM_WINDOW_PX` window centred on the mark's pixel (whole pixels, so each
+    background pixel is one ``ZOOM`` x ``ZOOM`` block)."""
+    return math.floor(mark.u) - ZOOM_WINDOW_PX // 2, math.floor(mark.v) - ZOOM_WINDOW_PX // 2
+
+
+def zoom_picture(image: Image, mark: Mark) -> Image:
+    """BGR ``(ZOOM * W, ZOOM * W, 3)``, ``W`` = :data:`ZOOM_WINDOW_PX`: the background around
+    ``mark`` enlarged ``ZOOM`` times (nearest, so pixel edges stay visible; outside the image
+    dark grey), with a cross whose arms stop short of the exact point, so the mark under it
+    stays visible."""
+    x0, y0 = zoom_origin(mark)
+    n = ZOOM_WINDOW_PX
+    window = np.full((n, n, 3), 40, np.uint8)
+    h, w = image.shape[:2]
+    xa, ya, xb, yb = max(x0, 0), max(y0, 0), min(x0 + n, w), min(y0 + n, h)
+    if xa < xb and ya < yb:
+        window[ya - y0 : yb - y0, xa - x0 : xb - x0] = image[ya:yb, xa:xb]
+    out = np.ascontiguousarray(np.repeat(np.repeat(window, ZOOM, axis=0), ZOOM, axis=1))
+    # The mark in zoom pixels, OpenCV's pixel-centre frame, 4 fractional bits.
+    x, y = (mark.u - x0) * ZOOM - 0.5, (mark.v - y0) * ZOOM - 0.5
+    gap, arm = ZOOM, 4 * ZOOM
+    for colour, width in (((0, 0, 0), 3), (MARK_BGR, 1)):
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            a = (round((x + dx * gap) * 16), round((y + dy * gap) * 16))
+            b = (round((x + dx * arm) * 16), round((y + dy * arm) * 16))
+            cv2.line(out, a, b, colour, width, cv2.LINE_AA, 4)
+    return out
+
+
+def zoom_view(
+    project: Project, set_name: str | None, frame: str | None, rows: Any, k: float | None
+) -> Any:
+    """The zoom picture (RGB) on point ``#k`` of the table; None without one."""
+    marks = parse_marks(rows)
+    if not set_name or not frame or k is None or not 1 <= int(k) <= len(marks):
+        return None
+    image = read_image(background_path(project, set_name, frame))
+    return to_rgb(zoom_picture(image, marks[int(k) - 1]))
+
+
+def move_by_zoom(
+    project: Project, set_name: str | None, frame: str | None, rows: Any, k: Any, index: Any
+) -> list[Mark]:
+    """The marks with point ``#k`` moved to a click ``index`` on its zoom picture (gradio's,
+    rounded to a zoom pixel): background ``origin + index / ZOOM``, so 1/ZOOM px steps."""
+    marks = parse_marks(rows)
+    if k is None or not 1 <= int(k) <= len(marks):
+        raise InputError(f"no point #{k} in the table", where="zoom")
+    if index is None or len(index) != 2:
+        raise InputError("click inside the zoom picture", where="zoom")
+    background_path(project, set_name, frame)  # the background must still be there
+    i = int(k) - 1
+    x0, y0 = zoom_origin(marks[i])
+    u, v = x0 + float(index[0]) / ZOOM, y0 + float(index[1]) / ZOOM
+    return [*marks[:i], Mark(u, v, marks[i].x_cm, marks[i].y_cm), *marks[i + 1 :]]
+
+
 # -- fitting and saving ------------------------------------------------------------------------
 
 _COLLINEAR = re.compile(r"^(floor|image) points (\d+), (\d+), (\d+) are collinear$")
@@ -286,8 +347,9 @@ def fit_marks(marks: list[Mark]) -> Fit:
 
 
 def check_height(height_cm: float | None) -> float | None:
-    """The camera height field: None (empty) or a positive number of cm."""
-    if height_cm is None:
+    """The camera height field: None when not given (empty, or 0: what the browser sends
+    for an empty number field), else a positive number of cm."""
+    if height_cm is None or height_cm == 0:
         return None
     value = float(height_cm)
     if not (math.isfinite(value) and value > 0):
@@ -412,9 +474,9 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     frames = [p.name for p in project.frames(first_set)] if first_set else []
     first_frame = frames[0] if frames else None
     gr.Markdown(
-        "Click floor marks (tape crosses, tile corners) on a background of the camera, type"
-        " their floor positions in cm in the table, **Fit**, check the grid, **Save to"
-        " project**. The points stay in this page until saved."
+        "Click floor marks (tape crosses, tile corners) on a background of the camera, refine"
+        " each in the zoom, type their floor positions in cm in the table, **Fit**, check the"
+        " grid, **Save to project**. The points stay in this page until saved."
     )
     with gr.Row():
         set_choice = frame_panel.register(
@@ -448,7 +510,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
                 type="numpy",
                 format="png",
                 interactive=False,
-                height=560,
+                height=600,
                 elem_id="calibrate-image",
             )
         with gr.Column(scale=2):
@@ -467,16 +529,20 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
                 undo = gr.Button("Remove last", size="sm", elem_id="calibrate-undo")
                 clear = gr.Button("Clear", size="sm", elem_id="calibrate-clear")
                 load = gr.Button("Load saved points", size="sm", elem_id="calibrate-load")
-            with gr.Row():
-                height = gr.Number(
-                    None,
-                    label="Camera height over the floor (cm; needed to save)",
-                    minimum=0,
-                    elem_id="calibrate-height",
-                )
-                grid = gr.Number(50.0, label="Grid step (cm)", minimum=0, elem_id="calibrate-grid")
-            fit_button = gr.Button("Fit", variant="primary", elem_id="calibrate-fit")
-            report = gr.Markdown(elem_classes=["wb-status"], elem_id="calibrate-errors")
+            focus = gr.Number(
+                None,
+                precision=0,
+                label="Zoom on point # (the newest by default)",
+                elem_id="calibrate-focus",
+            )
+            zoom = gr.Image(
+                label=f"Zoom x{ZOOM}: click the exact spot to move the point there",
+                type="numpy",
+                format="png",
+                interactive=False,
+                height=320,
+                elem_id="calibrate-zoom",
+            )
     with gr.Row():
         with gr.Column(scale=3):
             check = gr.Image(
@@ -484,10 +550,19 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
                 type="numpy",
                 format="png",
                 interactive=False,
-                height=560,
+                height=600,
                 elem_id="calibrate-check",
             )
         with gr.Column(scale=2):
+            with gr.Row():
+                height = gr.Number(
+                    None,
+                    label="Camera height over the floor (cm; needed to save)",
+                    elem_id="calibrate-height",
+                )
+                grid = gr.Number(50.0, label="Grid step (cm)", elem_id="calibrate-grid")
+            fit_button = gr.Button("Fit", variant="primary", elem_id="calibrate-fit")
+            report = gr.Markdown(elem_classes=["wb-status"], elem_id="calibrate-errors")
             block = gr.Code(
                 "", language="yaml", label="Camera block (recipe)", elem_id="calibrate-yaml"
             )
@@ -500,14 +575,33 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             status = gr.Markdown(elem_classes=["wb-status"], elem_id="calibrate-status")
             gr.Markdown(USAGE)
 
+    def shown(
+        set_name: str | None, frame: str | None, marks: list[Mark], k: int | None
+    ) -> tuple[list[list[Any]], Any, Any, int | None]:
+        """(table, picture, zoom, zoomed point #) after the marks changed."""
+        rows = table_rows(marks)
+        k = k if k is not None and 1 <= k <= len(marks) else (len(marks) or None)
+        return (
+            rows,
+            render(project, set_name, frame, rows),
+            zoom_view(project, set_name, frame, rows, k),
+            k,
+        )
+
     @user_errors
     def on_set(set_name: str | None, frame: str | None) -> Any:
         names = [p.name for p in project.frames(set_name)] if set_name else []
         return gr.update(choices=names, value=frame if frame in names else next(iter(names), None))
 
     @user_errors
-    def on_frame(set_name: str | None, frame: str | None, rows: Any) -> tuple[Any, str]:
-        return render(project, set_name, frame, rows), describe(project, set_name, frame)
+    def on_frame(
+        set_name: str | None, frame: str | None, rows: Any, k: float | None
+    ) -> tuple[Any, Any, str]:
+        return (
+            render(project, set_name, frame, rows),
+            zoom_view(project, set_name, frame, rows, k),
+            describe(project, set_name, frame),
+        )
 
     @user_errors
     def on_upload(upload: str | None) -> tuple[Any, ...]:
@@ -525,29 +619,40 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     @user_errors
     def on_click(
         set_name: str | None, frame: str | None, rows: Any, evt: gr.SelectData
-    ) -> tuple[list[list[Any]], Any]:
+    ) -> tuple[Any, ...]:
         marks = add_click(project, set_name, frame, rows, evt.index)
-        new_rows = table_rows(marks)
-        return new_rows, render(project, set_name, frame, new_rows)
+        return shown(set_name, frame, marks, len(marks))
 
     @user_errors
-    def on_edit(set_name: str | None, frame: str | None, rows: Any) -> tuple[Any, Any]:
-        new_rows = table_rows(parse_marks(rows))
-        return new_rows, render(project, set_name, frame, new_rows)
+    def on_zoom_click(
+        set_name: str | None, frame: str | None, rows: Any, k: float | None, evt: gr.SelectData
+    ) -> tuple[Any, ...]:
+        marks = move_by_zoom(project, set_name, frame, rows, k, evt.index)
+        return shown(set_name, frame, marks, int(k) if k is not None else None)
 
     @user_errors
-    def on_undo(set_name: str | None, frame: str | None, rows: Any) -> tuple[Any, Any]:
-        new_rows = table_rows(parse_marks(rows)[:-1])
-        return new_rows, render(project, set_name, frame, new_rows)
+    def on_focus(set_name: str | None, frame: str | None, rows: Any, k: float | None) -> Any:
+        return zoom_view(project, set_name, frame, rows, k)
 
     @user_errors
-    def on_clear(set_name: str | None, frame: str | None) -> tuple[Any, Any]:
-        return [], render(project, set_name, frame, [])
+    def on_edit(
+        set_name: str | None, frame: str | None, rows: Any, k: float | None
+    ) -> tuple[Any, ...]:
+        return shown(set_name, frame, parse_marks(rows), int(k) if k is not None else None)
 
     @user_errors
-    def on_load(set_name: str | None, frame: str | None) -> tuple[Any, Any]:
-        new_rows = table_rows(load_marks(project, set_name, frame))
-        return new_rows, render(project, set_name, frame, new_rows)
+    def on_undo(
+        set_name: str | None, frame: str | None, rows: Any, k: float | None
+    ) -> tuple[Any, ...]:
+        return shown(set_name, frame, parse_marks(rows)[:-1], int(k) if k is not None else None)
+
+    @user_errors
+    def on_clear(set_name: str | None, frame: str | None) -> tuple[Any, ...]:
+        return shown(set_name, frame, [], None)
+
+    @user_errors
+    def on_load(set_name: str | None, frame: str | None) -> tuple[Any, ...]:
+        return shown(set_name, frame, load_marks(project, set_name, frame), None)
 
     @user_errors
     def on_fit(
@@ -576,22 +681,29 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     # upload, as they follow the frames panel's imports.
     panel_dropdowns = [d for d in frame_panel.dropdowns if d is not set_choice]
     where = [set_choice, frame_choice]
+    marks_out = [table, image, zoom, focus]
     set_choice.change(on_set, where, [frame_choice])
     # The folder may have changed since the page was built: refresh the frame list and
     # the picture on every page load (the set choices follow the frames panel's refresh).
-    demo.load(on_set, where, [frame_choice]).then(on_frame, [*where, table], [image, info])
-    frame_choice.change(on_frame, [*where, table], [image, info], api_name="calibrate_show")
+    demo.load(on_set, where, [frame_choice]).then(
+        on_frame, [*where, table, focus], [image, zoom, info]
+    )
+    frame_choice.change(
+        on_frame, [*where, table, focus], [image, zoom, info], api_name="calibrate_show"
+    )
     upload.upload(
         on_upload,
         [upload],
         [*panel_dropdowns, set_choice, frame_choice, upload],
         api_name="calibrate_upload",
     )
-    image.select(on_click, [*where, table], [table, image], api_name="calibrate_click")
-    table.input(on_edit, [*where, table], [table, image], api_name="calibrate_edit")
-    undo.click(on_undo, [*where, table], [table, image], api_name="calibrate_undo")
-    clear.click(on_clear, where, [table, image], api_name="calibrate_clear")
-    load.click(on_load, where, [table, image], api_name="calibrate_load")
+    image.select(on_click, [*where, table], marks_out, api_name="calibrate_click")
+    zoom.select(on_zoom_click, [*where, table, focus], marks_out, api_name="calibrate_zoom_click")
+    focus.input(on_focus, [*where, table, focus], [zoom], api_name="calibrate_zoom")
+    table.input(on_edit, [*where, table, focus], marks_out, api_name="calibrate_edit")
+    undo.click(on_undo, [*where, table, focus], marks_out, api_name="calibrate_undo")
+    clear.click(on_clear, where, marks_out, api_name="calibrate_clear")
+    load.click(on_load, where, marks_out, api_name="calibrate_load")
     fit_button.click(
         on_fit,
         [*where, table, height, grid],
