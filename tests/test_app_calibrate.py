@@ -329,4 +329,20 @@ def test_too_few_and_collinear_points_are_one_line_errors(
     bad = [*three, [4, 30.0, "abc", 0.0, 60.0]]
     with pytest.raises(AppError) as err:
         _fit(client, "calibration", "lab_floor.png", bad)
-    assert "\n" not in str(err.value)
+    assert str(err.value) == "point #4 v (px): not a number: 'abc'"
+
+
+def test_bad_upload_and_missing_background_are_one_line_errors(
+    served: tuple[Any, Path, Path], tmp_path: Path
+) -> None:
+    client, project, _ = served
+    fake = tmp_path / "fake.png"
+    fake.write_bytes(b"<html>not an image</html>")
+    with pytest.raises(AppError, match=r"/fake\.png: cannot decode"):
+        client.predict(handle_file(fake), api_name="/calibrate_upload")
+    assert not (project / "uploads" / "calibration" / "fake.png").exists()
+    with pytest.raises(AppError) as err:
+        client.predict("calibration", "gone.png", _table([]), None, api_name="/calibrate_show")
+    assert str(err.value) == "background calibration/gone.png: no such frame in the set"
+    with pytest.raises(AppError, match=r"^background set 'x/\.\.': must be a plain name"):
+        client.predict("x/..", "a.png", _table([]), None, api_name="/calibrate_show")

@@ -108,7 +108,8 @@ class Fit:
 def background_path(project: Project, set_name: str | None, frame: str | None) -> Path:
     """The frame ``frame`` of the project's set ``set_name`` (InputError if not there)."""
     name = need(frame, "background frame")
-    paths = {p.name: p for p in project.frames(need(set_name, "background set"))}
+    folder = safe_name(need(set_name, "background set"), what="background set")
+    paths = {p.name: p for p in project.frames(folder)}
     if name not in paths:
         raise InputError("no such frame in the set", where=f"background {set_name}/{name}")
     return paths[name]
