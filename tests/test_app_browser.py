@@ -303,6 +303,21 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
         assert abs(u - target[0]) <= tolerance, (u, target, tolerance)
         assert abs(v - target[1]) <= tolerance, (v, target, tolerance)
 
+        # Floor cm typed in the table reach the server: Fit now counts one complete point.
+        for col, text in ((3, "30"), (4, "20")):
+            page.locator(f'#calibrate-table [data-testid="cell-0-{col}"]').dblclick()
+            page.keyboard.type(text)
+            page.keyboard.press("Enter")
+        page.wait_for_function(
+            "/\\n30\\n20\\n/.test(document.querySelector('#calibrate-table').innerText)"
+        )
+        page.locator("#calibrate-fit").click()
+        toast = page.locator(".toast-body").first
+        toast.wait_for()
+        assert "points: need at least 4 points, got 1" in toast.inner_text()
+        page.locator(".toast-close").first.click()
+        page.wait_for_function("document.querySelector('.toast-body') === null")
+
         page.locator("#calibrate-load").click()
         page.wait_for_function(
             "(pattern) => new RegExp(pattern).test("

@@ -158,14 +158,15 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     assert all(_near(line, u, v) for u, v in along)
     assert not _near(line, *map_h(H_TRUE, np.array([[45.0, 35.0]]))[0])  # a square's middle
 
-    status = client.predict(
+    status, saved_block = client.predict(
         "calibration", "lab_floor.png", _table(rows), 250.0, False, api_name="/calibrate_save"
     )
+    assert saved_block == block
     saved = project / "calibration" / "lab_floor.yaml"
     assert "Saved `calibration/lab_floor.yaml`" in status
     text = saved.read_text()
     assert block in text  # the file holds the block shown in the view
-    again = client.predict(
+    again, _ = client.predict(
         "calibration", "lab_floor.png", _table(rows), 250.0, False, api_name="/calibrate_save"
     )
     assert "unchanged" in again
@@ -269,11 +270,14 @@ def test_zoom_clicks_and_typed_values_reach_sub_pixel(served: tuple[Any, Path, P
     # Points #4-#6 typed exactly.
     for row, (u, v) in list(zip(rows, truth, strict=True))[3:]:
         row[1], row[2] = float(u), float(v)
-    edited, *_ = client.predict(
+    picture, _ = client.predict(
         "calibration", "lab_floor.png", _table(rows), None, api_name="/calibrate_edit"
     )
-    assert np.allclose(np.array(_rows(edited))[3:, 1:3].astype(float), truth[3:], atol=1e-3)
-    report, _, block = _fit(client, "calibration", "lab_floor.png", _rows(edited))
+    for u, v in truth[3:]:  # the marks follow the typed values
+        cx, cy = _mark_centre(_image(picture), u, v, 5)
+        assert abs(cx - u) < 0.5
+        assert abs(cy - v) < 0.5
+    report, _, block = _fit(client, "calibration", "lab_floor.png", rows)
     assert float(report.split("max ")[1].split(",")[0]) < 0.1
     grid = grid_cm()
     assert np.abs(map_h(_homography(block), grid) - map_h(H_TRUE, grid)).max() < 0.1
@@ -285,7 +289,7 @@ def test_zoom_clicks_and_typed_values_reach_sub_pixel(served: tuple[Any, Path, P
     undone, *_ = client.predict(
         "calibration", "lab_floor.png", _table(rows), 6, api_name="/calibrate_undo"
     )
-    assert _rows(undone) == [list(r) for r in _rows(edited)[:-1]]
+    assert np.allclose(np.array(_rows(undone), float), np.array(rows[:-1], float), atol=5e-4)
     cleared, *_ = client.predict("calibration", "lab_floor.png", api_name="/calibrate_clear")
     assert _rows(cleared) == []
 

@@ -359,7 +359,9 @@ def check_height(height_cm: float | None) -> float | None:
 
 
 def check_image(image: Image, fit: Fit, grid_cm: float | None) -> Image:
-    """``draw_floor_grid`` on the background (BGR), shrunk like the clicked picture."""
+    """``draw_floor_grid`` on the background (BGR) shrunk like the clicked picture: drawn
+    after the shrink, through the homography composed with it, so its lines stay one
+    picture pixel wide (a resize maps pixel corners to corners: a diagonal scale)."""
     step = float(grid_cm) if grid_cm is not None else float("nan")
     if not (math.isfinite(step) and step > 0):
         raise InputError(f"must be > 0, got {grid_cm}", where="grid step (cm)")
@@ -373,9 +375,12 @@ def check_image(image: Image, fit: Fit, grid_cm: float | None) -> Image:
             f"gives over {MAX_GRID_LINES} lines over the points' {span:g} cm; choose a larger step",
             where="grid step (cm)",
         )
-    drawn = draw_floor_grid(image, fit.h, floor, fit.image_px, step)
     size = shown_size(image.shape[1], image.shape[0])
-    return np.ascontiguousarray(cv2.resize(drawn, size, interpolation=cv2.INTER_AREA))
+    shown = np.asarray(cv2.resize(image, size, interpolation=cv2.INTER_AREA), np.uint8)
+    sx, sy = size[0] / image.shape[1], size[1] / image.shape[0]
+    h_shown = np.diag([sx, sy, 1.0]) @ fit.h
+    points = [(u * sx, v * sy) for u, v in fit.image_px]
+    return np.ascontiguousarray(draw_floor_grid(shown, h_shown, floor, points, step))
 
 
 def error_report(fit: Fit) -> str:
@@ -638,8 +643,9 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     @user_errors
     def on_edit(
         set_name: str | None, frame: str | None, rows: Any, k: float | None
-    ) -> tuple[Any, ...]:
-        return shown(set_name, frame, parse_marks(rows), int(k) if k is not None else None)
+    ) -> tuple[Any, Any]:
+        # The table is not sent back: rewriting it would disturb the cell being typed in.
+        return render(project, set_name, frame, rows), zoom_view(project, set_name, frame, rows, k)
 
     @user_errors
     def on_undo(
@@ -675,8 +681,10 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
         rows: Any,
         height_cm: float | None,
         overwrite: bool,
-    ) -> str:
-        return save_calibration(project, set_name, frame, rows, height_cm, overwrite)
+    ) -> tuple[str, str]:
+        message = save_calibration(project, set_name, frame, rows, height_cm, overwrite)
+        fit = fit_marks(parse_marks(rows))
+        return message, camera_block_yaml(fit.h, check_height(height_cm))
 
     # The dropdowns registered before this view (the other views' set choices) follow an
     # upload, as they follow the frames panel's imports.
@@ -701,7 +709,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     image.select(on_click, [*where, table], marks_out, api_name="calibrate_click")
     zoom.select(on_zoom_click, [*where, table, focus], marks_out, api_name="calibrate_zoom_click")
     focus.input(on_focus, [*where, table, focus], [zoom], api_name="calibrate_zoom")
-    table.input(on_edit, [*where, table, focus], marks_out, api_name="calibrate_edit")
+    table.input(on_edit, [*where, table, focus], [image, zoom], api_name="calibrate_edit")
     undo.click(on_undo, [*where, table, focus], marks_out, api_name="calibrate_undo")
     clear.click(on_clear, where, marks_out, api_name="calibrate_clear")
     load.click(on_load, where, marks_out, api_name="calibrate_load")
@@ -712,5 +720,5 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
         api_name="calibrate_fit",
     )
     save_button.click(
-        on_save, [*where, table, height, overwrite], [status], api_name="calibrate_save"
+        on_save, [*where, table, height, overwrite], [status, block], api_name="calibrate_save"
     )
