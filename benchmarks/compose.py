@@ -133,12 +133,15 @@ def _options_main(args: argparse.Namespace) -> None:
         _backgrounds(folder, args.backgrounds)
         options = dict(OPTIONS)
         if REALDATA_COCO.is_dir():
-            options["decoys (0-3 COCO, real data)"] = {
-                "decoys": {
-                    "annotations": str(REALDATA_COCO / "instances_subset.json"),
-                    "images": str(REALDATA_COCO),
-                    "size_px": [60, 200],
-                }
+            decoys = {
+                "annotations": str(REALDATA_COCO / "instances_subset.json"),
+                "images": str(REALDATA_COCO),
+                "size_px": [60, 200],
+            }
+            options["decoys (0-3 COCO, real data)"] = {"decoys": decoys}
+            options["decoys blended, + the three"] = {
+                **OPTIONS["feather + shadows + colour"],
+                "decoys": {**decoys, "blend": True},
             }
         runs = {name: _Compositor(folder, 1 << 30, **opt) for name, opt in options.items()}
         for c in runs.values():
@@ -161,9 +164,15 @@ def _options_main(args: argparse.Namespace) -> None:
         r = float(np.median(render_rates[name]))
         f = float(np.median(full_rates[name]))
         print(f"{name:34s} {base_r / r - 1:+11.0%} {base_f / f - 1:+13.0%}")
+    print(f"(plain: {base_r:.1f} images/CPU-s plan+render, {base_f:.1f} with encode)")
+    three = "feather + shadows + colour"
+    cost_f = base_f / float(np.median(full_rates[three])) - 1
+    cost_r = base_r / float(np.median(render_rates[three])) - 1
+    verdict = "met" if cost_f < 0.30 else "NOT met"
     print(
-        f"(plain: {base_r:.1f} images/CPU-s plan+render, {base_f:.1f} with encode;"
-        " target: feather + shadows + colour < +30 %)"
+        f"target (feather + shadows + colour < +30 % per generated image, i.e. plan + render +"
+        f" the JPEG encode every image needs): {verdict} at {cost_f:+.0%}; against plan +"
+        f" render alone: {cost_r:+.0%}"
     )
 
 

@@ -117,8 +117,9 @@ def warp_to_roi(
     pre-shrink)."""
     h, w = src.shape[:2]
     x0, y0, rw, rh = roi_of(w, h, scale, rotation_deg, center_xy, homography)
+    # Crop px -> ROI px: 2x3 for a similarity (warpAffine), 3x3 for a homography.
     if homography is None:
-        m = np.vstack([placement_matrix(w, h, scale, rotation_deg, center_xy), [0.0, 0.0, 1.0]])
+        m = placement_matrix(w, h, scale, rotation_deg, center_xy)
     else:
         m = np.array(homography, np.float64)
     image = src
@@ -127,19 +128,21 @@ def warp_to_roi(
         image = np.asarray(cv2.resize(src, (sw, sh), interpolation=cv2.INTER_AREA), np.uint8)
         # cv2.resize maps pixel corners to pixel corners: a pure scale in our frame.
         m = m @ np.array([[w / sw, 0.0, 0.0], [0.0, h / sh, 0.0], [0.0, 0.0, 1.0]])
-    m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ m
     border = (0, 0, 0, 0)
     local: Image
     if homography is None:
+        m[0, 2] -= x0
+        m[1, 2] -= y0
         local = cv2.warpAffine(  # type: ignore[assignment]
             image,
-            to_opencv_affine(m[:2]),
+            to_opencv_affine(m),
             (rw, rh),
             flags=cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=border,
         )
     else:
+        m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ m
         local = cv2.warpPerspective(  # type: ignore[assignment]
             image,
             to_opencv_homography(m),
