@@ -15,11 +15,15 @@ Clicks: the picture is sent at the background's own resolution, or shrunk to at 
 ``SelectData.index`` is the click position in the *sent* picture's pixels, rounded to the
 nearest integer (its frontend undoes the browser's scaling), so ``index * (image size / sent
 size)`` is the click in the background's pixels, pixel-corner frame (CONVENTIONS.md), as a
-float: within half a sent pixel plus the click's own error (about one screen pixel).
+float: within half a sent pixel plus the click's own error (about one screen pixel). For
+sub-pixel placement the zoom shows :data:`ZOOM_WINDOW_PX` background pixels around one point
+enlarged :data:`ZOOM` times (nearest); a click there moves the point to ``origin + index /
+ZOOM``, i.e. to a tenth of a background pixel. ``u, v`` can also be typed in the table.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 from dataclasses import dataclass
@@ -44,7 +48,7 @@ from robcompose.compose.camera import (
     reprojection_summary,
 )
 from robcompose.errors import InputError
-from robcompose.images import Image, read_image, write_bytes_atomic
+from robcompose.images import Image, encode_image, read_image, write_bytes_atomic
 
 CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
 UPLOAD_SET = "calibration"  # uploads/calibration/: backgrounds uploaded in this view
@@ -54,6 +58,7 @@ MAX_GRID_LINES = 400  # per direction: a finer grid is unreadable and slow to dr
 MARK_BGR = (0, 230, 255)  # yellow, outlined in black: visible on light and dark floors
 ZOOM = 10  # the zoom picture's enlargement: clicks there land on 1/10 px steps
 ZOOM_WINDOW_PX = 40  # background pixels across the zoom picture (400 px sent)
+LOSSLESS_MAX_PX = 640 * 480  # pictures up to this many pixels go to the browser as PNG
 
 USAGE = """\
 **Use it in a recipe:** the saved file's `camera:` block goes under the background source whose
@@ -231,15 +236,38 @@ def draw_marks(shown: Image, marks: list[Mark], image_wh: tuple[int, int]) -> Im
     return out
 
 
-def render(project: Project, set_name: str | None, frame: str | None, rows: Any) -> Any:
-    """The background with the table's marks drawn, as the RGB picture sent to the browser;
-    None without a background."""
+def picture_file(project: Project, picture: Image) -> str:
+    """``picture`` (BGR) encoded into ``PROJECT/.cache/calibrate/`` for the browser; its path.
+
+    Up to :data:`LOSSLESS_MAX_PX` pixels as PNG, larger as JPEG (quality 92): the web
+    framework's own PNG encoding of a 1600x1200 frame takes about a second per click
+    (benchmarks/calibrate_view.py). The picture is only for aiming; no label is read from it.
+    """
+    suffix = ".png" if picture.shape[0] * picture.shape[1] <= LOSSLESS_MAX_PX else ".jpg"
+    data = encode_image(picture, suffix, jpeg_quality=92)
+    path = project.cache / "calibrate" / f"{hashlib.sha256(data).hexdigest()[:24]}{suffix}"
+    if not path.is_file():
+        write_bytes_atomic(path, data)
+    return str(path)
+
+
+def render_picture(
+    project: Project, set_name: str | None, frame: str | None, rows: Any
+) -> Image | None:
+    """The background shrunk for the browser with the table's marks drawn (BGR); None
+    without a background."""
     if not set_name or not frame:
         return None
     image = read_image(background_path(project, set_name, frame))
     image_wh = (image.shape[1], image.shape[0])
     shown = cv2.resize(image, shown_size(*image_wh), interpolation=cv2.INTER_AREA)
-    return to_rgb(draw_marks(np.asarray(shown, np.uint8), parse_marks(rows), image_wh))
+    return draw_marks(np.asarray(shown, np.uint8), parse_marks(rows), image_wh)
+
+
+def render(project: Project, set_name: str | None, frame: str | None, rows: Any) -> str | None:
+    """:func:`render_picture` as a file for the picture component; None without one."""
+    picture = render_picture(project, set_name, frame, rows)
+    return None if picture is None else picture_file(project, picture)
 
 
 def add_click(
@@ -672,7 +700,8 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
         background = read_image(background_path(project, set_name, frame))
         fit = fit_marks(parse_marks(rows))
         drawn = check_image(background, fit, grid_cm)
-        return error_report(fit), to_rgb(drawn), camera_block_yaml(fit.h, check_height(height_cm))
+        block = camera_block_yaml(fit.h, check_height(height_cm))
+        return error_report(fit), picture_file(project, drawn), block
 
     @user_errors
     def on_save(
