@@ -9,6 +9,7 @@ is loaded into a recipe and validated with its assets.
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -350,3 +351,32 @@ def test_bad_upload_and_missing_background_are_one_line_errors(
     assert str(err.value) == "background calibration/gone.png: no such frame in the set"
     with pytest.raises(AppError, match=r"^background set 'x/\.\.': must be a plain name"):
         client.predict("x/..", "a.png", _table([]), None, api_name="/calibrate_show")
+
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+ARENA = REALDATA / "overhead-kilobots" / "utils_images_test.png"
+
+
+@pytest.mark.skipif(not ARENA.is_file(), reason="needs ../shared/realdata (overhead-kilobots)")
+def test_real_overhead_photo_clicks_and_zoom(served: tuple[Any, Path, Path]) -> None:
+    """The real 1920x1080 arena photo: sent at 1600x900 (x 5/6), a click's index maps back by
+    1.2 on both axes, and the zoom shows the photo's own pixels around the point."""
+    client, project, _ = served
+    # Over the test server's 2 MiB upload limit: placed in the project folder directly.
+    (project / "uploads" / "arena").mkdir(parents=True)
+    shutil.copyfile(ARENA, project / "uploads" / "arena" / ARENA.name)
+    picture, zoom, info = client.predict(
+        "arena", ARENA.name, _table([]), None, api_name="/calibrate_show"
+    )
+    assert "1920x1080 px (sent at 83%" in info
+    assert _image(picture).shape == (900, 1600, 3)
+    assert zoom is None  # no point yet
+    rows, _, zoom, focus = _click(client, "arena", ARENA.name, [], 1001, 457)
+    assert _rows(rows) == [[1, 1201.2, 548.4, None, None]]
+    assert focus == 1
+    photo = cv2.imread(str(ARENA))
+    x0, y0 = 1201 - 20, 548 - 20
+    shown = _image(zoom)
+    for i, j in ((0, 0), (5, 33), (39, 1)):
+        block = shown[10 * j : 10 * j + 10, 10 * i : 10 * i + 10]
+        assert (block == photo[y0 + j, x0 + i]).all()
