@@ -422,8 +422,11 @@ def error_report(fit: Fit) -> str:
 
 def calibration_text(project: Project, background: Path, fit: Fit, height_cm: float) -> str:
     """The saved file: a comment naming the background, the camera block, the marks."""
-    pairs = [[[m.u, m.v], [m.x_cm, m.y_cm]] for m in fit.marks]
-    marks = yaml.safe_dump({"marked_points": pairs}, default_flow_style=None, sort_keys=False)
+    # One pair per line; PyYAML writes the floats (1e-05 as 1.0e-05, which reads back).
+    marks = "marked_points:\n" + "".join(
+        "  - " + yaml.safe_dump([[m.u, m.v], [m.x_cm, m.y_cm]], default_flow_style=True)
+        for m in fit.marks
+    )
     return (
         f"# Camera calibration of {project.relative(background)} (robcompose workbench).\n"
         "# Put the camera block under backgrounds[].camera of a recipe whose images come from\n"
