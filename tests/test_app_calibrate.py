@@ -78,7 +78,8 @@ def _click(client: Any, set_name: str, frame: str, rows: list[list[Any]], x: int
     return _select(client, "/calibrate_click", [x, y], set_name, frame, _table(rows))
 
 
-def _fit(client: Any, set_name: str, frame: str, rows: list[list[Any]], height: Any = None):  # type: ignore[no-untyped-def]
+def _fit(client: Any, set_name: str, frame: str, rows: list[list[Any]], height: Any = None) -> Any:
+    """Fit with a 10 cm grid step: ``(report line, check picture, camera block YAML)``."""
     return client.predict(set_name, frame, _table(rows), height, 10.0, api_name="/calibrate_fit")
 
 
