@@ -142,3 +142,22 @@ def test_gallery_frames_are_shrunk_only_when_wide() -> None:
     assert out.shape == (600, 800, 3)
     assert out[:, :399].max() == 0
     assert out[:, 401:].min() == 200
+
+
+def test_align_click_is_read_in_the_pixel_corner_frame(tmp_path: Path) -> None:
+    """Gradio reports a click as Math.round of its position in image pixels from the image's
+    edge (the pixel-corner frame): a click 20 px right of the centre of an enlarged 30 x 20
+    crop is heading 0 exactly, 20 px above it 90 (no half-pixel tilt)."""
+    pytest.importorskip("gradio")
+    from apps.workbench.views.align import display_scale, heading_from_click
+    from robcompose.crops.library import NewCrop
+
+    project = Project.open(tmp_path / "p")
+    rgba = np.zeros((20, 30, 4), np.uint8)
+    rgba[..., 3] = 255
+    crop = NewCrop(rgba, "arrow", "a", "manual", "f.png", (0.0, 0.0, 30.0, 20.0), 0.0)
+    (record,) = project.library().add([crop])
+    s = display_scale(30, 20)
+    cx, cy = 15.0 * s, 10.0 * s
+    assert heading_from_click(record.id, cx + 20, cy, project) == pytest.approx(0.0, abs=1e-9)
+    assert heading_from_click(record.id, cx, cy - 20, project) == pytest.approx(90.0, abs=1e-9)

@@ -276,10 +276,11 @@ def draw_floor_grid(
     def seg(a: tuple[float, float], b: tuple[float, float]) -> None:
         pa = apply_homography(h, *a)
         pb = apply_homography(h, *b)
+        # OpenCV draws in pixel-centre coordinates: corner-frame p is p - 0.5 there.
         cv2.line(
             out,
-            (round(pa[0] * 16), round(pa[1] * 16)),
-            (round(pb[0] * 16), round(pb[1] * 16)),
+            (round((pa[0] - 0.5) * 16), round((pa[1] - 0.5) * 16)),
+            (round((pb[0] - 0.5) * 16), round((pb[1] - 0.5) * 16)),
             (0, 220, 0),
             1,
             cv2.LINE_AA,
@@ -293,7 +294,8 @@ def draw_floor_grid(
     for j in range(n_y):
         seg((x0, y0 + j * step_cm), (x1, y0 + j * step_cm))
     for u, v in image_px:
-        cv2.circle(out, (round(u), round(v)), 6, (0, 0, 255), 2, cv2.LINE_AA)
+        centre = (round((u - 0.5) * 16), round((v - 0.5) * 16))
+        cv2.circle(out, centre, 6 * 16, (0, 0, 255), 2, cv2.LINE_AA, shift=4)
     return out
 
 

@@ -81,8 +81,9 @@ def heading_from_click(crop_id: str | None, x: float, y: float, project: Project
     record = project.library().get(crop_id)
     scale = display_scale(record.width, record.height)
     cx, cy = record.width * scale / 2.0, record.height * scale / 2.0
-    # The click lands on a pixel; its centre is the point the user aimed at.
-    dx, dy = (x + 0.5) - cx, (y + 0.5) - cy
+    # Gradio reports Math.round of the click's position in image pixels measured from the
+    # image's left/top edge: that is already the pixel-corner frame (no half-pixel shift).
+    dx, dy = x - cx, y - cy
     if dx == 0 and dy == 0:
         raise InputError("click away from the centre, on the robot's front", where="crop")
     return signed(float(vector_to_heading(dx, dy)))
