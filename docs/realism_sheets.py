@@ -62,13 +62,17 @@ def _sheet(
     *,
     replan: bool = False,
     rows: tuple[int, ...] = ROWS,
+    plain_options: dict[str, Any] | None = None,
 ) -> Path:
     """Sheet ``name``: plans with ``options``, left without them (the same plan without its
-    realism parts, or with ``replan`` the plan of the recipe without the options)."""
+    realism parts, or with ``replan`` the plan of the recipe without the options, or with
+    ``plain_options`` instead)."""
     recipe = parse_recipe(_recipe(**options))
     assets = Assets(recipe)
     planner = Planner(assets)
-    plain_assets = Assets(parse_recipe(_recipe())) if replan else assets
+    replan = replan or plain_options is not None
+    plain_recipe = _recipe(**(plain_options or {}))
+    plain_assets = Assets(parse_recipe(plain_recipe)) if replan else assets
     plain_planner = Planner(plain_assets) if replan else planner
     categories = tuple(recipe.robot_types)
     lines = []
@@ -170,6 +174,13 @@ def main() -> None:
             "size_px": [40, 90],
         }
         print(_sheet("decoys", {"decoys": decoys}))
+        # Left: decoys pasted plainly under the same robots, effects and light; right: blended.
+        looks = {
+            "blending": {"modes": {"feather": 1}, "colour_match": [0.5, 0.7]},
+            "shadows": {"offset": [0.12, 0.18], "strength": [0.5, 0.6]},
+        }
+        blended = {**looks, "decoys": {**decoys, "blend": True}}
+        print(_sheet("decoys_blend", blended, plain_options={**looks, "decoys": decoys}))
     mask.unlink()
     for f in framed.iterdir():
         f.unlink()
