@@ -331,3 +331,10 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
         page.locator("#calibrate-check img").first.wait_for()
         assert "height_cm: 250" in page.locator("#calibrate-yaml").inner_text()
         _shot(page, tmp_path, "workbench-calibrate")
+        # A frame imported into the set on show joins the frame list (the set choice itself
+        # does not change, so only the import's follow-up can refresh it).
+        second = tmp_path / "second.png"
+        cv2.imwrite(str(second), draw_board((400, 300), H_TRUE))
+        _upload(page, "lab", [second])
+        _pick(page, "calibrate-frame", "second.png")
+        _wait_text(page, "#calibrate-info", "400x300 px")

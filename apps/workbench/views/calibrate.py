@@ -724,6 +724,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     where = [set_choice, frame_choice]
     marks_out = [table, image, zoom, focus]
     set_choice.change(on_set, where, [frame_choice])
+    frame_panel.after_import(on_set, where, [frame_choice])  # the shown set may gain frames
     # The folder may have changed since the page was built: refresh the frame list and
     # the picture on every page load (the set choices follow the frames panel's refresh).
     demo.load(on_set, where, [frame_choice]).then(

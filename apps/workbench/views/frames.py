@@ -25,10 +25,16 @@ class FramesPanel:
     status: gr.Markdown
     listing: gr.Markdown
     dropdowns: list[gr.Dropdown] = field(default_factory=list)
+    followers: list[tuple[Any, list[Any], list[Any]]] = field(default_factory=list)
 
     def register(self, dropdown: gr.Dropdown) -> gr.Dropdown:
         self.dropdowns.append(dropdown)
         return dropdown
+
+    def after_import(self, fn: Any, inputs: list[Any], outputs: list[Any]) -> None:
+        """Run ``fn(inputs) -> outputs`` after every import (e.g. a view's frame list of
+        the set it shows, which gains frames without its set choice changing)."""
+        self.followers.append((fn, inputs, outputs))
 
     def wire(self, demo: gr.Blocks) -> None:
         """Connect the import button and the page-load refresh (the folder may have changed
@@ -48,12 +54,14 @@ class FramesPanel:
             updates = [gr.update(choices=choices) for _ in self.dropdowns]
             return (message, summary(project), None, *updates)
 
-        self.button.click(
+        event = self.button.click(
             on_import,
             inputs=[self.set_name, self.files],
             outputs=[self.status, self.listing, self.files, *self.dropdowns],
             api_name="import_frames",
         )
+        for fn, inputs, outputs in self.followers:
+            event.then(fn, inputs, outputs)
 
 
 def summary(project: Project) -> str:
