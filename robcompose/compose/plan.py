@@ -628,6 +628,9 @@ class Planner:
                     rotation,
                     (w, h),
                 )
+                weights = homography[2] @ np.array([[0, w, w, 0], [0, 0, h, h], [1, 1, 1, 1]])
+                if not np.all(weights > 0):  # a corner beyond the camera's horizon: redraw
+                    continue
                 if not r.allow_truncation:
                     corners = homography_points(
                         homography, [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
