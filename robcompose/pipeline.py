@@ -50,7 +50,7 @@ from robcompose.export import get_exporter
 from robcompose.export.base import DatasetInfo, Exporter
 from robcompose.export.coco import MANIFEST_FORMAT, MANIFEST_NAME
 from robcompose.images import Image, encode_image, read_header, write_bytes_atomic
-from robcompose.recipe import Recipe, check_recipe_assets
+from robcompose.recipe import BUILTIN_PREFIX, Recipe, check_recipe_assets, map_paths
 from robcompose.records import Instance, Sample
 
 
@@ -349,10 +349,18 @@ def recipe_record(recipe: Recipe) -> dict[str, Any]:
     return data
 
 
-def _run_record(recipe: Recipe, shard_size: int) -> dict[str, Any]:
+def _run_record(recipe: Recipe, shard_size: int, out: Path) -> dict[str, Any]:
+    """What ``run.json`` records. ``recipe_from_output`` is the recipe with its paths made
+    relative to the output folder ``out``: a project folder moved as a whole (inputs,
+    output and its partial run) still resumes."""
+
+    def from_output(value: str) -> str:
+        return value if value.startswith(BUILTIN_PREFIX) else os.path.relpath(value, out)
+
     return {
         "format": RUN_FORMAT,
         "recipe": recipe_record(recipe),
+        "recipe_from_output": recipe_record(map_paths(recipe, from_output)),
         "robcompose_version": __version__,
         "seed": recipe.seed,
         "shard_size": shard_size,
@@ -368,11 +376,14 @@ def _check_resume(partial: Path, expected: dict[str, Any]) -> int:
         raise OutputError(f"cannot read the interrupted run's record: {exc}", where=path) from exc
     if not isinstance(got, dict) or got.get("format") != RUN_FORMAT:
         raise OutputError("not a robcompose run record", where=path)
+    moved = got.get("recipe_from_output")
     for key, what in (
         ("robcompose_version", "robcompose version"),
         ("seed", "seed"),
         ("recipe", "recipe"),
     ):
+        if key == "recipe" and moved is not None and moved == expected["recipe_from_output"]:
+            continue  # the same inputs at the same place relative to the output
         if got.get(key) != expected[key]:
             detail = ""
             if key == "recipe" and isinstance(got.get("recipe"), dict):
@@ -449,7 +460,7 @@ def generate(
                 "no interrupted run of this output to resume (run without --resume)",
                 where=partial,
             )
-        size = _check_resume(partial, _run_record(recipe, 1))
+        size = _check_resume(partial, _run_record(recipe, 1, out))
         if out.exists() and (out / MANIFEST_NAME).is_file():
             # Killed after the finished dataset was renamed into place: only tidy up.
             shutil.rmtree(partial, ignore_errors=True)
@@ -463,7 +474,9 @@ def generate(
             (partial / PARTS_DIR).mkdir(parents=True)
             write_bytes_atomic(
                 partial / RUN_RECORD,
-                (json.dumps(_run_record(recipe, size), sort_keys=True, indent=1) + "\n").encode(),
+                (
+                    json.dumps(_run_record(recipe, size, out), sort_keys=True, indent=1) + "\n"
+                ).encode(),
             )
         except OSError as exc:
             shutil.rmtree(partial, ignore_errors=True)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -262,18 +262,17 @@ def _resolve(value: str, base: Path) -> str:
     return str(p if p.is_absolute() else (base / p).resolve())
 
 
-def resolve_paths(recipe: Recipe, base_dir: Path) -> Recipe:
-    """The recipe with relative ``library``, background, floor-mask and decoy paths made
-    absolute."""
+def map_paths(recipe: Recipe, fn: Callable[[str], str]) -> Recipe:
+    """The recipe with ``fn`` applied to every file or folder path it holds: ``library``,
+    background and floor-mask paths, decoy annotations and images (``builtin:`` names
+    included; ``fn`` decides what to do with them)."""
     update: dict[str, Any] = {
-        "library": _resolve(recipe.library, base_dir),
+        "library": fn(recipe.library),
         "backgrounds": [
             b.model_copy(
                 update={
-                    "path": _resolve(b.path, base_dir),
-                    "floor_mask": None
-                    if b.floor_mask is None
-                    else _resolve(b.floor_mask, base_dir),
+                    "path": fn(b.path),
+                    "floor_mask": None if b.floor_mask is None else fn(b.floor_mask),
                 }
             )
             for b in recipe.backgrounds
@@ -282,11 +281,17 @@ def resolve_paths(recipe: Recipe, base_dir: Path) -> Recipe:
     if recipe.decoys is not None:
         update["decoys"] = recipe.decoys.model_copy(
             update={
-                "annotations": _resolve(recipe.decoys.annotations, base_dir),
-                "images": _resolve(recipe.decoys.images, base_dir),
+                "annotations": fn(recipe.decoys.annotations),
+                "images": fn(recipe.decoys.images),
             }
         )
     return recipe.model_copy(update=update)
+
+
+def resolve_paths(recipe: Recipe, base_dir: Path) -> Recipe:
+    """The recipe with relative ``library``, background, floor-mask and decoy paths made
+    absolute."""
+    return map_paths(recipe, lambda value: _resolve(value, base_dir))
 
 
 def load_recipe(path: str | Path, *, check_assets: bool = True) -> Recipe:

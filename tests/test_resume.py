@@ -180,6 +180,30 @@ def test_sigkill_of_a_multi_process_run_from_outside(recipe_path: Path, tmp_path
 # ---- refusals ---------------------------------------------------------------------------------
 
 
+def test_a_project_moved_as_a_whole_resumes(tmp_path: Path) -> None:
+    """Recipe (relative paths), inputs, output and its partial run moved together to another
+    folder: --resume continues there and ends equal to a clean run made there; the recorded
+    absolute paths no longer match, the paths relative to the output do."""
+    first = tmp_path / "first"
+    first.mkdir()
+    data = base_recipe(first, count=COUNT, exports=["coco", "yolo"])
+    _killed_run(write_recipe(first, data), first / "ds", "encode", 5)
+    moved = tmp_path / "moved"
+    first.rename(moved)
+    recipe = moved / "recipe.yaml"
+    assert main(_argv(recipe, moved / "ds", "--resume")) == 0
+    assert not partial_dir(moved / "ds").exists()
+    assert main(_argv(recipe, moved / "clean")) == 0
+    assert hashes(moved / "ds") == hashes(moved / "clean")
+    # Inputs moved away from an output that stayed: neither record matches, refused.
+    _killed_run(recipe, moved / "again", "encode", 5)
+    inputs = tmp_path / "inputs"
+    inputs.mkdir()
+    for name in ("recipe.yaml", "lib", "bg_black", "bg_noise"):
+        (moved / name).rename(inputs / name)
+    assert main(_argv(inputs / "recipe.yaml", moved / "again", "--resume")) == 1
+
+
 @pytest.fixture
 def interrupted(recipe_path: Path, tmp_path: Path) -> Path:
     out = tmp_path / "ds"
