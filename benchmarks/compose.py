@@ -143,6 +143,20 @@ def _options_main(args: argparse.Namespace) -> None:
                 **OPTIONS["feather + shadows + colour"],
                 "decoys": {**decoys, "blend": True},
             }
+        # A camera tilted over a 400 x 300 cm floor (about 4 px per cm: robots of 25-50 cm
+        # and 20 cm tall paste at about the plain rows' 100-200 px), every robot warped by
+        # its top plane's homography. (Placed by floor position: other robots than the
+        # plain rows', of about the same sizes, so this row is indicative only.)
+        floor = [(0.0, 0.0), (400.0, 0.0), (400.0, 300.0), (0.0, 300.0)]
+        seen = [(120.0, 80.0), (1480.0, 60.0), (1560.0, 1150.0), (40.0, 1180.0)]
+        camera = {"points": [[list(p), list(f)] for p, f in zip(seen, floor, strict=True)]}
+        physical = {"size_px": [100, 200], "physical": {"size_cm": [25, 50], "height_cm": 20}}
+        options["camera (perspective warp)"] = {
+            "backgrounds": [
+                {"name": "bench", "path": str(folder), "camera": {**camera, "height_cm": 250}}
+            ],
+            "robot_types": {t: physical for t in ("sphero", "copter", "youbot")},
+        }
         runs = {name: _Compositor(folder, 1 << 30, **opt) for name, opt in options.items()}
         for c in runs.values():
             c.run(args.backgrounds, start=0)  # warm-up: caches filled, decoys loaded
