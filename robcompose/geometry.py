@@ -142,6 +142,17 @@ def homography_points(matrix: ArrayLike, points: ArrayLike) -> FloatArray:
     return np.asarray(v[..., :2] / v[..., 2:3], np.float64)
 
 
+def homography_jacobian(matrix: ArrayLike, x: float, y: float) -> FloatArray:
+    """2x2 derivative of the map ``matrix`` (3x3 homography) at ``(x, y)``:
+    ``(M[:2, :2] - u M[2, :2]) / w`` with ``(u, w)`` the mapped point and its homogeneous
+    weight."""
+    m = np.asarray(matrix, dtype=np.float64).reshape(3, 3)
+    v = m @ np.array([x, y, 1.0])
+    w = v[2]
+    u = v[:2] / w
+    return np.asarray((m[:2, :2] - np.outer(u, m[2, :2])) / w, np.float64)
+
+
 def rotated_bounds(
     width: float, height: float, rotation_deg: float, scale: float = 1.0
 ) -> tuple[float, float]:

@@ -40,31 +40,68 @@ larger one is refused from its header, before any pixel buffer is allocated."""
 
 @dataclass(frozen=True)
 class ImageHeader:
-    """What a PNG or JPEG header says: size in pixels and whether it stores alpha
-    (PNG colour types 4 and 6, or a ``tRNS`` transparency chunk)."""
+    """What a PNG or JPEG header says: size in pixels as displayed (after the EXIF
+    orientation), whether it stores alpha (PNG colour types 4 and 6, or a ``tRNS``
+    transparency chunk) and whether it is grey (PNG colour types 0 and 4, one-component
+    JPEG)."""
 
     width: int
     height: int
     alpha: bool
+    grey: bool = False
 
 
 def read_header(data: bytes) -> ImageHeader | None:
     """Parse the header at the start of a PNG or JPEG file (the first 64 KiB suffice);
     None for other formats or when the size is not within ``data``."""
+    # Decoding applies the EXIF orientation (read_image): 5-8 turn the frame by 90 degrees.
+    turned = exif_orientation(data) >= 5
     if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 26:
         width, height = struct.unpack(">II", data[16:24])
         colour_type = data[25]
         idat = data.find(b"IDAT")
         trns = data.find(b"tRNS", 0, idat if idat >= 0 else len(data))
-        return ImageHeader(width, height, colour_type in (4, 6) or trns >= 0)
+        w, h = (height, width) if turned else (width, height)
+        return ImageHeader(w, h, colour_type in (4, 6) or trns >= 0, colour_type in (0, 4))
     if data[:2] == b"\xff\xd8":
         size = _jpeg_size(data)
         if size is None:
             return None
-        # Decoding applies the EXIF orientation (read_image): 5-8 turn the frame by 90 deg.
-        w, h = (size[1], size[0]) if jpeg_orientation(data) >= 5 else size
-        return ImageHeader(w, h, False)
+        w, h, components = size
+        w, h = (h, w) if turned else (w, h)
+        return ImageHeader(w, h, False, components == 1)
     return None
+
+
+def exif_orientation(data: bytes) -> int:
+    """The EXIF Orientation (1-8; 1 = as stored) of a JPEG (APP1), PNG (``eXIf`` chunk),
+    TIFF (its first IFD) or WebP (``EXIF`` chunk) from its first bytes; 1 when there is
+    none or it cannot be read. OpenCV applies it when decoding in colour or grey mode."""
+    if data[:2] == b"\xff\xd8":
+        return jpeg_orientation(data)
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        i = 8
+        while i + 8 <= len(data):
+            (length,) = struct.unpack(">I", data[i : i + 4])
+            kind = data[i + 4 : i + 8]
+            if kind == b"eXIf":
+                return _tiff_orientation(data[i + 8 : i + 8 + length])
+            if kind in (b"IDAT", b"IEND"):
+                break
+            i += 12 + length
+        return 1
+    if data[:4] in (b"II*\x00", b"MM\x00*"):
+        return _tiff_orientation(data)
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        i = 12
+        while i + 8 <= len(data):
+            kind, length = data[i : i + 4], struct.unpack("<I", data[i + 4 : i + 8])[0]
+            if kind == b"EXIF":
+                payload = data[i + 8 : i + 8 + length]
+                return _tiff_orientation(payload.removeprefix(b"Exif\x00\x00"))
+            i += 8 + length + (length & 1)
+        return 1
+    return 1
 
 
 def jpeg_orientation(data: bytes) -> int:
@@ -100,8 +137,9 @@ def _tiff_orientation(tiff: bytes) -> int:
     return 1
 
 
-def _jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """Width and height from a JPEG's first SOF marker (None if not within ``data``)."""
+def _jpeg_size(data: bytes) -> tuple[int, int, int] | None:
+    """Width, height and number of colour components from a JPEG's first SOF marker (None
+    if not within ``data``)."""
     i = 2
     while i + 9 < len(data):
         if data[i] != 0xFF:
@@ -113,7 +151,7 @@ def _jpeg_size(data: bytes) -> tuple[int, int] | None:
         length = struct.unpack(">H", data[i + 2 : i + 4])[0]
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
             h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-            return w, h
+            return w, h, data[i + 9] if i + 9 < len(data) else 3
         i += 2 + length
     return None
 
@@ -157,8 +195,11 @@ def read_image(
     data = np.fromfile(str(p), dtype=np.uint8)
     header = read_header(data[: 1 << 16].tobytes())
     check_pixel_limit(header, p)
-    if recording and data[:2].tobytes() == b"\xff\xd8":
-        check_recording(p, orientation=jpeg_orientation(data[: 1 << 16].tobytes()))
+    if recording:
+        head = data[: 1 << 16].tobytes()
+        check_recording(
+            p, orientation=exif_orientation(head), grey=header is not None and header.grey
+        )
     if opaque and header is not None and header.alpha:
         _check_opaque(p, data)
     try:
@@ -181,33 +222,36 @@ def read_image(
 
 
 def check_recording(
-    path: Path, *, stored: NDArray[np.generic] | None = None, orientation: int = 1
+    path: Path,
+    *,
+    stored: NDArray[np.generic] | None = None,
+    orientation: int = 1,
+    grey: bool = False,
 ) -> None:
     """Refuse a setup-recording frame that is not what a colour camera stores: 16-bit
     (robcompose cannot know how the camera scaled 10-, 12- or 16-bit values), grey (the
     stage-2 network reads identities from LED colours), or EXIF-rotated (headings and masks
     refer to the pixels as stored, which viewers show turned). ``stored``: the image decoded
-    as stored; ``orientation``: a JPEG's EXIF Orientation. Backgrounds of generated frames
+    as stored; ``orientation``: its EXIF Orientation; ``grey``: its header says grey (also
+    grey with alpha, which decodes to four channels). Backgrounds of generated frames
     are not recordings: they accept all three (decoded as a viewer shows them)."""
     if orientation != 1:
         raise InputError(
-            f"JPEG with EXIF orientation {orientation} (viewers show it turned): a recording's "
+            f"EXIF orientation {orientation} (viewers show the image turned): a recording's "
             "masks and headings refer to its stored pixels; rotate the pixels and drop the "
-            "tag first (e.g. exiftran -ai FILE)",
+            "tag first (e.g. mogrify -auto-orient FILE, or exiftran -ai FILE for a JPEG)",
             where=path,
         )
-    if stored is None:
-        return
-    if stored.dtype != np.uint8:
-        raise InputError(
-            f"{stored.dtype.itemsize * 8}-bit image: setup recordings must be 8-bit colour "
-            "frames (convert it to 8 bits with your camera's own scaling first)",
-            where=path,
-        )
-    if stored.ndim == 2 or stored.shape[2] == 1:
+    if grey or (stored is not None and (stored.ndim == 2 or stored.shape[2] == 1)):
         raise InputError(
             "grey (single-channel) image: setup recordings must be colour frames (identities "
             "are read from the robots' colours); record in colour",
+            where=path,
+        )
+    if stored is not None and stored.dtype != np.uint8:
+        raise InputError(
+            f"{stored.dtype.itemsize * 8}-bit image: setup recordings must be 8-bit colour "
+            "frames (convert it to 8 bits with your camera's own scaling first)",
             where=path,
         )
 

@@ -354,8 +354,13 @@ def _run_record(recipe: Recipe, shard_size: int, out: Path) -> dict[str, Any]:
     relative to the output folder ``out``: a project folder moved as a whole (inputs,
     output and its partial run) still resumes."""
 
+    # Both sides through symlinks as the recipe's paths are (they are resolved on loading).
+    real_out = os.path.realpath(out)
+
     def from_output(value: str) -> str:
-        return value if value.startswith(BUILTIN_PREFIX) else os.path.relpath(value, out)
+        if value.startswith(BUILTIN_PREFIX):
+            return value
+        return os.path.relpath(os.path.realpath(value), real_out)
 
     return {
         "format": RUN_FORMAT,

@@ -12,12 +12,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from badinputs.corpus import CASES, exif_rotated_jpeg, noise, png_bytes
+from badinputs.corpus import CASES, exif_rotated_jpeg, exif_rotated_png, noise, png_bytes
 from composekit import base_recipe, recipe_from
 
 from robcompose.cli import main
 from robcompose.compose.assets import decode_for_size, probe_image_size
-from robcompose.images import jpeg_orientation, read_image
+from robcompose.images import exif_orientation, jpeg_orientation, read_image
 from robcompose.pipeline import generate
 
 
@@ -91,6 +91,19 @@ def test_sixteen_bit_and_grey_backgrounds_equal_their_eight_bit_colour_twins(
     assert frames["bg_16"] == frames["bg_ref"]
     assert frames["bg_grey"] == frames["bg_grey_ref"]
     assert frames["bg_grey"] != frames["bg_ref"]
+
+
+def test_exif_rotated_png_background_is_decoded_upright(tmp_path: Path) -> None:
+    """A PNG's eXIf orientation is applied like a JPEG's: decoded upright, and the header
+    probe gives the displayed size (what floor masks and cameras are framed in)."""
+    upright = _gradient(200, 150)
+    path = tmp_path / "rotated.png"
+    path.write_bytes(exif_rotated_png(cv2.rotate(upright, cv2.ROTATE_90_COUNTERCLOCKWISE), 6))
+    assert exif_orientation(path.read_bytes()) == 6
+    assert probe_image_size(path) == (200, 150)
+    image = read_image(path)
+    assert image.shape == (150, 200, 3)
+    assert np.abs(image.astype(float) - upright).mean() < 2.0
 
 
 @pytest.mark.parametrize("target", [(200, 150), (50, 36)])  # full and DCT-reduced decode

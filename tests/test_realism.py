@@ -1194,6 +1194,49 @@ def test_camera_foreshortens_tall_robots_as_opencv_projects_them(tmp_path: Path)
     assert np.mean(ious) > np.mean(flat_ious) + 0.08, (np.mean(ious), np.mean(flat_ious))
 
 
+def test_top_plane_warp_refuses_tops_behind_the_camera() -> None:
+    """A robot top 240 cm up under a camera 250 cm up, tilted 40 degrees: top_plane_warp
+    returns None exactly when a corner of the top lies behind the camera (depth <= 0 in
+    the camera frame, from R and t), and otherwise maps the corners where cv2.projectPoints
+    puts them."""
+    from robcompose.compose.camera import height_factor, posed_camera, top_plane_warp
+
+    k, rvec, tvec = _tilted_pose(40.0)
+    k = k * np.array([[0.4], [0.4], [1.0]])  # a wide lens: fx = fy = 200
+    h, height, nadir = posed_camera(k, rvec.tolist(), tvec.tolist())
+    foot = apply_homography(np.linalg.inv(h), *nadir)
+    r, _ = cv2.Rodrigues(rvec)
+    z = 240.0
+    factor = height_factor(height, z)
+    outline = [(0.0, 0.0), (40.0, 0.0), (40.0, 20.0), (0.0, 20.0)]
+    refused = accepted = 0
+    for fx in np.linspace(60.0, 140.0, 9):
+        for fy in np.linspace(40.0, 120.0, 9):
+            got = top_plane_warp(h, (fx, fy), foot, factor, 0.5, 30.0, (40, 20))
+            # The top's corners in 3D, by the returned floor heading (or both unmirrored
+            # sides when refused: any behind the camera is enough).
+            if got is None:
+                d = [np.array([math.cos(a), math.sin(a)]) for a in np.linspace(0, 2 * math.pi, 16)]
+            else:
+                a = math.radians(got[1])
+                d = [np.array([math.cos(a), math.sin(a)])]
+            depths = []
+            for front in d:
+                side = np.array([-front[1], front[0]])
+                for u, v in outline:
+                    for sign in (1.0, -1.0):
+                        xy = np.array([fx, fy]) + 0.5 * ((u - 20) * front + sign * (v - 10) * side)
+                        depths.append(float((r @ np.array([*xy, z]) + tvec)[2]))
+            if got is None:
+                refused += 1
+                assert min(depths) <= 0.0, (fx, fy)
+            else:
+                accepted += 1
+                assert min(depths) > 0.0, (fx, fy)
+    assert refused > 0
+    assert accepted > 0
+
+
 def pixels_per_cm_at_top(
     k: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, x: float, y: float, z: float
 ) -> float:

@@ -158,7 +158,7 @@ class Project:
                     f"file is {size} bytes, over the upload limit of {self.max_upload_bytes}",
                     where=src.name,
                 )
-            read_image(src, recording=True)
+            read_image(src, opaque=True, recording=True)
             if name in names or (folder / name).exists():
                 raise InputError("a frame of this name is already in the set", where=name)
             names.append(name)

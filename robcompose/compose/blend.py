@@ -379,9 +379,10 @@ def tent_blur(image: Image, sigma: float) -> Image:
 
 SHADOW_SIGMA_PER_LEVEL = 1.0
 """Shadows are blurred at 1/k resolution, k = floor(sigma / this) rounded down to odd (at
-most :data:`SHADOW_MAX_REDUCTION`): one alpha sample per k x k block, a tent of std >= 1.4
-low-res pixels and the bilinear enlargement give a smooth layer with no visible steps, at
-about 1/k^2 of the full-resolution blur's cost."""
+most :data:`SHADOW_MAX_REDUCTION`): one alpha sample per k x k block, a tent of std >= 0.9
+low-res pixels and the bilinear enlargement give a smooth layer with no visible steps
+(tested against a full-resolution Gaussian from sigma 2 to 16 px), at about 1/k^2 of the
+full-resolution blur's cost."""
 SHADOW_MAX_REDUCTION = 7
 
 

@@ -10,9 +10,11 @@ camera and ``k = height_cm / (height_cm - z)`` (similar triangles along the vert
 appears at ``H(F')``, and a small object there ``k`` times larger than ``H``'s local scale at
 ``F'``: exact for any pinhole camera, tilted or not, given the nadir.
 
-The floor heading of a robot is the direction of its front on the floor: the image heading
-vector (CONVENTIONS.md) at its base point mapped through ``H^-1``, as degrees from floor +X
-towards floor +Y, in [0, 360).
+A robot's crop is its top, a plane at height ``z``: it is pasted through that plane's
+homography (:func:`top_plane_warp`), foreshortened as the camera sees it. Its floor heading is
+the direction of its front on the floor: the image heading vector (CONVENTIONS.md) at the
+crop's centre mapped back by the Jacobian of ``H^-1`` there (the top plane's directions are
+the floor's), as degrees from floor +X towards floor +Y, in [0, 360).
 """
 
 from __future__ import annotations
@@ -25,7 +27,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robcompose.errors import RecipeError
-from robcompose.geometry import heading_to_vector, homography_points, normalize_heading
+from robcompose.geometry import (
+    heading_to_vector,
+    homography_jacobian,
+    homography_points,
+    normalize_heading,
+)
 from robcompose.realism import CameraSpec
 
 Matrix = NDArray[np.float64]
@@ -111,19 +118,10 @@ def apply_homography(h: Matrix, x: float, y: float) -> tuple[float, float]:
     return float(u), float(v)
 
 
-def jacobian(h: Matrix, x: float, y: float) -> Matrix:
-    """2x2 derivative of the map ``h`` at ``(x, y)``: ``(H[:2, :2] - u H[2, :2]) / w`` with
-    ``(u, w)`` the mapped point and its homogeneous weight."""
-    v = h @ np.array([x, y, 1.0])
-    w = v[2]
-    u = v[:2] / w
-    return np.asarray((h[:2, :2] - np.outer(u, h[2, :2])) / w, np.float64)
-
-
 def pixels_per_cm(h: Matrix, floor_x: float, floor_y: float) -> float:
     """Image pixels per floor centimetre at a floor point: ``sqrt(|det J|)`` of the floor ->
     image map's Jacobian there (the geometric mean of its two local scales)."""
-    return float(math.sqrt(abs(np.linalg.det(jacobian(h, floor_x, floor_y)))))
+    return float(math.sqrt(abs(np.linalg.det(homography_jacobian(h, floor_x, floor_y)))))
 
 
 def window_transform(sx: float, sy: float, ox: float, oy: float) -> Matrix:
@@ -156,7 +154,7 @@ def floor_heading(h_inv: Matrix, point_px: tuple[float, float], heading_deg: flo
     """Floor heading (degrees from floor +X towards +Y, [0, 360)) of the image direction
     with heading ``heading_deg`` at image point ``point_px``; ``h_inv`` maps image -> floor
     (the direction is mapped by its Jacobian there)."""
-    dx, dy = jacobian(h_inv, *point_px) @ heading_to_vector(heading_deg)
+    dx, dy = homography_jacobian(h_inv, *point_px) @ heading_to_vector(heading_deg)
     return float(normalize_heading(math.degrees(math.atan2(dy, dx))))
 
 
@@ -183,8 +181,9 @@ def top_plane_warp(
     cm_per_crop_px: float,
     heading_deg: float,
     crop_size: tuple[int, int],
-) -> tuple[Matrix, float]:
-    """Where the camera sees a crop of a robot's top: ``(M, floor_heading_deg)``.
+) -> tuple[Matrix, float] | None:
+    """Where the camera sees a crop of a robot's top: ``(M, floor_heading_deg)``, or None
+    when part of it would be behind the camera (beyond its horizon).
 
     The crop (``crop_size`` = (w, h) px, aligned: front along +x) is the robot's top, a flat
     plane ``factor`` (:func:`height_factor`) above the floor point ``floor_xy`` cm, at
@@ -202,7 +201,7 @@ def top_plane_warp(
         [[k, 0.0, foot_xy[0] * (1.0 - k)], [0.0, k, foot_xy[1] * (1.0 - k)], [0.0, 0.0, 1.0]]
     )
     top = h @ scale_about_foot  # top-plane floor cm -> image px
-    jac = jacobian(top, fx, fy)
+    jac = homography_jacobian(top, fx, fy)
     dx, dy = np.linalg.solve(jac, heading_to_vector(heading_deg))
     norm = math.hypot(dx, dy)
     c, s = dx / norm, dy / norm
@@ -214,6 +213,12 @@ def top_plane_warp(
     crop_to_floor[:2, :2] = lin
     crop_to_floor[:2, 2] = np.array([fx, fy]) - lin @ centre
     m = top @ crop_to_floor
+    # In front of the camera: every corner's homogeneous weight has the sign of the floor
+    # point below the camera (always in view; the scaling about it leaves it fixed).
+    front = np.sign((h @ np.array([foot_xy[0], foot_xy[1], 1.0]))[2])
+    weights = m[2] @ np.array([[0.0, w, w, 0.0], [0.0, 0.0, hh, hh], [1.0, 1.0, 1.0, 1.0]])
+    if not np.all(np.sign(weights) == front):
+        return None
     heading_floor = float(normalize_heading(math.degrees(math.atan2(s, c))))
     return np.asarray(m / m[2, 2], np.float64), heading_floor
 

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from pycocotools import mask as mask_utils
 
 from robcompose.geometry import (
+    homography_jacobian,
     homography_points,
     rotated_bounds,
     rotation_matrix,
@@ -113,8 +114,7 @@ def warp_to_roi(
 
     The placement is the similarity of :func:`placement_matrix`, or, with ``homography``
     (3x3 crop px -> frame px, e.g. a camera's view of a robot's top), that projective map;
-    ``scale`` is then its local scale at the crop's centre (only used to decide the
-    pre-shrink)."""
+    ``scale`` is then unused (the pre-shrink follows the homography's local scales)."""
     h, w = src.shape[:2]
     x0, y0, rw, rh = roi_of(w, h, scale, rotation_deg, center_xy, homography)
     # Crop px -> ROI px: 2x3 for a similarity (warpAffine), 3x3 for a homography.
@@ -122,9 +122,16 @@ def warp_to_roi(
         m = placement_matrix(w, h, scale, rotation_deg, center_xy)
     else:
         m = np.array(homography, np.float64)
+    # The pre-shrink: by the scale of a similarity; for a homography (anisotropic where the
+    # camera foreshortens) to its larger local scale at the centre, when the smaller one is
+    # below the limit, so that no axis is enlarged again by the warp.
+    shrink = scale if scale < PRESCALE_BELOW else None
+    if homography is not None:
+        big, small = np.linalg.svd(homography_jacobian(m, w / 2.0, h / 2.0), compute_uv=False)
+        shrink = float(big) if small < PRESCALE_BELOW and big < 1.0 else None
     image = src
-    if scale < PRESCALE_BELOW:
-        sw, sh = max(1, round(w * scale)), max(1, round(h * scale))
+    if shrink is not None:
+        sw, sh = max(1, round(w * shrink)), max(1, round(h * shrink))
         image = np.asarray(cv2.resize(src, (sw, sh), interpolation=cv2.INTER_AREA), np.uint8)
         # cv2.resize maps pixel corners to pixel corners: a pure scale in our frame.
         m = m @ np.array([[w / sw, 0.0, 0.0], [0.0, h / sh, 0.0], [0.0, 0.0, 1.0]])

@@ -619,7 +619,7 @@ class Planner:
                 )
                 px = pose.size_cm * pixels_per_cm(cam.h, *ray) * pose.factor
                 scale = px / max(w, h)
-                homography, heading_floor = top_plane_warp(
+                seen = top_plane_warp(
                     cam.h,
                     (fx, fy),
                     apply_homography(cam.h_inv, *cam.nadir),
@@ -628,16 +628,20 @@ class Planner:
                     rotation,
                     (w, h),
                 )
-                weights = homography[2] @ np.array([[0, w, w, 0], [0, 0, h, h], [1, 1, 1, 1]])
-                if not np.all(weights > 0):  # a corner beyond the camera's horizon: redraw
+                if seen is None:  # part of its top behind the camera: redraw
                     continue
-                if not r.allow_truncation:
-                    corners = homography_points(
-                        homography, [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
-                    )
-                    lo, hi = corners.min(axis=0), corners.max(axis=0)
-                    if lo[0] < 0 or lo[1] < 0 or hi[0] > width or hi[1] > height:
+                homography, heading_floor = seen
+                corners = homography_points(homography, [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)])
+                lo, hi = corners.min(axis=0), corners.max(axis=0)
+                if r.allow_truncation:
+                    # Near the horizon a crop grows without bound: keep it meeting the frame
+                    # and no larger than the frame.
+                    if hi[0] <= 0 or hi[1] <= 0 or lo[0] >= width or lo[1] >= height:
                         continue
+                    if (hi[0] - lo[0]) * (hi[1] - lo[1]) > width * height:
+                        continue
+                elif lo[0] < 0 or lo[1] < 0 or hi[0] > width or hi[1] > height:
+                    continue
                 floor = (fx, fy, pose.altitude_cm, heading_floor)
             else:
                 if r.allow_truncation:

@@ -445,3 +445,45 @@ def _(tmp: Path) -> Case:
         "--heading", "0", "--out", str(tmp / "lib"),
     ]  # fmt: skip
     return Case(argv, "empty_floor.png")
+
+
+def _exif_tiff(orientation: int) -> bytes:
+    """A little-endian TIFF block with one IFD entry: Orientation (0x0112) = ``orientation``."""
+    tiff = b"II*\x00" + struct.pack("<I", 8) + struct.pack("<H", 1)
+    return tiff + struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack("<I", 0)
+
+
+def exif_rotated_png(image: np.ndarray, orientation: int) -> bytes:
+    """PNG of ``image`` (stored pixels) with an ``eXIf`` chunk (PNG 1.5) before its data."""
+    plain = png_bytes(image)
+    idat = plain.index(b"IDAT") - 4
+    return plain[:idat] + _png_chunk(b"eXIf", _exif_tiff(orientation)) + plain[idat:]
+
+
+def grey_alpha_png(grey: np.ndarray) -> bytes:
+    """An 8-bit grey + alpha PNG (colour type 4, fully opaque), written by hand: OpenCV
+    writes no two-channel PNG (and decodes this one to four channels)."""
+    h, w = grey.shape
+    pairs = np.stack([grey, np.full_like(grey, 255)], axis=2).reshape(h, 2 * w)
+    raw = b"".join(b"\x00" + row.tobytes() for row in pairs)
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 4, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _png_chunk(b"IHDR", ihdr)
+        + _png_chunk(b"IDAT", zlib.compress(raw))
+        + _png_chunk(b"IEND", b"")
+    )
+
+
+@case("frame_exif_rotated_png")
+def _(tmp: Path) -> Case:
+    stored = cv2.rotate(_frame_pixels(), cv2.ROTATE_90_COUNTERCLOCKWISE)
+    frames = _replace_frame(tmp, exif_rotated_png(stored, 6))
+    return Case(_manual(tmp, _square_mask(), frames), "frame_1.png")
+
+
+@case("frame_grey_alpha_png")
+def _(tmp: Path) -> Case:
+    grey = cv2.cvtColor(_frame_pixels(), cv2.COLOR_BGR2GRAY)
+    frames = _replace_frame(tmp, grey_alpha_png(grey))
+    return Case(_manual(tmp, _square_mask(), frames), "frame_1.png")
