@@ -5,13 +5,25 @@ count: 100
 image_size: [640, 480]
 library: builtin:demo/crops
 backgrounds:
-  - {name: lab, path: builtin:demo/lab-floor, weight: 1}
+  # The lab floor seen by a tilted ceiling camera: four floor marks (image px of the 512 x 512
+  # source images = floor cm), the camera 250 cm up. Robots on it are placed by floor
+  # position and pasted through the camera's view of their top (docs/realism.md).
+  - name: lab
+    path: builtin:demo/lab-floor
+    weight: 1
+    camera:
+      points:
+        - [[60, 40], [0, 0]]
+        - [[452, 40], [200, 0]]
+        - [[500, 500], [200, 150]]
+        - [[12, 500], [0, 150]]
+      height_cm: 250
   - {name: general, path: builtin:demo/photos, weight: 1}
 robots_per_image: [1, 4]
-robot_types:
-  sphero: {size_px: [40, 60]}
-  copter: {size_px: [70, 100]}
-  youbot: {size_px: [80, 120]}
+robot_types:  # size_px on sources without a camera, physical sizes on the lab floor
+  sphero: {size_px: [40, 60], physical: {size_cm: [14, 16], height_cm: 7}}
+  copter: {size_px: [70, 100], physical: {size_cm: [26, 30], altitude_cm: [20, 80]}}
+  youbot: {size_px: [80, 120], physical: {size_cm: [33, 37], height_cm: 30}}
 splits: {train: 0.8, val: 0.2}
 exports: [coco]
 image_format: jpg

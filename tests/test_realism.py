@@ -1285,3 +1285,4 @@ def test_example_recipe_parses() -> None:
     assert recipe.blending is not None
     assert recipe.shadows is not None
     assert recipe.allow_truncation
+    assert recipe.backgrounds[0].camera is not None
