@@ -146,6 +146,14 @@ def make_coco(root: Path) -> Path:
     return path
 
 
+def coco_decoys(tmp: Path, **kw: Any) -> dict[str, Any]:
+    """The recipe's ``decoys`` block over the code-made COCO file of :func:`make_coco` (made
+    under ``tmp/coco``), its size filter lowered for the tiny objects; ``kw`` adds keys."""
+    coco = make_coco(tmp / "coco")
+    images = str(tmp / "coco" / "imgs")
+    return {"annotations": str(coco), "images": images, "min_area_px": 50, **kw}
+
+
 def decoy_spec(**kw: Any) -> DecoySpec:
     return DecoySpec.model_validate(kw)
 
@@ -219,15 +227,9 @@ def test_options_off_leave_manifest_recipe_and_plans_as_before(tmp_path: Path) -
 
 
 def test_plan_json_round_trip_with_every_option(tmp_path: Path) -> None:
-    coco = make_coco(tmp_path / "coco")
     data = arrow_recipe(
         tmp_path,
-        decoys={
-            "annotations": str(coco),
-            "images": str(tmp_path / "coco" / "imgs"),
-            "per_image": [2, 2],
-            "min_area_px": 50,
-        },
+        decoys=coco_decoys(tmp_path, per_image=[2, 2]),
         blending={"modes": {"feather": 1, "motion": 1}, "colour_match": [0.2, 0.4]},
         shadows={},
     )
@@ -295,19 +297,16 @@ def test_decoy_errors_name_the_field(tmp_path: Path) -> None:
 
 
 def test_decoys_unlabelled_and_cover_limit_measured(tmp_path: Path) -> None:
-    coco = make_coco(tmp_path / "coco")
     data = arrow_recipe(
         tmp_path,
-        decoys={
-            "annotations": str(coco),
-            "images": str(tmp_path / "coco" / "imgs"),
-            "per_image": [4, 6],
-            "size_px": [40, 70],
-            "min_area_px": 50,
-            "categories": ["thing"],
-            "above_probability": 1.0,
-            "max_robot_cover": 0.15,
-        },
+        decoys=coco_decoys(
+            tmp_path,
+            per_image=[4, 6],
+            size_px=[40, 70],
+            categories=["thing"],
+            above_probability=1.0,
+            max_robot_cover=0.15,
+        ),
         min_visible_fraction=0.5,
     )
     assets = Assets(recipe_from(tmp_path, data))
@@ -334,16 +333,9 @@ def test_decoys_unlabelled_and_cover_limit_measured(tmp_path: Path) -> None:
 
 
 def test_decoys_beneath_never_change_labels(tmp_path: Path) -> None:
-    coco = make_coco(tmp_path / "coco")
     data = arrow_recipe(
         tmp_path,
-        decoys={
-            "annotations": str(coco),
-            "images": str(tmp_path / "coco" / "imgs"),
-            "per_image": [3, 3],
-            "min_area_px": 50,
-            "above_probability": 0.0,
-        },
+        decoys=coco_decoys(tmp_path, per_image=[3, 3], above_probability=0.0),
     )
     assets = Assets(recipe_from(tmp_path, data))
     planner = Planner(assets)
@@ -358,16 +350,8 @@ def test_decoys_beneath_never_change_labels(tmp_path: Path) -> None:
 def test_blended_decoys_cast_shadows_and_keep_robot_labels(tmp_path: Path) -> None:
     """decoys.blend: decoys get the image's shadows and the blending draws; robots keep their
     placements, effects and labels; decoy shadows are measured on a white floor."""
-    coco = make_coco(tmp_path / "coco")
     write_image(tmp_path / "bg_white" / "bg_0.png", np.full((160, 200, 3), 255, np.uint8))
-    decoys = {
-        "annotations": str(coco),
-        "images": str(tmp_path / "coco" / "imgs"),
-        "per_image": [2, 3],
-        "size_px": [40, 60],
-        "min_area_px": 50,
-        "above_probability": 0.0,
-    }
+    decoys = coco_decoys(tmp_path, per_image=[2, 3], size_px=[40, 60], above_probability=0.0)
     common = {
         "backgrounds": [{"name": "white", "path": "bg_white"}],
         "shadows": {"offset": [0.2, 0.25], "blur": [0.02, 0.03], "strength": [0.6, 0.6]},
@@ -696,18 +680,11 @@ def test_realism_kernels_do_not_depend_on_opencv_threads() -> None:
 
 
 def _all_options(tmp_path: Path, seed: int = 5) -> dict[str, Any]:
-    coco = make_coco(tmp_path / "coco")
     return arrow_recipe(
         tmp_path,
         seed=seed,
         backgrounds=[{"name": "noise", "path": "bg_noise"}],
-        decoys={
-            "annotations": str(coco),
-            "images": str(tmp_path / "coco" / "imgs"),
-            "per_image": [1, 3],
-            "min_area_px": 50,
-            "blend": True,
-        },
+        decoys=coco_decoys(tmp_path, per_image=[1, 3], blend=True),
         blending={
             "modes": {"alpha": 1, "feather": 1, "poisson": 1, "motion": 1},
             "match_sharpness": True,
@@ -1033,13 +1010,7 @@ def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> Non
 def test_labelled_decoys_for_analysis(tmp_path: Path) -> None:
     from robcompose.pipeline import Compositor
 
-    coco = make_coco(tmp_path / "coco")
-    spec = {
-        "annotations": str(coco),
-        "images": str(tmp_path / "coco" / "imgs"),
-        "per_image": [2, 3],
-        "min_area_px": 50,
-    }
+    spec = coco_decoys(tmp_path, per_image=[2, 3])
     data = arrow_recipe(tmp_path, decoys={**spec, "label": True})
     comp = Compositor(recipe_from(tmp_path, data))
     info = comp.dataset_info()
