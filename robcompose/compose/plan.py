@@ -24,6 +24,7 @@ such position is left out of the image and counted in the plan's ``dropped``. Wi
 
 from __future__ import annotations
 
+import math
 from array import array
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -34,13 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robcompose.compose.assets import Assets, PreparedCrop
-from robcompose.compose.camera import (
-    apply_homography,
-    height_factor,
-    pixels_per_cm,
-    raised_point,
-    top_plane_warp,
-)
+from robcompose.compose.camera import apply_homography, height_factor, top_plane_warp
 from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD, DECOY_CATEGORY
 from robcompose.compose.functional import (
     BoolMask,
@@ -51,7 +46,7 @@ from robcompose.compose.functional import (
 )
 from robcompose.compose.placement import FrameContext, FrameContexts, draw_point
 from robcompose.errors import RecipeError
-from robcompose.geometry import homography_points, rotated_bounds
+from robcompose.geometry import homography_jacobian, homography_points, rotated_bounds
 from robcompose.realism import BlendSpec, PhysicalSize, ShadowSpec
 from robcompose.records import CropRecord
 from robcompose.rng import Stream, image_rng, schedule_rng
@@ -614,11 +609,7 @@ class Planner:
                 if base is None:
                     continue
                 cam = ctx.camera
-                (cx, cy), (fx, fy), ray = raised_point(
-                    cam.h, cam.h_inv, base, cam.nadir, pose.factor
-                )
-                px = pose.size_cm * pixels_per_cm(cam.h, *ray) * pose.factor
-                scale = px / max(w, h)
+                fx, fy = apply_homography(cam.h_inv, *base)
                 seen = top_plane_warp(
                     cam.h,
                     (fx, fy),
@@ -631,6 +622,10 @@ class Planner:
                 if seen is None:  # part of its top behind the camera: redraw
                     continue
                 homography, heading_floor = seen
+                # Its centre and local scale (crop px -> frame px) follow from the warp.
+                cx, cy = apply_homography(homography, w / 2.0, h / 2.0)
+                jac = homography_jacobian(homography, w / 2.0, h / 2.0)
+                scale = math.sqrt(abs(float(np.linalg.det(jac))))
                 corners = homography_points(homography, [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)])
                 lo, hi = corners.min(axis=0), corners.max(axis=0)
                 if r.allow_truncation:
