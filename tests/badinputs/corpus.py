@@ -309,15 +309,20 @@ def _(tmp: Path) -> Case:
 # ---- crop manual / auto ---------------------------------------------------------------------
 
 
+def _frame_pixels(size: tuple[int, int] = (160, 120)) -> np.ndarray:
+    """A still frame (BGR): a grey floor with a bright square 'robot'."""
+    frame = np.full((size[1], size[0], 3), 90, np.uint8)
+    cv2.rectangle(frame, (60, 40), (99, 69), (20, 200, 240), -1)
+    return frame
+
+
 def _frames(tmp: Path, n: int = 2, size: tuple[int, int] = (160, 120)) -> list[Path]:
-    """Still frames of a grey floor with a bright square 'robot'; an existing library."""
+    """``n`` copies of :func:`_frame_pixels` as PNG files; an existing library."""
     make_library(tmp / "lib")
     paths = []
     for i in range(n):
-        frame = np.full((size[1], size[0], 3), 90, np.uint8)
-        cv2.rectangle(frame, (60, 40), (99, 69), (20, 200, 240), -1)
         path = tmp / f"frame_{i}.png"
-        write_image(path, frame)
+        write_image(path, _frame_pixels(size))
         paths.append(path)
     return paths
 
@@ -407,12 +412,6 @@ def _replace_frame(tmp: Path, data: bytes, suffix: str = ".png") -> list[Path]:
     frames[1] = frames[1].with_suffix(suffix)
     frames[1].write_bytes(data)
     return frames
-
-
-def _frame_pixels() -> np.ndarray:
-    frame = np.full((120, 160, 3), 90, np.uint8)
-    cv2.rectangle(frame, (60, 40), (99, 69), (20, 200, 240), -1)
-    return frame
 
 
 @case("frame_16bit_png")
