@@ -75,13 +75,17 @@ def huge_png_header(width: int, height: int) -> bytes:
     )
 
 
+def _exif_tiff(orientation: int) -> bytes:
+    """A little-endian TIFF block with one IFD entry: Orientation (0x0112) = ``orientation``."""
+    tiff = b"II*\x00" + struct.pack("<I", 8) + struct.pack("<H", 1)
+    return tiff + struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack("<I", 0)
+
+
 def exif_rotated_jpeg(image: np.ndarray, orientation: int) -> bytes:
     """JPEG of ``image`` (stored pixels) with an EXIF APP1 segment whose Orientation tag
     (0x0112) is ``orientation`` (6: display rotated 90 degrees clockwise)."""
     plain = jpeg_bytes(image)
-    tiff = b"II*\x00" + struct.pack("<I", 8) + struct.pack("<H", 1)
-    tiff += struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack("<I", 0)
-    payload = b"Exif\x00\x00" + tiff
+    payload = b"Exif\x00\x00" + _exif_tiff(orientation)
     app1 = b"\xff\xe1" + struct.pack(">H", len(payload) + 2) + payload
     return plain[:2] + app1 + plain[2:]
 
@@ -444,12 +448,6 @@ def _(tmp: Path) -> Case:
         "--heading", "0", "--out", str(tmp / "lib"),
     ]  # fmt: skip
     return Case(argv, "empty_floor.png")
-
-
-def _exif_tiff(orientation: int) -> bytes:
-    """A little-endian TIFF block with one IFD entry: Orientation (0x0112) = ``orientation``."""
-    tiff = b"II*\x00" + struct.pack("<I", 8) + struct.pack("<H", 1)
-    return tiff + struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack("<I", 0)
 
 
 def exif_rotated_png(image: np.ndarray, orientation: int) -> bytes:
