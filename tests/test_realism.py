@@ -24,12 +24,12 @@ from robcompose.compose.camera import (
     floor_heading,
     floor_position,
     homography_from_points,
-    pixels_per_cm,
 )
 from robcompose.compose.decoys import open_decoys
 from robcompose.compose.plan import ImagePlan, Planner
 from robcompose.compose.render import render
 from robcompose.errors import RecipeError
+from robcompose.geometry import homography_jacobian
 from robcompose.images import Image, encode_image, write_image
 from robcompose.realism import DecoySpec
 from robcompose.recipe import check_recipe_assets, parse_recipe
@@ -821,7 +821,9 @@ def test_homography_from_points_recovers_a_known_camera() -> None:
         homography_from_points([*image[:3], (0.0, 0.0)], [(0, 0), (1, 1), (2, 2), (0, 5)])
 
 
-def test_pixels_per_cm_matches_measured_square() -> None:
+def test_homography_scale_matches_measured_square() -> None:
+    """sqrt(|det J|) of the floor -> image Jacobian (the planner's local scale) is the
+    square root of a 1 cm square's measured image area."""
     h = _perspective_h()
     for x, y in [(10.0, 10.0), (80.0, 60.0)]:
         # A 1 cm square's image area, measured by the shoelace formula.
@@ -832,7 +834,8 @@ def test_pixels_per_cm_matches_measured_square() -> None:
         area = 0.5 * abs(
             sum(q[i][0] * q[(i + 1) % 4][1] - q[(i + 1) % 4][0] * q[i][1] for i in range(4))
         )
-        assert math.isclose(pixels_per_cm(h, x, y), math.sqrt(area), rel_tol=1e-3)
+        scale = math.sqrt(abs(np.linalg.det(homography_jacobian(h, x, y))))
+        assert math.isclose(scale, math.sqrt(area), rel_tol=1e-3)
 
 
 def test_floor_heading_follows_the_floor_axes() -> None:
@@ -1043,9 +1046,10 @@ def test_labelled_decoys_for_analysis(tmp_path: Path) -> None:
 
 
 def test_posed_camera_matches_opencv_projection() -> None:
-    """Intrinsics + floor pose: H, height and nadir, and the raised-point rule, checked
-    against cv2.projectPoints of true 3D points (a tilted camera, 250 cm up)."""
-    from robcompose.compose.camera import height_factor, posed_camera, raised_point
+    """Intrinsics + floor pose: H, height and nadir, and where the top-plane warp puts a
+    raised point, checked against cv2.projectPoints of true 3D points (a tilted camera,
+    250 cm up)."""
+    from robcompose.compose.camera import height_factor, posed_camera, top_plane_warp
 
     k = np.array([[900.0, 0.0, 640.0], [0.0, 880.0, 360.0], [0.0, 0.0, 1.0]])
     # Camera 250 cm over floor point (100, 80), looking down with a 12 degree tilt.
@@ -1071,8 +1075,12 @@ def test_posed_camera_matches_opencv_projection() -> None:
     bx, by = project(np.array([[150.0, 20.0, 0.0]]))[0]
     base = (float(bx), float(by))
     top = project(np.array([[150.0, 20.0, 60.0]]))[0]
-    got, under, _ = raised_point(h, h_inv, base, nadir, height_factor(250.0, 60.0))
+    under = apply_homography(h_inv, *base)
     assert np.allclose(under, (150.0, 20.0), atol=1e-6)
+    foot = apply_homography(h_inv, *nadir)
+    seen = top_plane_warp(h, under, foot, height_factor(250.0, 60.0), 1.0, 0.0, (10, 10))
+    assert seen is not None
+    got = apply_homography(seen[0], 5.0, 5.0)  # the centre of a 10 x 10 crop of the top
     assert np.allclose(got, top, atol=1e-6)
     back = floor_position(h_inv, (float(top[0]), float(top[1])), nadir, 250.0, 60.0)
     assert np.allclose(back, (150.0, 20.0), atol=1e-6)

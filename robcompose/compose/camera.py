@@ -118,12 +118,6 @@ def apply_homography(h: Matrix, x: float, y: float) -> tuple[float, float]:
     return float(u), float(v)
 
 
-def pixels_per_cm(h: Matrix, floor_x: float, floor_y: float) -> float:
-    """Image pixels per floor centimetre at a floor point: ``sqrt(|det J|)`` of the floor ->
-    image map's Jacobian there (the geometric mean of its two local scales)."""
-    return float(math.sqrt(abs(np.linalg.det(homography_jacobian(h, floor_x, floor_y)))))
-
-
 def window_transform(sx: float, sy: float, ox: float, oy: float) -> Matrix:
     """Source image px -> output frame px for a background scaled by ``(sx, sy)`` then cut
     at offset ``(ox, oy)`` (corner frame: a resize maps corners to corners)."""
@@ -156,21 +150,6 @@ def floor_heading(h_inv: Matrix, point_px: tuple[float, float], heading_deg: flo
     (the direction is mapped by its Jacobian there)."""
     dx, dy = homography_jacobian(h_inv, *point_px) @ heading_to_vector(heading_deg)
     return float(normalize_heading(math.degrees(math.atan2(dy, dx))))
-
-
-def raised_point(
-    h: Matrix,
-    h_inv: Matrix,
-    base_px: tuple[float, float],
-    nadir_px: tuple[float, float],
-    factor: float,
-) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
-    """For a point ``factor`` (:func:`height_factor`) above the floor point seen at
-    ``base_px``: ``(image point, floor point F below it, floor point F' its ray meets)``."""
-    floor = apply_homography(h_inv, *base_px)
-    foot = apply_homography(h_inv, *nadir_px)
-    ray_floor = lift(floor, foot, factor)
-    return apply_homography(h, *ray_floor), floor, ray_floor
 
 
 def top_plane_warp(
