@@ -831,9 +831,7 @@ def test_homography_scale_matches_measured_square() -> None:
             apply_homography(h, x + dx, y + dy)
             for dx, dy in [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]
         ]
-        area = 0.5 * abs(
-            sum(q[i][0] * q[(i + 1) % 4][1] - q[(i + 1) % 4][0] * q[i][1] for i in range(4))
-        )
+        area = abs(signed_area(q))
         scale = math.sqrt(abs(np.linalg.det(homography_jacobian(h, x, y))))
         assert math.isclose(scale, math.sqrt(area), rel_tol=1e-3)
 
@@ -895,9 +893,7 @@ def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
             apply_homography(h, rx + dx, ry + dy)
             for dx, dy in [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]
         ]
-        area = 0.5 * abs(
-            sum(q[k][0] * q[(k + 1) % 4][1] - q[(k + 1) % 4][0] * q[k][1] for k in range(4))
-        )
+        area = abs(signed_area(q))
         # The crop is the arrow's full 120 px length: size_cm is its longest side.
         size_cm = robot.scale * 120.0 / (math.sqrt(area) * factor)
         assert 20.0 - 1e-6 <= size_cm <= 30.0 + 1e-6
