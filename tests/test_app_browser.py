@@ -336,5 +336,16 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
         second = tmp_path / "second.png"
         cv2.imwrite(str(second), draw_board((400, 300), H_TRUE))
         _upload(page, "lab", [second])
-        _pick(page, "calibrate-frame", "second.png")
+        # The frame list refreshes in a follow-up event after the import's status line: an
+        # open list shows the choices of the moment it opened, so reopen until it has it.
+        for _ in range(20):
+            page.locator("#calibrate-frame input").click()
+            option = page.locator("#calibrate-frame").get_by_role("option", name="second.png")
+            if option.count():
+                option.click()
+                break
+            page.keyboard.press("Escape")
+            page.wait_for_timeout(250)
+        else:
+            raise AssertionError("second.png never joined the calibrate frame list")
         _wait_text(page, "#calibrate-info", "400x300 px")
