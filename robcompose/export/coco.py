@@ -240,7 +240,7 @@ class SplitSamples:
         for image in images:
             anns = sorted(by_image.get(int(image["id"]), []), key=lambda a: int(a["id"]))
             try:
-                yield _sample_from_coco(image, anns, categories, self.split)
+                yield sample_from_coco(image, anns, categories, self.split)
             except (KeyError, TypeError, ValueError) as exc:
                 raise InputError(
                     f"bad COCO record of image id {image.get('id')}: {exc!r}", where=self.path
@@ -260,12 +260,15 @@ def _realism_attributes(attrs: dict[str, Any], inst: Instance) -> None:
         attrs["floor_heading_deg"] = float(inst.floor_heading_deg)
 
 
-def _sample_from_coco(
+def sample_from_coco(
     image: Mapping[str, Any],
     anns: list[dict[str, Any]],
     categories: Mapping[int, str],
     split: str,
 ) -> Sample:
+    """One COCO image record and its annotation records (in id order) as a :class:`Sample`;
+    ``categories`` maps category id -> robot type. Raises ``KeyError``/``ValueError`` on
+    records that lack robcompose's fields."""
     instances = []
     for ann in anns:
         attrs = ann["attributes"]
