@@ -27,10 +27,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from apps.workbench.display import to_rgb
-from apps.workbench.project import Project
-from apps.workbench.views.calibrate import HEADERS, render, render_picture
 from robcompose.images import read_image
+from robcompose.workbench.display import to_rgb
+from robcompose.workbench.project import Project
+from robcompose.workbench.views.calibrate import HEADERS, render, render_picture
 
 REAL = (
     Path(__file__).resolve().parents[2]

@@ -1,4 +1,4 @@
-"""Executors: what runs the shards of a run (:class:`robcompose.pipeline.ShardWriter`).
+"""Executors: what runs the shards of a run (:class:`robcompose.shards.ShardWriter`).
 
 - ``local``: worker processes on this machine (``forkserver``: forking a parent whose
   OpenCV thread pool is running can deadlock the children), each opening the recipe's
@@ -27,8 +27,8 @@ from typing import Any, ClassVar
 
 from robcompose.compose.assets import BackgroundFiles, list_recipe_backgrounds
 from robcompose.errors import OptionalDependencyError, RecipeError, RobcomposeError
-from robcompose.pipeline import ShardSpec, ShardWriter
 from robcompose.recipe import Recipe
+from robcompose.shards import ShardSpec, ShardWriter
 
 
 class Executor(ABC):

@@ -33,8 +33,8 @@ import math
 import os
 import shutil
 from collections import Counter
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field, fields
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
@@ -42,222 +42,29 @@ import numpy as np
 from tqdm import tqdm
 
 from robcompose import __version__
-from robcompose.compose.assets import Assets, BackgroundFiles
-from robcompose.compose.plan import ImagePlan, Planner
-from robcompose.compose.render import render
+from robcompose.compose.assets import Assets
+from robcompose.compose.compositor import Compositor
+from robcompose.compose.plan import ImagePlan
 from robcompose.errors import LibraryError, OutputError, RecipeError, RobcomposeError
 from robcompose.export import get_exporter
 from robcompose.export.base import DatasetInfo, Exporter
 from robcompose.export.coco import MANIFEST_FORMAT, MANIFEST_NAME
-from robcompose.images import Image, encode_image, read_header, write_bytes_atomic
+from robcompose.images import read_header, write_bytes_atomic
 from robcompose.recipe import BUILTIN_PREFIX, Recipe, check_recipe_assets, map_paths
-from robcompose.records import Instance, Sample
-
-
-class Compositor:
-    """A recipe's assets and planner, opened once: ``render(i)`` gives image ``i`` exactly as
-    in a full run of the recipe (its seed and image size)."""
-
-    def __init__(
-        self, recipe: Recipe, *, backgrounds: Mapping[str, BackgroundFiles] | None = None
-    ) -> None:
-        self.recipe = recipe
-        self.assets = Assets(recipe, backgrounds=backgrounds)
-        self.planner = Planner(self.assets)
-
-    def plan(self, index: int) -> ImagePlan:
-        return self.planner.plan(index)
-
-    def render(self, index: int) -> tuple[Image, Sample, ImagePlan]:
-        """Frame (BGR uint8 ``(H, W, 3)``), its labels and its plan."""
-        plan = self.planner.plan(index)
-        frame, sample = render(plan, self.assets)
-        return frame, sample, plan
-
-    def dataset_info(self) -> DatasetInfo:
-        r = self.recipe
-        return DatasetInfo(
-            categories=self.planner.categories(),
-            identities=self.planner.identities_of(),
-            splits=tuple(r.splits),
-            image_width=r.image_size[0],
-            image_height=r.image_size[1],
-            seed=r.seed,
-            image_format=r.image_format,
-        )
-
-
-def render_image(recipe: Recipe, index: int) -> tuple[Image, Sample]:
-    """Image ``index`` of a run of ``recipe``, rendered alone (equal to the run's file
-    before encoding)."""
-    frame, sample, _ = Compositor(recipe).render(index)
-    return frame, sample
-
-
-# --------------------------------------------------------------------------------------------
-# Shards
-# --------------------------------------------------------------------------------------------
-
-DEFAULT_SHARD_SIZE = 256
-"""Images per shard when not chosen: small enough that a kill loses little work, large
-enough that per-shard overhead (a rename, one JSON-lines file) stays negligible."""
-RUN_RECORD = "run.json"
-RUN_FORMAT = "robcompose-partial-run/1"
-PARTS_DIR = "parts"
-SAMPLES_NAME = "samples.jsonl"
-ASSEMBLY_DIR = "dataset"
-
-
-@dataclass(frozen=True)
-class ShardSpec:
-    """Shard ``number``: image indices ``[start, stop)``."""
-
-    number: int
-    start: int
-    stop: int
-
-    @property
-    def name(self) -> str:
-        return f"{self.number:06d}"
-
-
-def plan_shards(count: int, shard_size: int) -> list[ShardSpec]:
-    """Consecutive shards of ``shard_size`` images covering ``range(count)``."""
-    return [
-        ShardSpec(k, start, min(count, start + shard_size))
-        for k, start in enumerate(range(0, count, shard_size))
-    ]
-
-
-Span = tuple[int, int]
-"""``(offset, length)`` of one sample's export part in its shard's ``<export>.parts`` file."""
-
-
-def sample_to_json(
-    sample: Sample, plan: dict[str, Any], parts: dict[str, Span] | None = None
-) -> str:
-    """One ``samples.jsonl`` line: every field of the sample and its instances, the plan
-    (floats as ``repr``, which JSON reads back bit-exact) and where its export parts lie."""
-    data = {f.name: getattr(sample, f.name) for f in fields(Sample)}
-    data["instances"] = [
-        {f.name: getattr(inst, f.name) for f in fields(Instance)} for inst in sample.instances
-    ]
-    line = {"parts": parts or {}, "plan": plan, "sample": data}
-    return json.dumps(line, sort_keys=True, default=_plain)
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return dict(value)
-    if isinstance(value, bytes):
-        return value.decode("ascii")
-    if hasattr(value, "item"):  # numpy scalars
-        return value.item()
-    raise TypeError(f"cannot store {type(value).__name__} in a shard")
-
-
-def sample_from_json(line: str) -> tuple[Sample, dict[str, Any], dict[str, Span]]:
-    """Inverse of :func:`sample_to_json`: sample, plan and part spans."""
-    data = json.loads(line)
-    raw = data["sample"]
-    instances = []
-    for inst in raw.pop("instances"):
-        # JSON has lists where the records hold tuples (boxes, positions).
-        kwargs: dict[str, Any] = {
-            k: tuple(v) if isinstance(v, list) else v for k, v in inst.items()
-        }
-        instances.append(Instance(**kwargs))
-    parts = {k: (int(v[0]), int(v[1])) for k, v in data.get("parts", {}).items()}
-    return Sample(**raw, instances=tuple(instances)), data["plan"], parts
-
-
-class ShardWriter:
-    """Renders shards of a recipe into ``parts/``; one per worker (assets opened once)."""
-
-    def __init__(
-        self,
-        recipe: Recipe,
-        partial: Path,
-        *,
-        backgrounds: Mapping[str, BackgroundFiles] | None = None,
-    ) -> None:
-        self.compositor = Compositor(recipe, backgrounds=backgrounds)
-        self.parts = partial / PARTS_DIR
-        self.info = self.compositor.dataset_info()
-        # Exports whose per-sample work is done here, beside the frame: COCO records,
-        # TFRecord examples, YOLO label files and links, stage-2 crops.
-        self.part_exports = [
-            name
-            for name in recipe.exports
-            if get_exporter(name).shard_part is not Exporter.shard_part
-        ]
-
-    def run(self, shard: ShardSpec) -> int:
-        """Write shard ``shard`` (atomically visible as ``parts/<name>/``); returns its
-        image count. OSError (disk full, read-only) becomes OutputError naming the file."""
-        final = self.parts / shard.name
-        tmp = self.parts / f"{shard.name}.tmp-{os.getpid()}"
-        try:
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir(parents=True)
-            r = self.compositor.recipe
-            exporters = {
-                name: get_exporter(name)(tmp, self.info, r.export_options_for(name))
-                for name in self.part_exports
-            }
-            with contextlib.ExitStack() as stack:
-                out = stack.enter_context((tmp / SAMPLES_NAME).open("w", encoding="utf-8"))
-                part_files = {
-                    name: stack.enter_context((tmp / f"{name}.parts").open("wb"))
-                    for name in exporters
-                }
-                for index in range(shard.start, shard.stop):
-                    frame, sample, plan = self.compositor.render(index)
-                    data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
-                    target = tmp / "images" / sample.file_name
-                    target.parent.mkdir(parents=True, exist_ok=True)
-                    target.write_bytes(data)
-                    spans: dict[str, Span] = {}
-                    for name, exporter in exporters.items():
-                        part = exporter.shard_part(sample)
-                        if part is not None:
-                            spans[name] = (part_files[name].tell(), len(part))
-                            part_files[name].write(part)
-                    out.write(sample_to_json(sample, plan.to_json(), spans) + "\n")
-                for f in part_files.values():
-                    f.flush()
-                    os.fsync(f.fileno())
-                out.flush()
-                os.fsync(out.fileno())
-            if final.exists():
-                # Another writer finished this shard meanwhile (a worker of a killed run
-                # still draining): the bytes are equal, keep the first.
-                shutil.rmtree(tmp, ignore_errors=True)
-            else:
-                os.replace(tmp, final)
-        except OSError as exc:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise _output_error(exc, tmp) from exc
-        return shard.stop - shard.start
-
-
-def _output_error(exc: OSError, fallback: Path) -> OutputError:
-    where = exc.filename or fallback
-    reason = exc.strerror or str(exc)
-    hint = " (free space, then run again with --resume)" if exc.errno == errno.ENOSPC else ""
-    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-        hint = " (make the output folder writable, then run again; --resume if it started)"
-    return OutputError(f"cannot write: {reason}{hint}", where=where)
-
-
-def shard_done(partial: Path, shard: ShardSpec) -> bool:
-    """Whether shard ``shard`` is complete (its folder renamed into place, all its lines)."""
-    samples = partial / PARTS_DIR / shard.name / SAMPLES_NAME
-    if not samples.is_file():
-        return False
-    with samples.open("rb") as f:
-        return sum(1 for _ in f) == shard.stop - shard.start
-
+from robcompose.records import Sample
+from robcompose.shards import (
+    ASSEMBLY_DIR,
+    DEFAULT_SHARD_SIZE,
+    PARTS_DIR,
+    RUN_FORMAT,
+    RUN_RECORD,
+    SAMPLES_NAME,
+    ShardSpec,
+    output_error,
+    plan_shards,
+    sample_from_json,
+    shard_done,
+)
 
 # --------------------------------------------------------------------------------------------
 # generate()
@@ -485,7 +292,7 @@ def generate(
             )
         except OSError as exc:
             shutil.rmtree(partial, ignore_errors=True)
-            raise _output_error(exc, partial) from exc
+            raise output_error(exc, partial) from exc
 
     shards = plan_shards(n, size)
     try:
@@ -499,7 +306,7 @@ def generate(
     except OutputError:
         raise  # the partial run stays for --resume
     except OSError as exc:
-        raise _output_error(exc, partial) from exc
+        raise output_error(exc, partial) from exc
     except RobcomposeError:
         shutil.rmtree(partial, ignore_errors=True)  # bad input: nothing half-written
         raise
@@ -648,7 +455,6 @@ def check_robots_fit(recipe: Recipe) -> None:
     ``1 - max_occlusion``). The smallest robot has ``fill * size_min**2`` pixels, ``fill``
     the smallest mask-pixels / longest-side**2 over the type's crops. So ``min`` robots
     need at least ``min * v * that`` frame pixels (a necessary condition only)."""
-    from robcompose.compose.assets import Assets
 
     v = recipe.min_visible_fraction
     if not recipe.allow_truncation:

@@ -10,9 +10,9 @@ import math
 import cv2
 import numpy as np
 
+from robcompose.compose.compositor import Compositor
 from robcompose.geometry import heading_to_vector
 from robcompose.images import Image
-from robcompose.pipeline import Compositor
 from robcompose.recipe import Recipe
 from robcompose.records import Sample
 

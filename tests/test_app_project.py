@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from apps.workbench.project import SUBFOLDERS, Project, clean_upload_name, safe_name
 from robcompose.errors import InputError
 from robcompose.images import read_image
+from robcompose.workbench.project import SUBFOLDERS, Project, clean_upload_name, safe_name
 
 
 def _png(path: Path, value: int = 100, size: tuple[int, int] = (32, 24)) -> Path:
@@ -132,7 +132,7 @@ def test_app_command_without_gradio_is_one_line(
 
 
 def test_gallery_frames_are_shrunk_only_when_wide() -> None:
-    from apps.workbench.display import fit_width
+    from robcompose.workbench.display import fit_width
 
     small = np.zeros((120, 160, 3), np.uint8)
     assert fit_width(small) is small
@@ -149,8 +149,8 @@ def test_align_click_is_read_in_the_pixel_corner_frame(tmp_path: Path) -> None:
     edge (the pixel-corner frame): a click 20 px right of the centre of an enlarged 30 x 20
     crop is heading 0 exactly, 20 px above it 90 (no half-pixel tilt)."""
     pytest.importorskip("gradio")
-    from apps.workbench.views.align import display_scale, heading_from_click
     from robcompose.crops.library import NewCrop
+    from robcompose.workbench.views.align import display_scale, heading_from_click
 
     project = Project.open(tmp_path / "p")
     rgba = np.zeros((20, 30, 4), np.uint8)

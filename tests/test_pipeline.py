@@ -17,11 +17,12 @@ from pycocotools.cocoeval import COCOeval
 
 from robcompose import __version__
 from robcompose.cli import main
+from robcompose.compose.compositor import Compositor, render_image
 from robcompose.compose.plan import ImagePlan
 from robcompose.errors import OutputError
 from robcompose.export.coco import read_dataset
 from robcompose.images import encode_image
-from robcompose.pipeline import Compositor, generate, read_plan, render_image
+from robcompose.pipeline import generate, read_plan
 from robcompose.recipe import Recipe
 
 GOLDEN = Path(__file__).parent / "golden" / "compose_tiny_plans.json"

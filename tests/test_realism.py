@@ -983,8 +983,9 @@ def _tree(root: Path) -> dict[str, bytes]:
 
 @pytest.mark.slow
 def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> None:
+    from robcompose.compose.compositor import render_image
     from robcompose.export.coco import read_dataset
-    from robcompose.pipeline import generate, render_image
+    from robcompose.pipeline import generate
 
     data = _all_options(tmp_path)
     data["count"] = 8
@@ -1007,7 +1008,7 @@ def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> Non
 
 
 def test_labelled_decoys_for_analysis(tmp_path: Path) -> None:
-    from robcompose.pipeline import Compositor
+    from robcompose.compose.compositor import Compositor
 
     spec = coco_decoys(tmp_path, per_image=[2, 3])
     data = arrow_recipe(tmp_path, decoys={**spec, "label": True})

@@ -23,8 +23,9 @@ from composekit import base_recipe, write_recipe
 
 from robcompose.cli import main
 from robcompose.export.tfrecord import parse_example
-from robcompose.pipeline import RUN_RECORD, generate, partial_dir, sample_from_json
+from robcompose.pipeline import generate, partial_dir
 from robcompose.recipe import load_recipe
+from robcompose.shards import RUN_RECORD, sample_from_json
 
 COUNT = 10
 SHARD = 3  # shards [0, 3), [3, 6), [6, 9), [9, 10): a short last one
@@ -61,6 +62,7 @@ DRIVER = textwrap.dedent(
     """
     import os, signal, sys
     import robcompose.pipeline as pipeline
+    import robcompose.shards as shards
     import robcompose.export.coco as coco
     from robcompose.cli import main
 
@@ -79,7 +81,7 @@ DRIVER = textwrap.dedent(
         return wrapped
 
     if where == "encode":
-        pipeline.encode_image = killer(pipeline.encode_image)
+        shards.encode_image = killer(shards.encode_image)
     elif where == "after_shard_rename":
         pipeline.os.replace = killer(pipeline.os.replace)
     elif where == "assembly":

@@ -13,14 +13,14 @@ from typing import Any
 import gradio as gr
 from pydantic import ValidationError
 
-from apps.workbench.display import to_rgb
-from apps.workbench.project import Project
-from apps.workbench.views.common import need, user_errors
 from robcompose.errors import RobcomposeError
 from robcompose.images import read_image, write_bytes_atomic, write_image
 from robcompose.pipeline import generate
 from robcompose.preview import contact_sheet
 from robcompose.recipe import load_recipe
+from robcompose.workbench.display import to_rgb
+from robcompose.workbench.project import Project
+from robcompose.workbench.views.common import need, user_errors
 
 
 def template(project: Project) -> str:

@@ -13,10 +13,6 @@ from typing import Any
 
 import gradio as gr
 
-from apps.workbench.display import fit_width, tint_mask, to_rgb
-from apps.workbench.project import Project
-from apps.workbench.views.common import need, split_tags, user_errors
-from apps.workbench.views.frames import FramesPanel
 from robcompose.crops import (
     AutoCropParams,
     BackgroundModel,
@@ -33,6 +29,10 @@ from robcompose.crops import (
 )
 from robcompose.errors import InputError
 from robcompose.images import read_image
+from robcompose.workbench.display import fit_width, tint_mask, to_rgb
+from robcompose.workbench.project import Project
+from robcompose.workbench.views.common import need, split_tags, user_errors
+from robcompose.workbench.views.frames import FramesPanel
 
 
 def _frames(project: Project, set_name: str | None, what: str) -> list[Path]:

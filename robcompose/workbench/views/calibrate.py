@@ -35,10 +35,6 @@ import gradio as gr
 import numpy as np
 import yaml
 
-from apps.workbench.display import to_rgb
-from apps.workbench.project import Project, clean_upload_name, safe_name
-from apps.workbench.views.common import need, user_errors
-from apps.workbench.views.frames import FramesPanel
 from robcompose.compose.camera import (
     Matrix,
     camera_block_yaml,
@@ -49,6 +45,10 @@ from robcompose.compose.camera import (
 )
 from robcompose.errors import InputError
 from robcompose.images import Image, encode_image, read_image, write_bytes_atomic
+from robcompose.workbench.display import to_rgb
+from robcompose.workbench.project import Project, clean_upload_name, safe_name
+from robcompose.workbench.views.common import need, user_errors
+from robcompose.workbench.views.frames import FramesPanel
 
 CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
 UPLOAD_SET = "calibration"  # uploads/calibration/: backgrounds uploaded in this view

@@ -17,10 +17,6 @@ import gradio as gr
 import numpy as np
 from numpy.typing import NDArray
 
-from apps.workbench.display import fit_width, tint_mask, to_rgb
-from apps.workbench.project import Project
-from apps.workbench.views.common import need, split_tags, user_errors
-from apps.workbench.views.frames import FramesPanel
 from robcompose.crops import (
     CropRun,
     already_cropped,
@@ -34,6 +30,10 @@ from robcompose.crops import (
 )
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_image
+from robcompose.workbench.display import fit_width, tint_mask, to_rgb
+from robcompose.workbench.project import Project
+from robcompose.workbench.views.common import need, split_tags, user_errors
+from robcompose.workbench.views.frames import FramesPanel
 
 ADD_RGB = (255, 0, 255)
 REMOVE_RGB = (0, 255, 255)

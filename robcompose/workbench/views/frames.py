@@ -10,8 +10,8 @@ from typing import Any
 
 import gradio as gr
 
-from apps.workbench.project import Project
-from apps.workbench.views.common import need, user_errors
+from robcompose.workbench.project import Project
+from robcompose.workbench.views.common import need, user_errors
 
 
 @dataclass

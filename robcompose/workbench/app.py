@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 
-from apps.workbench.project import Project
+from robcompose.workbench.project import Project
 
 # Next/previous crop in the Align view with the keyboard ("]"/"[" or PageDown/PageUp), except
 # while typing in a field. Gradio buttons are reached by their elem_id.
@@ -37,7 +37,7 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
     """The workbench Blocks for ``project`` (nothing is launched)."""
     import gradio as gr
 
-    from apps.workbench.views import align, auto_crop, calibrate, frames, manual_mask, recipe
+    from robcompose.workbench.views import align, auto_crop, calibrate, frames, manual_mask, recipe
 
     with gr.Blocks(title="robcompose workbench", analytics_enabled=False) as demo:
         gr.Markdown(f"# robcompose workbench\nProject folder: `{project.root}`")

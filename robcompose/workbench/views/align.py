@@ -13,12 +13,12 @@ from typing import Any
 
 import gradio as gr
 
-from apps.workbench.display import crop_with_arrow, to_rgb
-from apps.workbench.project import Project
-from apps.workbench.views.common import user_errors
 from robcompose.crops import realign_crop, suggest_heading
 from robcompose.errors import InputError
 from robcompose.geometry import normalize_heading, vector_to_heading
+from robcompose.workbench.display import crop_with_arrow, to_rgb
+from robcompose.workbench.project import Project
+from robcompose.workbench.views.common import user_errors
 
 DISPLAY_PX = 240  # crops are small (tens of pixels): show them enlarged to about this size
 
