@@ -20,6 +20,7 @@ from robcompose.cli.calibrate import calibrate_command
 from robcompose.cli.crop import crop
 from robcompose.cli.export import export_command
 from robcompose.cli.generate import generate_command, preview_command, recipe_group
+from robcompose.cli.report import report_command
 from robcompose.cli.train import evaluate_command, localize_command, train_group
 from robcompose.errors import RobcomposeError
 
@@ -45,6 +46,7 @@ for _command in (
     train_group,
     evaluate_command,
     localize_command,
+    report_command,
 ):
     cli.add_command(_command)
 

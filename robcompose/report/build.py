@@ -158,12 +158,12 @@ def _dataset_report(
     man = numbers["manifest"]
     sections = [
         ("Summary", html.table(
-            [{"": "images", "value": numbers["counts"]["images"]},
-             {"": "instances", "value": numbers["counts"]["instances"]},
-             {"": "dropped robots", "value": d["robots"]},
-             {"": "seed", "value": man["seed"]},
-             {"": "robcompose version", "value": man["robcompose_version"]}],
-            ["value"], first="") + html.warnings_block(numbers["warnings"])),
+            [{"what": "images", "value": numbers["counts"]["images"]},
+             {"what": "instances", "value": numbers["counts"]["instances"]},
+             {"what": "dropped robots", "value": d["robots"]},
+             {"what": "seed", "value": man["seed"]},
+             {"what": "robcompose version", "value": man["robcompose_version"]}],
+            ["value"], first="what") + html.warnings_block(numbers["warnings"])),
         ("Balance against the recipe", "".join([
             html.share_table(numbers["splits"], "images", "split"),
             html.share_table(numbers["types"], "instances", "type"),
@@ -188,12 +188,12 @@ def _dataset_report(
     return numbers, html.page(f"robcompose report: {root.name}", sections)
 
 
-def _composite_items(scan: DatasetScan, k: int) -> list[tuple[Path, list[real.Box]]]:
+def _composite_items(scan: DatasetScan, k: int) -> list[tuple[Path, list[real.Labelled]]]:
     """Up to ``k`` composites (evenly spread image ids) with their visible boxes."""
     n = sum(scan.images.values())
     ids = {round(v) + 1 for v in np.linspace(0, n - 1, min(n, k))} if n else set()
     files: dict[int, str] = {}
-    boxes: dict[int, list[real.Box]] = {i: [] for i in ids}
+    boxes: dict[int, list[real.Labelled]] = {i: [] for i in ids}
     for split in scan.info.splits:
         path = annotation_file(scan.root, split)
         with open_json(path) as f:
@@ -201,10 +201,13 @@ def _composite_items(scan: DatasetScan, k: int) -> list[tuple[Path, list[real.Bo
                 if int(im["id"]) in ids:
                     files[int(im["id"])] = str(im["file_name"])
         with open_json(path) as f:
+            names = {int(c["id"]): str(c["name"]) for c in iter_array(f, "categories", where=path)}
+        with open_json(path) as f:
             for ann in iter_array(f, "annotations", where=path):
                 if int(ann["image_id"]) in boxes:
                     x, y, w, h = (float(v) for v in ann["bbox"])
-                    boxes[int(ann["image_id"])].append((x, y, w, h))
+                    name = names.get(int(ann["category_id"]), "")
+                    boxes[int(ann["image_id"])].append((name, (x, y, w, h)))
     return [(scan.root / "images" / files[i], boxes[i]) for i in sorted(files)]
 
 
@@ -219,15 +222,19 @@ def _real_section(
     result["real"] = str(real_path)
     parts = []
     for where, side_c, side_r in (("frames", comp.frames, camera.frames), ("robots", comp.robots, camera.robots)):
-        for stat in real.STATS:
-            if side_c[stat] or side_r[stat]:
-                parts.append(add(figures.distributions(
-                    _fig(tmp, f"real_{where}_{stat}"), f"{where}: {stat}",
-                    {"composites": side_c[stat], "real": side_r[stat]}, stat)))
-    if comp.sizes or camera.sizes:
-        parts.append(add(figures.distributions(
-            _fig(tmp, "real_robot_size"), "robot size", {"composites": comp.sizes, "real": camera.sizes},
-            "longest box side, composite px")))
+        panels = {stat: {"composites": side_c[stat], "real": side_r[stat]} for stat in real.STATS if side_c[stat] or side_r[stat]}
+        if panels:
+            parts.append(add(figures.distributions(_fig(tmp, f"real_{where}"), f"{where}: composites and real", panels)))
+    sizes = {}
+    for t in result["robot_size_px"]:
+        cs = real.all_sizes(comp) if t == "all" else comp.sizes[t]
+        rs = real.all_sizes(camera) if t == "all" else camera.sizes[t]
+        sizes[f"{t}: longest box side, px"] = {"composites": cs, "real": rs}
+    if sizes:
+        parts.append(add(figures.distributions(_fig(tmp, "real_robot_size"), "robot size", sizes)))
+    size_rows = [{"type": t, "composites p50": v["composites"]["p50"], "real p50": v["real"]["p50"],
+                  "ratio": v.get("ratio"), "n composites": v["composites"]["n"], "n real": v["real"]["n"]}
+                 for t, v in result["robot_size_px"].items()]
     rows = []
     for where in ("frames", "robots"):
         for stat, v in result[where].items():
@@ -237,6 +244,7 @@ def _real_section(
                          "n composites": v["composites"]["n"], "n real": v["real"]["n"]})
     body = (html.warnings_block(result["flags"], "Composites and real frames agree on every statistic.")
             + html.table(rows, ["statistic", "composites p50", "real p10", "real p50", "real p90", "n composites", "n real"], first="where")
+            + html.table(size_rows, ["composites p50", "real p50", "ratio", "n composites", "n real"], first="type")
             + "".join(parts))
     return result, body
 

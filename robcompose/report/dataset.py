@@ -149,7 +149,8 @@ class DatasetScan:
         """Per ``type/identity``: instances, mean resultant length of the headings (0 for
         a uniform spread, 1 when all point one way; from the 10-degree bins) and the
         chi-square p-value of the bins against a uniform spread."""
-        from scipy.stats import chisquare
+        # scipy.special, not scipy.stats: the latter takes seconds to import.
+        from scipy.special import chdtrc
 
         out: dict[str, dict[str, float | int | bool | None]] = {}
         centres = np.deg2rad(np.arange(HEADING_BINS) * 360.0 / HEADING_BINS + 5.0)
@@ -161,7 +162,11 @@ class DatasetScan:
             length = math.hypot(
                 float((counts * np.cos(centres)).sum()), float((counts * np.sin(centres)).sum())
             )
-            p = float(chisquare(counts).pvalue) if n >= 5 * HEADING_BINS else None
+            p = None
+            if n >= 5 * HEADING_BINS:  # the chi-square approximation wants >= 5 per bin
+                expected = n / HEADING_BINS
+                stat = float(((counts - expected) ** 2 / expected).sum())
+                p = float(chdtrc(HEADING_BINS - 1, stat))
             out[key] = {
                 "instances": n,
                 "resultant_length": round(length / n, 4),
@@ -273,12 +278,13 @@ def is_dataset(path: Path) -> bool:
     return (path / MANIFEST_NAME).is_file()
 
 
-def _bytes_bar(path: Path, desc: str, progress: bool) -> tqdm[Any]:
+def _bytes_bar(total: int, progress: bool) -> tqdm[Any]:
+    """One bar over the bytes the scan reads (the manifest once, each COCO file thrice)."""
     return tqdm(
-        total=path.stat().st_size,
+        total=total,
         unit="B",
         unit_scale=True,
-        desc=desc,
+        desc="scanning",
         disable=not progress,
         leave=False,
     )
@@ -298,10 +304,11 @@ class _Reader:
 
     def close(self) -> None:
         self._f.close()
-        self._bar.close()
 
 
-def _read_manifest(root: Path, scan_plan: Callable[[dict[str, Any]], None], progress: bool) -> dict[str, Any]:
+def _read_manifest(
+    root: Path, scan_plan: Callable[[dict[str, Any]], None], bar: tqdm[Any]
+) -> dict[str, Any]:
     path = root / MANIFEST_NAME
     if not root.is_dir():
         raise InputError("dataset folder not found", where=root)
@@ -311,7 +318,7 @@ def _read_manifest(root: Path, scan_plan: Callable[[dict[str, Any]], None], prog
             where=root,
         )
     head: dict[str, Any] = {}
-    reader = _Reader(path, _bytes_bar(path, "manifest", progress))
+    reader = _Reader(path, bar)
     try:
         for key, value in iter_records(reader, ("plans",), where=path):  # type: ignore[arg-type]
             if key == "plans":
@@ -352,7 +359,25 @@ def scan_dataset(root: str | Path, *, progress: bool = False) -> DatasetScan:
         row[1] += dropped
         by_split[split] += dropped
 
-    head = _read_manifest(root, scan_plan, progress)
+    if not root.is_dir():
+        raise InputError("dataset folder not found", where=root)
+    files = [root / MANIFEST_NAME] + [
+        p for p in sorted((root / "annotations").glob("instances_*.json"))
+    ]
+    total = sum(p.stat().st_size * (1 if p.name == MANIFEST_NAME else 3) for p in files if p.is_file())
+    with _bytes_bar(total, progress) as bar:
+        return _scan(root, scan_plan, bar, dropped_per_image, by_requested, by_split)
+
+
+def _scan(
+    root: Path,
+    scan_plan: Callable[[dict[str, Any]], None],
+    bar: tqdm[Any],
+    dropped_per_image: Counter[int],
+    by_requested: dict[int, list[int]],
+    by_split: Counter[str],
+) -> DatasetScan:
+    head = _read_manifest(root, scan_plan, bar)
     try:
         info = DatasetInfo.from_json(head["dataset_info"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -369,7 +394,7 @@ def scan_dataset(root: str | Path, *, progress: bool = False) -> DatasetScan:
     sheet_anns: dict[int, list[dict[str, Any]]] = {i: [] for i in sheet_ids}
     max_side = max(info.image_width, info.image_height)
     for split in info.splits:
-        _scan_split(scan, split, sheet_ids, sheet_anns, max_side, progress)
+        _scan_split(scan, split, sheet_ids, sheet_anns, max_side, bar)
     scan.sheet.sort(key=lambda s: s.index)
     _check_against_manifest(scan, head)
     return scan
@@ -381,7 +406,7 @@ def _scan_split(
     sheet_ids: set[int],
     sheet_anns: dict[int, list[dict[str, Any]]],
     max_side: int,
-    progress: bool,
+    bar: tqdm[Any],
 ) -> None:
     path = annotation_file(scan.root, split)
     if not path.is_file():
@@ -394,7 +419,8 @@ def _scan_split(
     images = 0
     sheet_images: list[dict[str, Any]] = []
     def opened(what: str) -> _Reader:
-        return _Reader(path, _bytes_bar(path, f"instances_{split} {what}", progress))
+        bar.set_postfix_str(f"{path.name} {what}", refresh=False)
+        return _Reader(path, bar)
 
     # Three passes of ijson's C parser (stream.iter_array): categories, annotations, images.
     reader = opened("categories")

@@ -32,9 +32,13 @@ def _plt() -> Any:
     return plt
 
 
-def _save(fig: Any, path: Path) -> Path:
+def _save(fig: Any, path: Path, *, tight: bool = True) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight", metadata={"Software": None})
+    # tight_layout costs one extra draw (bbox_inches="tight" another): polar grids lay out
+    # themselves with fixed margins instead.
+    if tight:
+        fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata={"Software": None})
     _plt().close(fig)
     return path
 
@@ -88,10 +92,12 @@ def polar_headings(path: Path, title: str, hists: Mapping[str, Histogram], *, co
             ax.axhline(h.n / h.bins, color="black", linewidth=0.8, linestyle="--")
         ax.set_title(f"{key} (n={h.n})", fontsize=8)
         ax.tick_params(labelsize=6)
-        ax.set_yticklabels([])
+        ax.set_yticks([])  # radial ticks and four angle ticks: drawing polar grids is slow
+        ax.set_xticks(np.deg2rad([0, 90, 180, 270]))
     fig.suptitle(title + " (dashed: uniform)", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
+    top = 1.0 - 0.55 / fig.get_figheight()
+    fig.subplots_adjust(left=0.04, right=0.96, bottom=0.04, top=top, wspace=0.35, hspace=0.5)
+    return _save(fig, path, tight=False)
 
 
 def histograms(
@@ -119,27 +125,36 @@ def histograms(
     ax.set_xlabel(xlabel)
     ax.set_ylabel("fraction")
     ax.set_title(title, fontsize=10)
-    if hists:
+    if any(h.n for h in hists.values()):
         ax.legend(fontsize=7)
     return _save(fig, path)
 
 
 def distributions(
-    path: Path, title: str, series: Mapping[str, Sequence[float]], xlabel: str
+    path: Path, title: str, panels: Mapping[str, Mapping[str, Sequence[float]]], *, columns: int = 3
 ) -> Path:
-    """Histograms of a few sample sets on shared bins (the --real comparison)."""
+    """One panel per key of ``panels`` (its x label), each with histograms of a few sample
+    sets (e.g. composites and real frames) on shared bins, as densities."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(4.6, 3.0))
-    values = [np.asarray(v, np.float64) for v in series.values() if len(v)]
-    if values:
-        allv = np.concatenate(values)
-        lo, hi = float(np.min(allv)), float(np.max(allv))
-        edges = np.linspace(lo, hi if hi > lo else lo + 1.0, 31)
-        for key, v in series.items():
-            if len(v):
-                ax.hist(v, bins=edges, histtype="step", density=True, linewidth=1.4,
-                        label=f"{key} (n={len(v)})")
-        ax.legend(fontsize=7)
-    ax.set_xlabel(xlabel)
-    ax.set_title(title, fontsize=10)
+    keys = list(panels)
+    cols = max(1, min(columns, len(keys)))
+    rows = max(1, math.ceil(len(keys) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.7 * rows), squeeze=False)
+    for ax in axes.ravel()[len(keys):]:
+        ax.set_visible(False)
+    for ax, key in zip(axes.ravel(), keys, strict=False):
+        series = panels[key]
+        values = [np.asarray(v, np.float64) for v in series.values() if len(v)]
+        if values:
+            allv = np.concatenate(values)
+            lo, hi = float(np.min(allv)), float(np.max(allv))
+            edges = np.linspace(lo, hi if hi > lo else lo + 1.0, 31)
+            for name, v in series.items():
+                if len(v):
+                    ax.hist(v, bins=edges, histtype="step", density=True, linewidth=1.4,
+                            label=f"{name} (n={len(v)})")
+            ax.legend(fontsize=6)
+        ax.set_xlabel(key, fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(title, fontsize=10)
     return _save(fig, path)

@@ -18,6 +18,7 @@ th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}
 .warn{background:#fff3cd;border:1px solid #e0c060;padding:8px 12px;margin:8px 0}
 .ok{background:#e6f4e6;border:1px solid #8c8;padding:8px 12px;margin:8px 0}
 img{max-width:100%;border:1px solid #ddd;margin:4px 0}
+.fig{display:inline-block;vertical-align:top;margin-right:8px;max-width:100%}
 pre{background:#f6f6f6;padding:8px;overflow:auto;font-size:.8em;max-height:400px}
 .off{color:#b00;font-weight:bold}
 """
@@ -74,7 +75,7 @@ def warnings_block(warnings: Sequence[str], none: str = "No warnings.") -> str:
 
 
 def figure(rel: str, alt: str) -> str:
-    return f'<div><img src="{esc(rel)}" alt="{esc(alt)}"></div>'
+    return f'<div class="fig"><img src="{esc(rel)}" alt="{esc(alt)}"></div>'
 
 
 def page(title: str, sections: Sequence[tuple[str, str]]) -> str:

@@ -11,8 +11,10 @@ Per frame, and per robot region where boxes are known, four image statistics:
 
 Real frames of another size than the composites are resized to the composite size first
 (so sharpness compares like with like) and that is reported. Robot size is the box's
-longest side in composite pixels. A statistic **disagrees** when the composites' median lies
-outside the real frames' 10-90 % range; for robot size when the median ratio is outside
+longest side in composite pixels, compared per robot type where the real COCO file's
+category names are the dataset's types (a median over several types jumps between them),
+else over all robots. A statistic **disagrees** when the composites' median lies outside
+the real frames' 10-90 % range; a robot size when the median ratio is outside
 [1 / SCALE_RATIO, SCALE_RATIO].
 """
 
@@ -38,6 +40,8 @@ MAX_FRAMES = 200
 """Frames measured per side (evenly spread), which bounds the time of a report."""
 SCALE_RATIO = 1.25
 Box = tuple[float, float, float, float]
+Labelled = tuple[str, Box]
+"""A robot box ``[x, y, w, h]`` (frame px) with its category name ("" when unknown)."""
 
 
 def image_stats(bgr: Image) -> dict[str, float]:
@@ -63,12 +67,12 @@ class Side:
 
     frames: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in STATS})
     robots: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in STATS})
-    sizes: list[float] = field(default_factory=list)
+    sizes: dict[str, list[float]] = field(default_factory=dict)
     n_frames: int = 0
     resized_from: set[tuple[int, int]] = field(default_factory=set)
 
-    def measure(self, bgr: Image, boxes: Sequence[Box], size: tuple[int, int] | None) -> None:
-        """Add one frame (BGR) and its robot boxes ``[x, y, w, h]`` (frame px); with
+    def measure(self, bgr: Image, boxes: Sequence[Labelled], size: tuple[int, int] | None) -> None:
+        """Add one frame (BGR) and its labelled robot boxes; with
         ``size`` (w, h) the frame and boxes are first resized to it."""
         h0, w0 = bgr.shape[:2]
         sx = sy = 1.0
@@ -80,12 +84,12 @@ class Side:
         for k, v in image_stats(bgr).items():
             self.frames[k].append(v)
         H, W = bgr.shape[:2]
-        for x, y, w, h in boxes:
+        for name, (x, y, w, h) in boxes:
             x0, y0 = max(0, math.floor(x * sx)), max(0, math.floor(y * sy))
             x1, y1 = min(W, math.ceil((x + w) * sx)), min(H, math.ceil((y + h) * sy))
             if x1 - x0 < 3 or y1 - y0 < 3:
                 continue
-            self.sizes.append(max(w * sx, h * sy))
+            self.sizes.setdefault(name, []).append(max(w * sx, h * sy))
             for k, v in image_stats(bgr[y0:y1, x0:x1]).items():
                 self.robots[k].append(v)
 
@@ -94,7 +98,7 @@ def _pick(n: int, k: int) -> list[int]:
     return sorted({round(v) for v in np.linspace(0, n - 1, min(n, k))}) if n else []
 
 
-def real_sources(path: Path) -> list[tuple[Path, list[Box]]]:
+def real_sources(path: Path) -> list[tuple[Path, list[Labelled]]]:
     """Frames (and boxes, when ``path`` is a COCO JSON) of ``--real``: a folder of images
     (sorted by name), one image file, or a COCO JSON whose ``file_name`` entries are
     relative to the JSON's folder, its ``images/`` folder or the folder above's
@@ -118,14 +122,19 @@ def real_sources(path: Path) -> list[tuple[Path, list[Box]]]:
         chosen = {int(images[i]["id"]): str(images[i]["file_name"]) for i in _pick(len(images), MAX_FRAMES)}
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"bad image record: {exc!r}", where=path) from exc
-    boxes: dict[int, list[Box]] = {i: [] for i in chosen}
+    boxes: dict[int, list[Labelled]] = {i: [] for i in chosen}
+    with open_json(path) as f:
+        try:
+            names = {int(c["id"]): str(c["name"]) for c in iter_array(f, "categories", where=path)}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"bad category record: {exc!r}", where=path) from exc
     with open_json(path) as f:
         for ann in iter_array(f, "annotations", where=path):
             try:
                 iid = int(ann["image_id"])
                 if iid in boxes and not ann.get("iscrowd", 0):
                     x, y, w, h = (float(v) for v in ann["bbox"])
-                    boxes[iid].append((x, y, w, h))
+                    boxes[iid].append((names.get(int(ann.get("category_id", -1)), ""), (x, y, w, h)))
             except (KeyError, TypeError, ValueError) as exc:
                 raise InputError(f"bad annotation record: {exc!r}", where=path) from exc
     roots = [path.parent, path.parent / "images", path.parent.parent / "images"]
@@ -169,15 +178,23 @@ def compare(composites: Side, real: Side) -> dict[str, Any]:
                     else f"{where}: composite {k} is {side} the real range"
                 )
                 flags.append(f"{lead}: median {k} {cm:.1f} vs real 10-90 % [{lo:.1f}, {hi:.1f}]")
-    c, r = _summary(composites.sizes), _summary(real.sizes)
-    out["robot_size_px"] = {"composites": c, "real": r}
-    if c["n"] and r["n"] and r["p50"]:
+    common = sorted(set(composites.sizes) & set(real.sizes) - {""})
+    pairs = {
+        t: (composites.sizes[t], real.sizes[t]) for t in common
+    } or {"all": (all_sizes(composites), all_sizes(real))}
+    out["robot_size_px"] = {}
+    for t, (cs, rs) in pairs.items():
+        c, r = _summary(cs), _summary(rs)
+        row: dict[str, Any] = {"composites": c, "real": r}
+        out["robot_size_px"][t] = row
+        if not (c["n"] and r["n"] and r["p50"]):
+            continue
         ratio = float(c["p50"]) / float(r["p50"])  # type: ignore[arg-type]
-        out["robot_size_px"]["ratio"] = round(ratio, 3)
+        row["ratio"] = round(ratio, 3)
         if not 1 / SCALE_RATIO <= ratio <= SCALE_RATIO:
             flags.append(
-                f"robots at the wrong scale: median longest box side {c['p50']:.0f} px in "
-                f"composites vs {r['p50']:.0f} px in real frames ({ratio:.2f}x)"
+                f"robots at the wrong scale ({t}): median longest box side {c['p50']:.0f} px "
+                f"in composites vs {r['p50']:.0f} px in real frames ({ratio:.2f}x)"
             )
     if real.resized_from:
         sizes = ", ".join(f"{w}x{h}" for w, h in sorted(real.resized_from))
@@ -186,8 +203,13 @@ def compare(composites: Side, real: Side) -> dict[str, Any]:
     return out
 
 
+def all_sizes(side: Side) -> list[float]:
+    """Every robot size of a side, whatever its type."""
+    return [v for vs in side.sizes.values() for v in vs]
+
+
 def measure(
-    items: Sequence[tuple[Path, Sequence[Box]]], size: tuple[int, int] | None, desc: str, progress: bool
+    items: Sequence[tuple[Path, Sequence[Labelled]]], size: tuple[int, int] | None, desc: str, progress: bool
 ) -> Side:
     """Measure frames (paths) with their boxes; bad files fail with the file named."""
     side = Side()

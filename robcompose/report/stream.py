@@ -30,6 +30,12 @@ def _ijson() -> Any:
     return ijson
 
 
+def _first_line(exc: BaseException) -> str:
+    """yajl's messages point at the error over three lines; the CLI prints one."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[0] if lines else type(exc).__name__
+
+
 def iter_records(
     f: IO[bytes], arrays: tuple[str, ...], *, where: str | Path
 ) -> Iterator[tuple[str, Any]]:
@@ -90,9 +96,9 @@ def iter_records(
                     yield key, builder.value
                     builder = None
     except ijson.JSONError as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=where) from exc
+        raise InputError(f"cannot read JSON: {_first_line(exc)}", where=where) from exc
     except UnicodeDecodeError as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=where) from exc
+        raise InputError(f"cannot read JSON: {_first_line(exc)}", where=where) from exc
     raise InputError("truncated JSON (the top-level object never closes)", where=where)
 
 
@@ -108,9 +114,9 @@ def iter_array(f: IO[bytes], key: str, *, where: str | Path) -> Iterator[Any]:
     try:
         yield from ijson.items(f, f"{key}.item", use_float=True)
     except ijson.JSONError as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=where) from exc
+        raise InputError(f"cannot read JSON: {_first_line(exc)}", where=where) from exc
     except (UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=where) from exc
+        raise InputError(f"cannot read JSON: {_first_line(exc)}", where=where) from exc
 
 
 def read_value(f: IO[bytes], key: str, *, where: str | Path) -> Any:
@@ -120,9 +126,9 @@ def read_value(f: IO[bytes], key: str, *, where: str | Path) -> Any:
     try:
         return next(iter(ijson.items(f, key, use_float=True)), None)
     except ijson.JSONError as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=where) from exc
+        raise InputError(f"cannot read JSON: {_first_line(exc)}", where=where) from exc
     except (UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=where) from exc
+        raise InputError(f"cannot read JSON: {_first_line(exc)}", where=where) from exc
 
 
 def open_json(path: Path) -> IO[bytes]:
