@@ -37,7 +37,9 @@ def write_dataset(root: Path, n: int, seed: int = 0) -> None:
     (root / "annotations").mkdir(parents=True)
     cats = list(TYPES)
     splits = ["train", "val"]
-    files = {s: (root / "annotations" / f".{s}.ann", root / "annotations" / f".{s}.img") for s in splits}
+    files = {
+        s: (root / "annotations" / f".{s}.ann", root / "annotations" / f".{s}.img") for s in splits
+    }
     handles = {s: (a.open("w"), i.open("w")) for s, (a, i) in files.items()}
     first = {s: [True, True] for s in splits}
     ann_id = 1
@@ -53,26 +55,46 @@ def write_dataset(root: Path, n: int, seed: int = 0) -> None:
             w, h = (float(v) for v in rng.integers(20, 120, size=2))
             x, y = float(rng.integers(0, 1500)), float(rng.integers(0, 1100))
             heading = float(rng.uniform(0, 360))
-            counts = "".join(chr(48 + int(c)) for c in rng.integers(0, 60, size=int(rng.integers(80, 300))))
+            counts = "".join(
+                chr(48 + int(c)) for c in rng.integers(0, 60, size=int(rng.integers(80, 300)))
+            )
             ann = {
-                "amodal_bbox": [x, y, w, h], "area": int(w * h * 0.7),
-                "attributes": {"heading_deg": heading, "identity": ident,
-                               "visible_fraction": float(rng.uniform(0.6, 1.0))},
-                "bbox": [x, y, w, h], "category_id": t + 1, "crop_id": f"{cats[t]}_{ident}_00000",
-                "id": ann_id, "image_id": index + 1, "iscrowd": 0,
+                "amodal_bbox": [x, y, w, h],
+                "area": int(w * h * 0.7),
+                "attributes": {
+                    "heading_deg": heading,
+                    "identity": ident,
+                    "visible_fraction": float(rng.uniform(0.6, 1.0)),
+                },
+                "bbox": [x, y, w, h],
+                "category_id": t + 1,
+                "crop_id": f"{cats[t]}_{ident}_00000",
+                "id": ann_id,
+                "image_id": index + 1,
+                "iscrowd": 0,
                 "segmentation": {"counts": counts, "size": [1200, 1600]},
             }
             ann_id += 1
             ann_f.write(("" if first[split][0] else ",\n") + json.dumps(ann, sort_keys=True))
             first[split][0] = False
             robots.append([f"{cats[t]}_{ident}_00000", cats[t], ident, 0.5, heading, x, y])
-        image = {"background_file": f"bg_{index % 50:03d}.jpg", "background_source": "lab",
-                 "file_name": f"{split}/{index:06d}.jpg", "height": 1200, "id": index + 1,
-                 "width": 1600}
+        image = {
+            "background_file": f"bg_{index % 50:03d}.jpg",
+            "background_source": "lab",
+            "file_name": f"{split}/{index:06d}.jpg",
+            "height": 1200,
+            "id": index + 1,
+            "width": 1600,
+        }
         img_f.write(("" if first[split][1] else ",\n") + json.dumps(image, sort_keys=True))
         first[split][1] = False
-        plan = {"background": ["lab", image["background_file"], 0.5, 0.5], "dropped": 0,
-                "index": index, "robots": robots, "split": split}
+        plan = {
+            "background": ["lab", image["background_file"], 0.5, 0.5],
+            "dropped": 0,
+            "index": index,
+            "robots": robots,
+            "split": split,
+        }
         plans.write(("" if index == 0 else ",\n") + json.dumps(plan, sort_keys=True))
     plans.close()
     categories = [{"id": i + 1, "name": c, "supercategory": "robot"} for i, c in enumerate(cats)]
@@ -81,23 +103,41 @@ def write_dataset(root: Path, n: int, seed: int = 0) -> None:
         i.close()
         ann_part, img_part = files[s]
         with (root / "annotations" / f"instances_{s}.json").open("w") as f:
-            f.write('{"annotations": [\n' + ann_part.read_text() + '\n], "categories": '
-                    + json.dumps(categories) + ', "images": [\n' + img_part.read_text()
-                    + '\n], "info": {}, "licenses": []}\n')
+            f.write(
+                '{"annotations": [\n'
+                + ann_part.read_text()
+                + '\n], "categories": '
+                + json.dumps(categories)
+                + ', "images": [\n'
+                + img_part.read_text()
+                + '\n], "info": {}, "licenses": []}\n'
+            )
         ann_part.unlink()
         img_part.unlink()
     head = {
         "counts": {"images": n},
-        "dataset_info": {"categories": cats, "identities": TYPES, "splits": splits,
-                         "image_width": 1600, "image_height": 1200, "seed": seed,
-                         "image_format": "jpg"},
+        "dataset_info": {
+            "categories": cats,
+            "identities": TYPES,
+            "splits": splits,
+            "image_width": 1600,
+            "image_height": 1200,
+            "seed": seed,
+            "image_format": "jpg",
+        },
         "format": "robcompose-dataset/1",
     }
-    tail = {"recipe": {"seed": seed, "splits": {"train": 0.9, "val": 0.1},
-                       "robots_per_image": [1, 4],
-                       "robot_types": {c: {"weight": 1.0} for c in cats},
-                       "backgrounds": [{"name": "lab", "weight": 1.0}]},
-            "robcompose_version": "bench", "seed": seed}
+    tail = {
+        "recipe": {
+            "seed": seed,
+            "splits": {"train": 0.9, "val": 0.1},
+            "robots_per_image": [1, 4],
+            "robot_types": {c: {"weight": 1.0} for c in cats},
+            "backgrounds": [{"name": "lab", "weight": 1.0}],
+        },
+        "robcompose_version": "bench",
+        "seed": seed,
+    }
     with (root / "manifest.json").open("w") as f:
         f.write(json.dumps(head, sort_keys=True)[:-1] + ', "plans": [\n')
         f.write((root / ".plans").read_text())
@@ -118,13 +158,16 @@ CODE = {
 def peak(what: str, root: Path) -> tuple[float, float]:
     """(peak RSS MiB, seconds) of ``CODE[what]`` in a fresh process."""
     script = (
-        "import resource, sys; sys.path.insert(0, sys.argv[2]); " + CODE[what]
+        "import resource, sys; sys.path.insert(0, sys.argv[2]); "
+        + CODE[what]
         + "; print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
     )
     t0 = time.perf_counter()
     out = subprocess.run(
         [sys.executable, "-c", script, str(root), str(ROOT)],
-        check=True, capture_output=True, text=True,
+        check=True,
+        capture_output=True,
+        text=True,
     )
     return int(out.stdout.split()[-1]) / 1024.0, time.perf_counter() - t0
 
@@ -142,7 +185,10 @@ def main() -> None:
             base = rows["import"][0]
             print(f"{n} images, {size:.0f} MiB of JSON (manifest + COCO):")
             for w, (mib, sec) in rows.items():
-                print(f"  {w:10s} peak RSS {mib:7.1f} MiB  ({mib - base:6.1f} above imports)  {sec:5.1f} s")
+                print(
+                    f"  {w:10s} peak RSS {mib:7.1f} MiB  "
+                    f"({mib - base:6.1f} above imports)  {sec:5.1f} s"
+                )
             scan, load = rows["scan"][0] - base, rows["json.load"][0] - base
             print(f"  scan / json.load (above imports): {scan / load:.3f}")
 

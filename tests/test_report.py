@@ -19,14 +19,14 @@ from composekit import arrow_crop, base_recipe, recipe_from
 pytest.importorskip("matplotlib")
 pytest.importorskip("ijson")
 
-from pycocotools.coco import COCO  # noqa: E402
+from pycocotools.coco import COCO
 
-from robcompose.cli import main  # noqa: E402
-from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
-from robcompose.errors import InputError  # noqa: E402
-from robcompose.pipeline import generate  # noqa: E402
-from robcompose.report import coverage_warnings, scan_library, write_report  # noqa: E402
-from robcompose.report.stream import iter_array, iter_records  # noqa: E402
+from robcompose.cli import main
+from robcompose.crops.library import CropLibrary, NewCrop
+from robcompose.errors import InputError
+from robcompose.pipeline import generate
+from robcompose.report import coverage_warnings, scan_library, write_report
+from robcompose.report.stream import iter_array, iter_records
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +165,7 @@ def test_stream_reads_any_layout(tmp_path: Path) -> None:
     with path.open("rb") as f:
         assert list(iter_array(f, "images", where=path)) == data["images"]
     path.write_text(json.dumps(data)[:-9])
-    with path.open("rb") as f, pytest.raises(InputError, match="a.json"):
+    with path.open("rb") as f, pytest.raises(InputError, match=r"a\.json"):
         list(iter_records(f, ("images",), where=path))
 
 
@@ -216,10 +216,17 @@ def test_coverage_warning_counts_and_sizes() -> None:
 
     records = [
         CropRecord(
-            id=f"c{i}", robot_type=c.robot_type, identity=c.identity, method="manual",
-            file=f"crops/c{i}.png", width=c.rgba.shape[1], height=c.rgba.shape[0],
-            source_frame=c.source_frame, source_box=c.source_box,
-            source_heading_deg=c.source_heading_deg, tags=c.tags,
+            id=f"c{i}",
+            robot_type=c.robot_type,
+            identity=c.identity,
+            method="manual",
+            file=f"crops/c{i}.png",
+            width=c.rgba.shape[1],
+            height=c.rgba.shape[0],
+            source_frame=c.source_frame,
+            source_box=c.source_box,
+            source_heading_deg=c.source_heading_deg,
+            tags=c.tags,
         )
         for i, c in enumerate(crops)
     ]
@@ -284,9 +291,10 @@ def test_real_blurred_and_larger_robots_flagged(dataset: Path, tmp_path: Path) -
     assert any(f.startswith("frames: composites are sharper than the camera") for f in flags)
     assert any(f.startswith("robots at the wrong scale (arrow)") for f in flags)
     assert any(f.startswith("robots at the wrong scale (disc)") for f in flags)
-    assert n["real"]["frames"]["sharpness"]["real"]["p50"] < n["real"]["frames"]["sharpness"][
-        "composites"
-    ]["p50"]
+    assert (
+        n["real"]["frames"]["sharpness"]["real"]["p50"]
+        < n["real"]["frames"]["sharpness"]["composites"]["p50"]
+    )
 
 
 def test_cli(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -303,7 +311,8 @@ def test_cli(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert main(["report", str(dataset), "--out", str(other), "--overwrite", "--no-progress"]) == 1
     assert (other / "notes.txt").read_text() == "keep"
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "not a report" in err
+    assert err.count("\n") == 1
+    assert "not a report" in err
     # Not a dataset or library; a dataset with a truncated COCO file: one line, exit 1.
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "x")]) == 1
     assert "neither a robcompose dataset" in capsys.readouterr().err
@@ -315,6 +324,7 @@ def test_cli(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     f.write_bytes(f.read_bytes()[:200])
     assert main(["report", str(bad), "--out", str(tmp_path / "y"), "--no-progress"]) == 1
     err = capsys.readouterr().err
-    assert "instances_val.json" in err and err.count("\n") == 1
+    assert "instances_val.json" in err
+    assert err.count("\n") == 1
     assert not (tmp_path / "y").exists()
     assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []

@@ -57,17 +57,23 @@ def write_report(
     src, target = Path(path), Path(out)
     kind = detect(src)
     if real_path is not None and kind != "dataset":
-        raise InputError("--real compares a dataset's composites; this is a crop library", where="--real")
+        raise InputError(
+            "--real compares a dataset's composites; this is a crop library", where="--real"
+        )
     _check_out(target, overwrite)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial-report", dir=target.parent))
+    tmp = Path(
+        tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial-report", dir=target.parent)
+    )
     try:
         (tmp / FIGURES).mkdir()
         if kind == "dataset":
             numbers, page = _dataset_report(src, tmp, real_path, progress)
         else:
             numbers, page = _library_report(src, tmp)
-        (tmp / REPORT_JSON).write_text(json.dumps(numbers, sort_keys=True, indent=1) + "\n", encoding="utf-8")
+        (tmp / REPORT_JSON).write_text(
+            json.dumps(numbers, sort_keys=True, indent=1) + "\n", encoding="utf-8"
+        )
         (tmp / "index.html").write_text(page, encoding="utf-8")
         if target.exists():
             shutil.rmtree(target)
@@ -86,7 +92,9 @@ def _check_out(target: Path, overwrite: bool) -> None:
     if not any(target.iterdir()):
         return
     if not (target / REPORT_JSON).is_file():
-        raise OutputError("folder exists, is not empty and is not a report; not replaced", where=target)
+        raise OutputError(
+            "folder exists, is not empty and is not a report; not replaced", where=target
+        )
     if not overwrite:
         raise OutputError("a report exists here (use --overwrite to replace it)", where=target)
 
@@ -118,29 +126,87 @@ def _dataset_report(
 
     balance = "".join(
         [
-            add(figures.bars(_fig(tmp, "splits"), "images per split", scan.images, targets["splits"])),
-            add(figures.bars(_fig(tmp, "types"), "instances per type", scan.types, targets["types"])),
-            add(figures.bars(_fig(tmp, "identities"), "instances per identity", scan.identities, targets["identities"])),
-            add(figures.bars(_fig(tmp, "backgrounds"), "images per background source", scan.backgrounds, targets["backgrounds"])),
-            add(figures.bars(
-                _fig(tmp, "robots_per_image"),
-                "images by robots per image",
-                {str(k): v for k, v in sorted(scan.robots_per_image.items())},
-                targets["robots_per_image"],
-            )),
+            add(
+                figures.bars(
+                    _fig(tmp, "splits"), "images per split", scan.images, targets["splits"]
+                )
+            ),
+            add(
+                figures.bars(_fig(tmp, "types"), "instances per type", scan.types, targets["types"])
+            ),
+            add(
+                figures.bars(
+                    _fig(tmp, "identities"),
+                    "instances per identity",
+                    scan.identities,
+                    targets["identities"],
+                )
+            ),
+            add(
+                figures.bars(
+                    _fig(tmp, "backgrounds"),
+                    "images per background source",
+                    scan.backgrounds,
+                    targets["backgrounds"],
+                )
+            ),
+            add(
+                figures.bars(
+                    _fig(tmp, "robots_per_image"),
+                    "images by robots per image",
+                    {str(k): v for k, v in sorted(scan.robots_per_image.items())},
+                    targets["robots_per_image"],
+                )
+            ),
         ]
     )
     per_type = scan.per_type
-    heading = add(figures.polar_headings(_fig(tmp, "heading_types"), "heading per type", {t: s.heading for t, s in sorted(per_type.items())}))
-    heading += add(figures.polar_headings(_fig(tmp, "heading_identities"), "heading per identity", dict(sorted(scan.identity_heading.items()))))
+    heading = add(
+        figures.polar_headings(
+            _fig(tmp, "heading_types"),
+            "heading per type",
+            {t: s.heading for t, s in sorted(per_type.items())},
+        )
+    )
+    heading += add(
+        figures.polar_headings(
+            _fig(tmp, "heading_identities"),
+            "heading per identity",
+            dict(sorted(scan.identity_heading.items())),
+        )
+    )
     shapes = "".join(
         [
-            add(figures.histograms(_fig(tmp, "box_size"), "visible box size per type", {t: s.box_size for t, s in sorted(per_type.items())}, "longest side of the visible box, px")),
-            add(figures.histograms(_fig(tmp, "aspect"), "visible box aspect per type", {t: s.aspect for t, s in sorted(per_type.items())}, "log2(width / height)")),
-            add(figures.histograms(_fig(tmp, "visible_fraction"), "visible fraction per type", {t: s.visible for t, s in sorted(per_type.items())}, "visible pixels / pasted pixels", trim=False)),
+            add(
+                figures.histograms(
+                    _fig(tmp, "box_size"),
+                    "visible box size per type",
+                    {t: s.box_size for t, s in sorted(per_type.items())},
+                    "longest side of the visible box, px",
+                )
+            ),
+            add(
+                figures.histograms(
+                    _fig(tmp, "aspect"),
+                    "visible box aspect per type",
+                    {t: s.aspect for t, s in sorted(per_type.items())},
+                    "log2(width / height)",
+                )
+            ),
+            add(
+                figures.histograms(
+                    _fig(tmp, "visible_fraction"),
+                    "visible fraction per type",
+                    {t: s.visible for t, s in sorted(per_type.items())},
+                    "visible pixels / pasted pixels",
+                    trim=False,
+                )
+            ),
         ]
     )
-    sheet, sheet_warn = sheets.dataset_sheet(root, scan.sheet, scan.info.categories, _fig(tmp, "contact_sheet"))
+    sheet, sheet_warn = sheets.dataset_sheet(
+        root, scan.sheet, scan.info.categories, _fig(tmp, "contact_sheet")
+    )
     numbers["warnings"] += sheet_warn
     real_html = ""
     if real_path is not None:
@@ -153,38 +219,99 @@ def _dataset_report(
     uni_rows = [{"identity": k, **v} for k, v in uniform.items()]
     stat_rows = []
     for t, block in numbers["per_type"].items():
-        for what, label in (("box_size_px", "box size px"), ("aspect_log2", "aspect log2"), ("visible_fraction", "visible fraction")):
-            stat_rows.append({"type": t, "what": label, **{k: block[what][k] for k in ("n", "mean", "min", "p05", "p50", "p95", "max")}})
+        for what, label in (
+            ("box_size_px", "box size px"),
+            ("aspect_log2", "aspect log2"),
+            ("visible_fraction", "visible fraction"),
+        ):
+            stat_rows.append(
+                {
+                    "type": t,
+                    "what": label,
+                    **{k: block[what][k] for k in ("n", "mean", "min", "p05", "p50", "p95", "max")},
+                }
+            )
     man = numbers["manifest"]
     sections = [
-        ("Summary", html.table(
-            [{"what": "images", "value": numbers["counts"]["images"]},
-             {"what": "instances", "value": numbers["counts"]["instances"]},
-             {"what": "dropped robots", "value": d["robots"]},
-             {"what": "seed", "value": man["seed"]},
-             {"what": "robcompose version", "value": man["robcompose_version"]}],
-            ["value"], first="what") + html.warnings_block(numbers["warnings"])),
-        ("Balance against the recipe", "".join([
-            html.share_table(numbers["splits"], "images", "split"),
-            html.share_table(numbers["types"], "instances", "type"),
-            html.share_table(numbers["identities"], "instances", "identity"),
-            html.share_table(numbers["backgrounds"], "images", "background source"),
-            html.table([{"file": k, **v} for k, v in numbers["background_files"].items()],
-                       ["images", "share_in_source", "target_in_source"], first="file"),
-            html.share_table(numbers["robots_per_image"], "images", "robots per image"),
-            balance])),
-        ("Headings", heading + html.table(uni_rows, ["instances", "resultant_length", "chi2_p", "uniform"], first="identity")),
-        ("Boxes and visibility", html.table(stat_rows, ["what", "n", "mean", "min", "p05", "p50", "p95", "max"], first="type") + shapes),
-        ("Dropped placements", f"<p>{html.esc(d['why'])}</p>" + html.table(
-            [{"requested robots": k, **v} for k, v in d["by_requested"].items()],
-            ["images", "requested", "dropped"], first="requested robots")
-            + html.table([{"split": k, "dropped": v} for k, v in d["by_split"].items()], ["dropped"], first="split")
-            + html.table([{"limit": k, "value": v} for k, v in d["limits"].items()], ["value"], first="limit")),
-        ("Contact sheet", html.figure(_rel(sheet), "contact sheet") if sheet else "<p>No frame could be read.</p>"),
+        (
+            "Summary",
+            html.table(
+                [
+                    {"what": "images", "value": numbers["counts"]["images"]},
+                    {"what": "instances", "value": numbers["counts"]["instances"]},
+                    {"what": "dropped robots", "value": d["robots"]},
+                    {"what": "seed", "value": man["seed"]},
+                    {"what": "robcompose version", "value": man["robcompose_version"]},
+                ],
+                ["value"],
+                first="what",
+            )
+            + html.warnings_block(numbers["warnings"]),
+        ),
+        (
+            "Balance against the recipe",
+            "".join(
+                [
+                    html.share_table(numbers["splits"], "images", "split"),
+                    html.share_table(numbers["types"], "instances", "type"),
+                    html.share_table(numbers["identities"], "instances", "identity"),
+                    html.share_table(numbers["backgrounds"], "images", "background source"),
+                    html.table(
+                        [{"file": k, **v} for k, v in numbers["background_files"].items()],
+                        ["images", "share_in_source", "target_in_source"],
+                        first="file",
+                    ),
+                    html.share_table(numbers["robots_per_image"], "images", "robots per image"),
+                    balance,
+                ]
+            ),
+        ),
+        (
+            "Headings",
+            heading
+            + html.table(
+                uni_rows, ["instances", "resultant_length", "chi2_p", "uniform"], first="identity"
+            ),
+        ),
+        (
+            "Boxes and visibility",
+            html.table(
+                stat_rows, ["what", "n", "mean", "min", "p05", "p50", "p95", "max"], first="type"
+            )
+            + shapes,
+        ),
+        (
+            "Dropped placements",
+            f"<p>{html.esc(d['why'])}</p>"
+            + html.table(
+                [{"requested robots": k, **v} for k, v in d["by_requested"].items()],
+                ["images", "requested", "dropped"],
+                first="requested robots",
+            )
+            + html.table(
+                [{"split": k, "dropped": v} for k, v in d["by_split"].items()],
+                ["dropped"],
+                first="split",
+            )
+            + html.table(
+                [{"limit": k, "value": v} for k, v in d["limits"].items()], ["value"], first="limit"
+            ),
+        ),
+        (
+            "Contact sheet",
+            html.figure(_rel(sheet), "contact sheet")
+            if sheet
+            else "<p>No frame could be read.</p>",
+        ),
     ]
     if real_html:
         sections.append(("Composites against real frames", real_html))
-    sections.append(("Manifest: seed, version, recipe", f"<pre>{html.esc(json.dumps(man, sort_keys=True, indent=1))}</pre>"))
+    sections.append(
+        (
+            "Manifest: seed, version, recipe",
+            f"<pre>{html.esc(json.dumps(man, sort_keys=True, indent=1))}</pre>",
+        )
+    )
     return numbers, html.page(f"robcompose report: {root.name}", sections)
 
 
@@ -221,31 +348,88 @@ def _real_section(
     result = real.compare(comp, camera)
     result["real"] = str(real_path)
     parts = []
-    for where, side_c, side_r in (("frames", comp.frames, camera.frames), ("robots", comp.robots, camera.robots)):
-        panels = {stat: {"composites": side_c[stat], "real": side_r[stat]} for stat in real.STATS if side_c[stat] or side_r[stat]}
+    boxed = any(camera.robots[stat] for stat in real.STATS)  # real boxes were given
+    for where, side_c, side_r in (
+        ("frames", comp.frames, camera.frames),
+        ("robots", comp.robots, camera.robots),
+    ):
+        if where == "robots" and not boxed:
+            continue
+        panels = {
+            stat: {"composites": side_c[stat], "real": side_r[stat]}
+            for stat in real.STATS
+            if side_c[stat] or side_r[stat]
+        }
         if panels:
-            parts.append(add(figures.distributions(_fig(tmp, f"real_{where}"), f"{where}: composites and real", panels)))
+            parts.append(
+                add(
+                    figures.distributions(
+                        _fig(tmp, f"real_{where}"), f"{where}: composites and real", panels
+                    )
+                )
+            )
     sizes = {}
-    for t in result["robot_size_px"]:
+    for t in result["robot_size_px"] if boxed else ():
         cs = real.all_sizes(comp) if t == "all" else comp.sizes[t]
         rs = real.all_sizes(camera) if t == "all" else camera.sizes[t]
         sizes[f"{t}: longest box side, px"] = {"composites": cs, "real": rs}
     if sizes:
         parts.append(add(figures.distributions(_fig(tmp, "real_robot_size"), "robot size", sizes)))
-    size_rows = [{"type": t, "composites p50": v["composites"]["p50"], "real p50": v["real"]["p50"],
-                  "ratio": v.get("ratio"), "n composites": v["composites"]["n"], "n real": v["real"]["n"]}
-                 for t, v in result["robot_size_px"].items()]
+    size_rows = [
+        {
+            "type": t,
+            "composites p50": v["composites"]["p50"],
+            "real p50": v["real"]["p50"],
+            "ratio": v.get("ratio"),
+            "n composites": v["composites"]["n"],
+            "n real": v["real"]["n"],
+        }
+        for t, v in result["robot_size_px"].items()
+        if boxed
+    ]
     rows = []
-    for where in ("frames", "robots"):
+    for where in ("frames", "robots") if boxed else ("frames",):
         for stat, v in result[where].items():
-            rows.append({"where": where, "statistic": stat,
-                         "composites p50": v["composites"]["p50"], "real p10": v["real"]["p10"],
-                         "real p50": v["real"]["p50"], "real p90": v["real"]["p90"],
-                         "n composites": v["composites"]["n"], "n real": v["real"]["n"]})
-    body = (html.warnings_block(result["flags"], "Composites and real frames agree on every statistic.")
-            + html.table(rows, ["statistic", "composites p50", "real p10", "real p50", "real p90", "n composites", "n real"], first="where")
-            + html.table(size_rows, ["composites p50", "real p50", "ratio", "n composites", "n real"], first="type")
-            + "".join(parts))
+            rows.append(
+                {
+                    "where": where,
+                    "statistic": stat,
+                    "composites p50": v["composites"]["p50"],
+                    "real p10": v["real"]["p10"],
+                    "real p50": v["real"]["p50"],
+                    "real p90": v["real"]["p90"],
+                    "n composites": v["composites"]["n"],
+                    "n real": v["real"]["n"],
+                }
+            )
+    note = (
+        ""
+        if boxed
+        else "<p>The real frames came without boxes: robot regions and sizes are not compared"
+        " (give a COCO file to compare them).</p>"
+    )
+    body = note + (
+        html.warnings_block(result["flags"], "Composites and real frames agree on every statistic.")
+        + html.table(
+            rows,
+            [
+                "statistic",
+                "composites p50",
+                "real p10",
+                "real p50",
+                "real p90",
+                "n composites",
+                "n real",
+            ],
+            first="where",
+        )
+        + html.table(
+            size_rows,
+            ["composites p50", "real p50", "ratio", "n composites", "n real"],
+            first="type",
+        )
+        + "".join(parts)
+    )
     return result, body
 
 
@@ -266,24 +450,94 @@ def _library_report(root: Path, tmp: Path) -> tuple[dict[str, Any], str]:
     recs = scan.records
     from collections import Counter
 
-    counts = "".join([
-        add(figures.bars(_fig(tmp, "types"), "crops per type", Counter(r.robot_type for r in recs), ylabel="share of crops")),
-        add(figures.bars(_fig(tmp, "identities"), "crops per identity", Counter(f"{r.robot_type}/{r.identity}" for r in recs), ylabel="share of crops")),
-        add(figures.bars(_fig(tmp, "tags"), "crops per tag", Counter(f"{k}={v}" for r in recs for k, v in r.tags.items()), ylabel="share of crops")) if any(r.tags for r in recs) else "",
-        add(figures.bars(_fig(tmp, "methods"), "crops per method", Counter(r.method for r in recs), ylabel="share of crops")),
-    ])
-    heading = add(figures.polar_headings(_fig(tmp, "source_headings"), "source headings per identity", scan.headings()))
-    size = add(figures.histograms(_fig(tmp, "crop_size"), "crop size per type", scan.sizes(), "longest side of the aligned crop, px"))
+    counts = "".join(
+        [
+            add(
+                figures.bars(
+                    _fig(tmp, "types"),
+                    "crops per type",
+                    Counter(r.robot_type for r in recs),
+                    ylabel="share of crops",
+                )
+            ),
+            add(
+                figures.bars(
+                    _fig(tmp, "identities"),
+                    "crops per identity",
+                    Counter(f"{r.robot_type}/{r.identity}" for r in recs),
+                    ylabel="share of crops",
+                )
+            ),
+            add(
+                figures.bars(
+                    _fig(tmp, "tags"),
+                    "crops per tag",
+                    Counter(f"{k}={v}" for r in recs for k, v in r.tags.items()),
+                    ylabel="share of crops",
+                )
+            )
+            if any(r.tags for r in recs)
+            else "",
+            add(
+                figures.bars(
+                    _fig(tmp, "methods"),
+                    "crops per method",
+                    Counter(r.method for r in recs),
+                    ylabel="share of crops",
+                )
+            ),
+        ]
+    )
+    heading = add(
+        figures.polar_headings(
+            _fig(tmp, "source_headings"), "source headings per identity", scan.headings()
+        )
+    )
+    size = add(
+        figures.histograms(
+            _fig(tmp, "crop_size"),
+            "crop size per type",
+            scan.sizes(),
+            "longest side of the aligned crop, px",
+        )
+    )
     sheet, warn = sheets.library_sheet(CropLibrary.open(root), recs, _fig(tmp, "contact_sheet"))
     numbers["warnings"] += warn
     numbers["figures"] = sorted(_rel(p) for p in figs + ([sheet] if sheet else []))
-    ident_rows = [{"identity": k, **{c: v[c] for c in ("crops", "methods", "tags", "size_px", "heading_sectors_covered")}}
-                  for k, v in numbers["identities"].items()]
+    ident_rows = [
+        {
+            "identity": k,
+            **{c: v[c] for c in ("crops", "methods", "tags", "size_px", "heading_sectors_covered")},
+        }
+        for k, v in numbers["identities"].items()
+    ]
     sections = [
-        ("Coverage warnings", html.warnings_block(numbers["warnings"], "No coverage warnings: every identity has every tag value of its type, and crop counts and sizes are even.")),
-        ("Crops", html.table(ident_rows, ["crops", "methods", "tags", "size_px", "heading_sectors_covered"], first="identity") + counts),
-        ("Headings covered", f"<p>Source headings the crops were recorded at ({numbers['identities'] and next(iter(numbers['identities'].values()))['heading_sectors']} sectors of 30 degrees; 0 = +x, counter-clockwise on screen).</p>" + heading),
+        (
+            "Coverage warnings",
+            html.warnings_block(
+                numbers["warnings"],
+                "No coverage warnings: every identity has every tag value of its type, and "
+                "crop counts and sizes are even.",
+            ),
+        ),
+        (
+            "Crops",
+            html.table(
+                ident_rows,
+                ["crops", "methods", "tags", "size_px", "heading_sectors_covered"],
+                first="identity",
+            )
+            + counts,
+        ),
+        (
+            "Headings covered",
+            "<p>Source headings the crops were recorded at (polar: 0 = +x, counter-clockwise "
+            "on screen; a sector counts as covered with one crop in its 30 degrees).</p>" + heading,
+        ),
         ("Crop sizes", size),
-        ("Contact sheet (aligned: front along +x, arrow = heading 0)", html.figure(_rel(sheet), "contact sheet") if sheet else "<p>No crop could be read.</p>"),
+        (
+            "Contact sheet (aligned: front along +x, arrow = heading 0)",
+            html.figure(_rel(sheet), "contact sheet") if sheet else "<p>No crop could be read.</p>",
+        ),
     ]
     return numbers, html.page(f"robcompose report: crop library {root.name}", sections)

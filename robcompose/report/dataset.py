@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -364,7 +364,9 @@ def scan_dataset(root: str | Path, *, progress: bool = False) -> DatasetScan:
     files = [root / MANIFEST_NAME] + [
         p for p in sorted((root / "annotations").glob("instances_*.json"))
     ]
-    total = sum(p.stat().st_size * (1 if p.name == MANIFEST_NAME else 3) for p in files if p.is_file())
+    total = sum(
+        p.stat().st_size * (1 if p.name == MANIFEST_NAME else 3) for p in files if p.is_file()
+    )
     with _bytes_bar(total, progress) as bar:
         return _scan(root, scan_plan, bar, dropped_per_image, by_requested, by_split)
 
@@ -390,7 +392,7 @@ def _scan(
     sheet_ids = set()
     if n_total:
         k = min(SHEET_IMAGES, n_total)
-        sheet_ids = {int(round(v)) + 1 for v in np.linspace(0, n_total - 1, k)}
+        sheet_ids = {round(v) + 1 for v in np.linspace(0, n_total - 1, k)}
     sheet_anns: dict[int, list[dict[str, Any]]] = {i: [] for i in sheet_ids}
     max_side = max(info.image_width, info.image_height)
     for split in info.splits:
@@ -418,6 +420,7 @@ def _scan_split(
     runs = _SplitRuns()
     images = 0
     sheet_images: list[dict[str, Any]] = []
+
     def opened(what: str) -> _Reader:
         bar.set_postfix_str(f"{path.name} {what}", refresh=False)
         return _Reader(path, bar)
@@ -442,7 +445,7 @@ def _scan_split(
                 ident = str(attrs["identity"])
                 heading = float(attrs["heading_deg"])
                 visible = float(attrs["visible_fraction"])
-                x, y, w, h = (float(v) for v in rec["bbox"])
+                _, _, w, h = (float(v) for v in rec["bbox"])
             except (KeyError, TypeError, ValueError) as exc:
                 raise InputError(
                     f"bad annotation record (id {_id_of(rec)}): {exc!r}", where=path
@@ -482,7 +485,9 @@ def _scan_split(
                 if int(rec["id"]) in sheet_ids:
                     sheet_images.append(rec)
             except (AttributeError, KeyError, TypeError, ValueError) as exc:
-                raise InputError(f"bad image record (id {_id_of(rec)}): {exc!r}", where=path) from exc
+                raise InputError(
+                    f"bad image record (id {_id_of(rec)}): {exc!r}", where=path
+                ) from exc
     finally:
         reader.close()
     scan.images[split] += images
@@ -504,7 +509,9 @@ def _scan_split(
         try:
             scan.sheet.append(sample_from_coco(image, anns, categories, split))
         except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"bad record of image id {image.get('id')}: {exc!r}", where=path) from exc
+            raise InputError(
+                f"bad record of image id {image.get('id')}: {exc!r}", where=path
+            ) from exc
 
 
 def _id_of(rec: Any) -> Any:

@@ -64,21 +64,37 @@ def bars(
         ax.scatter(x, t, marker="_", s=600, color="black", linewidths=2, label="recipe target")
         ax.legend(loc="upper right", fontsize=8)
     for xi, k in zip(x, keys, strict=True):
-        ax.annotate(str(counts.get(k, 0)), (xi, 0), ha="center", va="bottom", fontsize=7,
-                    color="white", xytext=(0, 2), textcoords="offset points")
-    ax.set_xticks(x, keys, rotation=30 if len(keys) > 4 else 0, ha="right" if len(keys) > 4 else "center", fontsize=8)
+        ax.annotate(
+            str(counts.get(k, 0)),
+            (xi, 0),
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            color="white",
+            xytext=(0, 2),
+            textcoords="offset points",
+        )
+    ax.set_xticks(
+        x,
+        keys,
+        rotation=30 if len(keys) > 4 else 0,
+        ha="right" if len(keys) > 4 else "center",
+        fontsize=8,
+    )
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     return _save(fig, path)
 
 
-def polar_headings(path: Path, title: str, hists: Mapping[str, Histogram], *, columns: int = 4) -> Path:
+def polar_headings(
+    path: Path, title: str, hists: Mapping[str, Histogram], *, columns: int = 4
+) -> Path:
     """One polar histogram per key (bins of the histograms), 0 deg to the right, CCW."""
     plt = _plt()
     keys = list(hists)
     cols = max(1, min(columns, len(keys)))
     rows = max(1, math.ceil(len(keys) / cols))
-    fig = plt.figure(figsize=(2.6 * cols, 2.7 * rows + 0.4))
+    fig = plt.figure(figsize=(2.6 * cols, 2.7 * rows + 0.6))
     for i, key in enumerate(keys):
         h = hists[key]
         ax = fig.add_subplot(rows, cols, i + 1, projection="polar")
@@ -86,8 +102,15 @@ def polar_headings(path: Path, title: str, hists: Mapping[str, Histogram], *, co
         ax.set_theta_direction(1)  # counter-clockwise on screen
         edges = np.deg2rad(h.edges)
         counts = h.counts
-        ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color="#e07b39",
-               edgecolor="white", linewidth=0.3)
+        ax.bar(
+            edges[:-1],
+            counts,
+            width=np.diff(edges),
+            align="edge",
+            color="#e07b39",
+            edgecolor="white",
+            linewidth=0.3,
+        )
         if h.n:
             ax.axhline(h.n / h.bins, color="black", linewidth=0.8, linestyle="--")
         ax.set_title(f"{key} (n={h.n})", fontsize=8)
@@ -95,7 +118,7 @@ def polar_headings(path: Path, title: str, hists: Mapping[str, Histogram], *, co
         ax.set_yticks([])  # radial ticks and four angle ticks: drawing polar grids is slow
         ax.set_xticks(np.deg2rad([0, 90, 180, 270]))
     fig.suptitle(title + " (dashed: uniform)", fontsize=10)
-    top = 1.0 - 0.55 / fig.get_figheight()
+    top = 1.0 - 0.8 / fig.get_figheight()
     fig.subplots_adjust(left=0.04, right=0.96, bottom=0.04, top=top, wspace=0.35, hspace=0.5)
     return _save(fig, path, tight=False)
 
@@ -140,7 +163,7 @@ def distributions(
     cols = max(1, min(columns, len(keys)))
     rows = max(1, math.ceil(len(keys) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.7 * rows), squeeze=False)
-    for ax in axes.ravel()[len(keys):]:
+    for ax in axes.ravel()[len(keys) :]:
         ax.set_visible(False)
     for ax, key in zip(axes.ravel(), keys, strict=False):
         series = panels[key]
@@ -151,8 +174,14 @@ def distributions(
             edges = np.linspace(lo, hi if hi > lo else lo + 1.0, 31)
             for name, v in series.items():
                 if len(v):
-                    ax.hist(v, bins=edges, histtype="step", density=True, linewidth=1.4,
-                            label=f"{name} (n={len(v)})")
+                    ax.hist(
+                        v,
+                        bins=edges,
+                        histtype="step",
+                        density=True,
+                        linewidth=1.4,
+                        label=f"{name} (n={len(v)})",
+                    )
             ax.legend(fontsize=6)
         ax.set_xlabel(key, fontsize=8)
         ax.tick_params(labelsize=7)

@@ -24,7 +24,7 @@ class Histogram:
         self.lo, self.hi, self.bins = float(lo), float(hi), int(bins)
         self._counts: NDArray[np.int64] = np.zeros(self.bins, np.int64)
         self._buffer: list[float] = []
-        self.n = 0
+        self._n = 0
         self._sum = 0.0
         self.min = math.inf
         self.max = -math.inf
@@ -39,7 +39,7 @@ class Histogram:
             return
         v = np.asarray(self._buffer, np.float64)
         self._buffer.clear()
-        self.n += int(v.size)
+        self._n += int(v.size)
         self._sum += float(v.sum())
         self.min = min(self.min, float(v.min()))
         self.max = max(self.max, float(v.max()))
@@ -53,10 +53,16 @@ class Histogram:
         other._flush()
         self._flush()
         self._counts += other._counts
-        self.n += other.n
+        self._n += other._n
         self._sum += other._sum
         self.min = min(self.min, other.min)
         self.max = max(self.max, other.max)
+
+    @property
+    def n(self) -> int:
+        """Number of values added."""
+        self._flush()
+        return self._n
 
     @property
     def counts(self) -> NDArray[np.int64]:

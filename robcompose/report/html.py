@@ -49,16 +49,26 @@ def cell(value: Any) -> str:
     return esc(value)
 
 
+OFF_ITEMS = 2
+"""A count is marked off its target when it differs from ``total * target`` by more than
+this many items and by more than :data:`OFF_SHARE` of the total (the balancing schedules
+keep counts within one item of their share, so small datasets stay unmarked)."""
+OFF_SHARE = 0.02
+
+
 def share_table(counts: Mapping[str, Mapping[str, Any]], what: str, name: str) -> str:
-    """Counts with their share and the recipe's target share; shares more than 2
-    percentage points (absolute) off their target are marked."""
+    """Counts with their share and the recipe's target share, the ones off their target
+    (:data:`OFF_ITEMS`, :data:`OFF_SHARE`) marked."""
     rows = []
+    total = sum(int(row.get(what) or 0) for row in counts.values())
     for key, row in counts.items():
         share, target = row.get("share"), row.get("target")
-        off = share is not None and target is not None and abs(share - target) > 0.02
+        gap = None if target is None else abs(int(row.get(what) or 0) - total * target)
+        off = gap is not None and gap > OFF_ITEMS and gap > OFF_SHARE * total
         rows.append(
             f"<tr><td>{esc(key)}</td><td>{cell(row.get(what))}</td>"
-            f"<td{' class=off' if off else ''}>{'' if share is None else f'{100 * share:.1f} %'}</td>"
+            f"<td{' class=off' if off else ''}>"
+            f"{'' if share is None else f'{100 * share:.1f} %'}</td>"
             f"<td>{'' if target is None else f'{100 * target:.1f} %'}</td></tr>"
         )
     return (
@@ -80,12 +90,12 @@ def figure(rel: str, alt: str) -> str:
 
 def page(title: str, sections: Sequence[tuple[str, str]]) -> str:
     """The whole page: a title, a table of contents and ``(heading, html)`` sections."""
-    toc = "".join(
-        f'<li><a href="#s{i}">{esc(h)}</a></li>' for i, (h, _) in enumerate(sections)
-    )
+    toc = "".join(f'<li><a href="#s{i}">{esc(h)}</a></li>' for i, (h, _) in enumerate(sections))
     body = "".join(f'<h2 id="s{i}">{esc(h)}</h2>{s}' for i, (h, s) in enumerate(sections))
     return (
-        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><link rel="icon" href="data:,">'
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        # An empty icon: the browser asks for no favicon.ico (no failed request offline).
+        '<link rel="icon" href="data:,">'
         f"<title>{esc(title)}</title><style>{_CSS}</style></head>"
         f"<body><h1>{esc(title)}</h1><ul>{toc}</ul>{body}</body></html>\n"
     )

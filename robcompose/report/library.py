@@ -82,8 +82,14 @@ class LibraryScan:
             idents[key] = {
                 "crops": len(rs),
                 "methods": dict(sorted(Counter(r.method for r in rs).items())),
-                "tags": dict(sorted(Counter(f"{k}={v}" for r in rs for k, v in r.tags.items()).items())),
-                "size_px": {"min": min(sizes), "median": statistics.median(sizes), "max": max(sizes)},
+                "tags": dict(
+                    sorted(Counter(f"{k}={v}" for r in rs for k, v in r.tags.items()).items())
+                ),
+                "size_px": {
+                    "min": min(sizes),
+                    "median": statistics.median(sizes),
+                    "max": max(sizes),
+                },
                 "heading_sectors_covered": len(sectors),
                 "heading_sectors": HEADING_BINS,
                 "source_headings_deg": sorted({round(r.source_heading_deg, 1) for r in rs}),
@@ -95,7 +101,9 @@ class LibraryScan:
             "types": dict(sorted(Counter(r.robot_type for r in recs).items())),
             "identities": idents,
             "methods": dict(sorted(Counter(r.method for r in recs).items())),
-            "tags": dict(sorted(Counter(f"{k}={v}" for r in recs for k, v in r.tags.items()).items())),
+            "tags": dict(
+                sorted(Counter(f"{k}={v}" for r in recs for k, v in r.tags.items()).items())
+            ),
             "size_px": {t: h.to_json() for t, h in self.sizes().items()},
             "warnings": coverage_warnings(recs),
         }
@@ -145,7 +153,10 @@ def coverage_warnings(records: tuple[CropRecord, ...] | list[CropRecord]) -> lis
                         + " some"
                     )
         counts = {i: len(rs) for i, rs in idents.items()}
-        lo_i, hi_i = min(counts, key=lambda i: (counts[i], i)), max(counts, key=lambda i: (counts[i], i))
+        lo_i, hi_i = (
+            min(counts, key=lambda i: (counts[i], i)),
+            max(counts, key=lambda i: (counts[i], i)),
+        )
         if counts[hi_i] >= COUNT_RATIO * counts[lo_i]:
             out.append(
                 f"crop counts: {t}/{hi_i} has {counts[hi_i]} crops, {t}/{lo_i} only "

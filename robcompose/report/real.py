@@ -78,7 +78,7 @@ class Side:
         sx = sy = 1.0
         if size is not None and (w0, h0) != size:
             self.resized_from.add((w0, h0))
-            bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
+            bgr = np.asarray(cv2.resize(bgr, size, interpolation=cv2.INTER_AREA), np.uint8)
             sx, sy = size[0] / w0, size[1] / h0
         self.n_frames += 1
         for k, v in image_stats(bgr).items():
@@ -119,7 +119,10 @@ def real_sources(path: Path) -> list[tuple[Path, list[Labelled]]]:
     if not images:
         raise InputError("the COCO file has no images", where=path)
     try:
-        chosen = {int(images[i]["id"]): str(images[i]["file_name"]) for i in _pick(len(images), MAX_FRAMES)}
+        chosen = {
+            int(images[i]["id"]): str(images[i]["file_name"])
+            for i in _pick(len(images), MAX_FRAMES)
+        }
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"bad image record: {exc!r}", where=path) from exc
     boxes: dict[int, list[Labelled]] = {i: [] for i in chosen}
@@ -134,7 +137,9 @@ def real_sources(path: Path) -> list[tuple[Path, list[Labelled]]]:
                 iid = int(ann["image_id"])
                 if iid in boxes and not ann.get("iscrowd", 0):
                     x, y, w, h = (float(v) for v in ann["bbox"])
-                    boxes[iid].append((names.get(int(ann.get("category_id", -1)), ""), (x, y, w, h)))
+                    boxes[iid].append(
+                        (names.get(int(ann.get("category_id", -1)), ""), (x, y, w, h))
+                    )
             except (KeyError, TypeError, ValueError) as exc:
                 raise InputError(f"bad annotation record: {exc!r}", where=path) from exc
     roots = [path.parent, path.parent / "images", path.parent.parent / "images"]
@@ -161,14 +166,16 @@ def compare(composites: Side, real: Side) -> dict[str, Any]:
     """Summaries of both sides and the disagreements, one sentence each."""
     flags: list[str] = []
     out: dict[str, Any] = {"frames": {}, "robots": {}}
-    for where, c_all, r_all in (("frames", composites.frames, real.frames), ("robots", composites.robots, real.robots)):
+    for where, c_all, r_all in (
+        ("frames", composites.frames, real.frames),
+        ("robots", composites.robots, real.robots),
+    ):
         for k in STATS:
             c, r = _summary(c_all[k]), _summary(r_all[k])
             out[where][k] = {"composites": c, "real": r}
             if not c["n"] or not r["n"]:
                 continue
-            cm, lo, hi = c["p50"], r["p10"], r["p90"]
-            assert cm is not None and lo is not None and hi is not None
+            cm, lo, hi = float(c["p50"] or 0), float(r["p10"] or 0), float(r["p90"] or 0)
             if cm > hi or cm < lo:
                 side = "above" if cm > hi else "below"
                 what = {"sharpness": "sharper" if cm > hi else "blurrier"}.get(k)
@@ -179,9 +186,9 @@ def compare(composites: Side, real: Side) -> dict[str, Any]:
                 )
                 flags.append(f"{lead}: median {k} {cm:.1f} vs real 10-90 % [{lo:.1f}, {hi:.1f}]")
     common = sorted(set(composites.sizes) & set(real.sizes) - {""})
-    pairs = {
-        t: (composites.sizes[t], real.sizes[t]) for t in common
-    } or {"all": (all_sizes(composites), all_sizes(real))}
+    pairs = {t: (composites.sizes[t], real.sizes[t]) for t in common} or {
+        "all": (all_sizes(composites), all_sizes(real))
+    }
     out["robot_size_px"] = {}
     for t, (cs, rs) in pairs.items():
         c, r = _summary(cs), _summary(rs)
@@ -209,7 +216,10 @@ def all_sizes(side: Side) -> list[float]:
 
 
 def measure(
-    items: Sequence[tuple[Path, Sequence[Labelled]]], size: tuple[int, int] | None, desc: str, progress: bool
+    items: Sequence[tuple[Path, Sequence[Labelled]]],
+    size: tuple[int, int] | None,
+    desc: str,
+    progress: bool,
 ) -> Side:
     """Measure frames (paths) with their boxes; bad files fail with the file named."""
     side = Side()

@@ -55,19 +55,39 @@ def crop_cell(rgba: Image, label: str) -> Image:
     h, w = rgba.shape[:2]
     scale = (CELL - 24) / max(h, w)
     nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
-    small = cv2.resize(rgba, (nw, nh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    small = cv2.resize(
+        rgba, (nw, nh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    )
     cell = _checker(CELL, CELL)
     x0, y0 = (CELL - nw) // 2, (CELL - 16 - nh) // 2 + 2
     a = small[..., 3:4].astype(np.float32) / 255.0
     region = cell[y0 : y0 + nh, x0 : x0 + nw].astype(np.float32)
-    cell[y0 : y0 + nh, x0 : x0 + nw] = (small[..., :3] * a + region * (1 - a)).round().astype(np.uint8)
+    cell[y0 : y0 + nh, x0 : x0 + nw] = (
+        (small[..., :3] * a + region * (1 - a)).round().astype(np.uint8)
+    )
     cx, cy = x0 + nw / 2.0, y0 + nh / 2.0
     dx, dy = heading_to_vector(0.0)
     length = max(nw, nh) / 2.0 + 6
-    cv2.arrowedLine(cell, (round(cx), round(cy)), (round(cx + dx * length), round(cy + dy * length)),
-                    (0, 0, 255), 2, cv2.LINE_AA, tipLength=0.25)
+    cv2.arrowedLine(
+        cell,
+        (round(cx), round(cy)),
+        (round(cx + dx * length), round(cy + dy * length)),
+        (0, 0, 255),
+        2,
+        cv2.LINE_AA,
+        tipLength=0.25,
+    )
     cv2.rectangle(cell, (0, CELL - 16), (CELL - 1, CELL - 1), (0, 0, 0), -1)
-    cv2.putText(cell, label[:18], (3, CELL - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.36, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        cell,
+        label[:18],
+        (3, CELL - 4),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.36,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
     return cell
 
 
@@ -79,10 +99,13 @@ def library_sheet(
     by_ident: dict[str, list[CropRecord]] = {}
     for r in records:
         by_ident.setdefault(f"{r.robot_type}/{r.identity}", []).append(r)
-    rows, warnings = [], []
+    rows: list[list[Image]] = []
+    warnings = []
     for key in sorted(by_ident):
         recs = by_ident[key]
-        pick = sorted({round(v) for v in np.linspace(0, len(recs) - 1, min(CROPS_PER_IDENTITY, len(recs)))})
+        pick = sorted(
+            {round(v) for v in np.linspace(0, len(recs) - 1, min(CROPS_PER_IDENTITY, len(recs)))}
+        )
         cells = []
         for i in pick:
             try:
@@ -94,10 +117,20 @@ def library_sheet(
         if not cells:
             continue
         head = np.full((CELL, 150, 3), 40, np.uint8)
-        cv2.putText(head, key[:20], (6, CELL // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-        cells += [np.full((CELL, CELL, 3), 40, np.uint8)] * (CROPS_PER_IDENTITY - len(cells))
-        rows.append(np.hstack([head, *cells]))
+        cv2.putText(
+            head,
+            key[:20],
+            (6, CELL // 2),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
+        rows.append([head, *cells])
     if not rows:
         return None, warnings
-    write_image(out, np.vstack(rows))
+    width = max(len(r) for r in rows)
+    blank = np.full((CELL, CELL, 3), 40, np.uint8)
+    write_image(out, np.vstack([np.hstack(r + [blank] * (width - len(r))) for r in rows]))
     return out, warnings
