@@ -452,3 +452,47 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
     for record, truth in zip(records, (30.0, 75.0, 140.0), strict=True):
         assert heading_difference(record.source_heading_deg, truth) < 6.0
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
+
+
+def test_report_view_library_and_dataset(served: tuple[Any, Path, dict]) -> None:
+    pytest.importorskip("matplotlib")
+    from composekit import base_recipe, recipe_from
+
+    from robcompose.pipeline import generate
+
+    client, project, _ = served
+    crops = [
+        NewCrop(
+            rgba=_misaligned_crop(0.0),
+            robot_type="reportbot",
+            identity=ident,
+            method="manual",
+            source_frame=f"report_{ident}_{marker}.png",
+            source_box=(0, 0, 27, 27),
+            source_heading_deg=0.0,
+            tags={"marker": marker},
+        )
+        for ident, marker in (("p", "front"), ("p", "back"), ("q", "front"))
+    ]
+    CropLibrary.open(project / "library", create=True).add(crops)
+    status, warnings, _, gallery = client.predict("library", api_name="/report_build")
+    assert "reports/library/index.html" in status
+    assert "reportbot/q has no crop with marker=back" in warnings
+    numbers = json.loads((project / "reports" / "library" / "report.json").read_text())
+    items = _gallery(gallery)
+    assert len(items) == len(numbers["figures"])
+    assert all(image is not None and image.size for image, _ in items)
+
+    tmp = project / ".cache" / "report-assets"
+    recipe = recipe_from(tmp, base_recipe(tmp, count=8))
+    generate(recipe, project / "datasets" / "rep", workers=1, progress=False)
+    status, _, table, gallery = client.predict("datasets/rep", api_name="/report_build")
+    assert "8 images" in status
+    rows = _rows(table)
+    coco = json.loads(
+        (project / "datasets" / "rep" / "annotations" / "instances_train.json").read_text()
+    )
+    assert ["split train", str(len(coco["images"]))] == [str(v) for v in rows[0][:2]]
+    assert _gallery(gallery)
+    with pytest.raises(AppError, match="no such library or dataset"):
+        client.predict("datasets/none", api_name="/report_build")

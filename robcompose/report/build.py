@@ -55,6 +55,7 @@ def write_report(
     returns the numbers written to ``report.json``. ``real_path`` (datasets only) adds the
     comparison with real frames (:mod:`robcompose.report.real`)."""
     src, target = Path(path), Path(out)
+    figures.require()  # the [report] extra, before anything is read or written
     kind = detect(src)
     if real_path is not None and kind != "dataset":
         raise InputError(

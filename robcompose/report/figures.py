@@ -32,6 +32,15 @@ def _plt() -> Any:
     return plt
 
 
+def require() -> None:
+    """Raise :class:`OptionalDependencyError` (with the install hint) unless the
+    ``[report]`` extra (matplotlib, ijson) is installed."""
+    _plt()
+    from robcompose.report.stream import require_ijson
+
+    require_ijson()
+
+
 def _save(fig: Any, path: Path, *, tight: bool = True) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     # tight_layout costs one extra draw (bbox_inches="tight" another): polar grids lay out

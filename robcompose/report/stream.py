@@ -22,7 +22,8 @@ from typing import IO, Any
 from robcompose.errors import InputError, OptionalDependencyError
 
 
-def _ijson() -> Any:
+def require_ijson() -> Any:
+    """The ijson module, or :class:`OptionalDependencyError` with the install hint."""
     try:
         import ijson
     except ImportError as exc:  # pragma: no cover - the [report] extra installs it
@@ -46,7 +47,7 @@ def iter_records(
     Numbers come as ``int`` or ``float`` (never ``Decimal``). Raises :class:`InputError`
     naming ``where`` on malformed JSON or when the top level is not an object.
     """
-    ijson = _ijson()
+    ijson = require_ijson()
     builder: Any = None
     key: str | None = None
     in_array = False
@@ -110,7 +111,7 @@ def iter_array(f: IO[bytes], key: str, *, where: str | Path) -> Iterator[Any]:
     of :func:`iter_records`' Python loop over parse events, so three passes (categories,
     annotations, images) over a COCO file beat one pass of events by about two times.
     """
-    ijson = _ijson()
+    ijson = require_ijson()
     try:
         yield from ijson.items(f, f"{key}.item", use_float=True)
     except ijson.JSONError as exc:
@@ -122,7 +123,7 @@ def iter_array(f: IO[bytes], key: str, *, where: str | Path) -> Iterator[Any]:
 def read_value(f: IO[bytes], key: str, *, where: str | Path) -> Any:
     """The value of the top-level ``key`` of the JSON object read from ``f`` (None if
     absent); reading stops as soon as it is complete."""
-    ijson = _ijson()
+    ijson = require_ijson()
     try:
         return next(iter(ijson.items(f, key, use_float=True)), None)
     except ijson.JSONError as exc:

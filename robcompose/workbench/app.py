@@ -1,4 +1,4 @@
-"""The workbench: one ``gr.Blocks`` with a frames panel and four views, served on loopback.
+"""The workbench: one ``gr.Blocks`` with a frames panel and six views, served on loopback.
 
 ``build_app(project)`` makes the Blocks; ``launch(project, host, port)`` serves it with the
 safety settings (no share link, files only from the project folder, an upload size limit).
@@ -37,7 +37,15 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
     """The workbench Blocks for ``project`` (nothing is launched)."""
     import gradio as gr
 
-    from robcompose.workbench.views import align, auto_crop, calibrate, frames, manual_mask, recipe
+    from robcompose.workbench.views import (
+        align,
+        auto_crop,
+        calibrate,
+        frames,
+        manual_mask,
+        recipe,
+        report,
+    )
 
     with gr.Blocks(title="robcompose workbench", analytics_enabled=False) as demo:
         gr.Markdown(f"# robcompose workbench\nProject folder: `{project.root}`")
@@ -53,6 +61,8 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
                 recipe.build(project, demo)
             with gr.Tab("Calibrate camera", id="calibrate"):
                 calibrate.build(project, frame_panel, demo)
+            with gr.Tab("Report", id="report"):
+                report.build(project, demo)
         frame_panel.wire(demo)
     return demo
 
