@@ -38,19 +38,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
 from tqdm import tqdm
 
 from robcompose import __version__
-from robcompose.compose.assets import Assets
 from robcompose.compose.compositor import Compositor
 from robcompose.compose.plan import ImagePlan
-from robcompose.errors import LibraryError, OutputError, RecipeError, RobcomposeError
+from robcompose.errors import OutputError, RobcomposeError
 from robcompose.export import get_exporter
 from robcompose.export.base import DatasetInfo, Exporter
 from robcompose.export.coco import MANIFEST_FORMAT, MANIFEST_NAME
-from robcompose.images import read_header, write_bytes_atomic
-from robcompose.recipe import BUILTIN_PREFIX, Recipe, check_recipe_assets, map_paths
+from robcompose.images import write_bytes_atomic
+from robcompose.preflight import check_recipe
+from robcompose.recipe import BUILTIN_PREFIX, Recipe, map_paths
 from robcompose.records import Sample
 from robcompose.shards import (
     ASSEMBLY_DIR,
@@ -260,9 +259,7 @@ def generate(
         executor if executor is not None else recipe.executor,
         address=ray_address,
     )
-    check_recipe_assets(recipe)
-    check_crop_files(recipe)
-    check_robots_fit(recipe)
+    check_recipe(recipe)
     out = Path(out_dir).absolute()
     partial = partial_dir(out)
     n_workers = max(1, workers if workers is not None else (os.cpu_count() or 1))
@@ -421,67 +418,6 @@ def _assemble(
         shutil.rmtree(out)
     root.rename(out)
     return counts
-
-
-def check_crop_files(recipe: Recipe) -> None:
-    """Every crop the recipe may paste has its PNG, and the PNG stores alpha (its header
-    only, before any work): an index line naming a missing or alpha-less file fails here,
-    not in whichever image first draws that crop."""
-    from robcompose.compose.assets import open_recipe_library
-    from robcompose.crops.library import INDEX_NAME
-
-    library = open_recipe_library(recipe)
-    for type_name in recipe.robot_types:
-        for record in library.select(robot_type=type_name):
-            path = library.path_of(record)
-            try:
-                with path.open("rb") as f:
-                    header = read_header(f.read(4096))
-            except FileNotFoundError:
-                raise LibraryError(
-                    f"crop {record.id!r} of {library.root / INDEX_NAME} has no file", where=path
-                ) from None
-            except OSError as exc:
-                raise LibraryError(f"cannot read crop: {exc.strerror}", where=path) from exc
-            if header is not None and not header.alpha:
-                raise LibraryError("crop is not an RGBA PNG (no alpha channel)", where=path)
-
-
-def check_robots_fit(recipe: Recipe) -> None:
-    """Refuse ``robots_per_image`` minimums that can never fit the frame.
-
-    Visible pixels of different robots are disjoint, and every placed robot keeps at least
-    ``v`` of its pixels visible (``min_visible_fraction``; without truncation also
-    ``1 - max_occlusion``). The smallest robot has ``fill * size_min**2`` pixels, ``fill``
-    the smallest mask-pixels / longest-side**2 over the type's crops. So ``min`` robots
-    need at least ``min * v * that`` frame pixels (a necessary condition only)."""
-
-    v = recipe.min_visible_fraction
-    if not recipe.allow_truncation:
-        v = max(v, 1.0 - recipe.max_occlusion)
-    width, height = recipe.image_size
-    lo = recipe.robots_per_image[0]
-    # fill <= 1: when even full squares would fit, no crop needs to be read.
-    if lo * v * min(t.size_px[0] for t in recipe.robot_types.values()) ** 2 <= width * height:
-        return
-    assets = Assets(recipe)
-    smallest = math.inf
-    for type_name, spec in recipe.robot_types.items():
-        fill = math.inf
-        for record in assets.library.select(robot_type=type_name):
-            if spec.identities and record.identity not in spec.identities:
-                continue
-            crop = assets.crop(record.id)
-            pixels = int(np.count_nonzero(crop.premultiplied[..., 3] > crop.alpha_threshold))
-            fill = min(fill, pixels / max(record.width, record.height) ** 2)
-        smallest = min(smallest, fill * spec.size_px[0] ** 2)
-    need = lo * v * smallest
-    if need > width * height:
-        raise RecipeError(
-            f"{recipe.robots_per_image[0]} robots per image need at least {need:.0f} visible "
-            f"pixels, more than the {width}x{height} frame has (fewer robots or smaller sizes)",
-            where="robots_per_image",
-        )
 
 
 def _write_manifest(

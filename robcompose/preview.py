@@ -13,6 +13,7 @@ import numpy as np
 from robcompose.compose.compositor import Compositor
 from robcompose.geometry import heading_to_vector
 from robcompose.images import Image
+from robcompose.preflight import check_recipe
 from robcompose.recipe import Recipe
 from robcompose.records import Sample
 
@@ -80,9 +81,10 @@ def contact_sheet(
     recipe: Recipe, count: int = 16, *, start: int = 0, columns: int = 4, tile_width: int = 480
 ) -> Image:
     """Images ``start .. start+count-1`` of ``recipe`` rendered as in a run, annotated, and
-    tiled into one BGR sheet."""
+    tiled into one BGR sheet. Runs the same pre-flight checks as a run first."""
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
+    check_recipe(recipe)
     compositor = Compositor(recipe)
     categories = tuple(recipe.robot_types)
     frames = []

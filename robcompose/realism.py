@@ -9,46 +9,19 @@ the kernels live in :mod:`robcompose.compose.blend`, :mod:`robcompose.compose.de
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from robcompose.errors import InputError, RecipeError
-
-if TYPE_CHECKING:
-    from robcompose.recipe import Recipe
-
-
-def _check_range(value: tuple[float, float]) -> tuple[float, float]:
-    if value[0] > value[1]:
-        raise ValueError(f"range [min, max] needs min <= max, got [{value[0]}, {value[1]}]")
-    return value
-
-
-Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
-NonNegRange = Annotated[
-    tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]],
-    AfterValidator(_check_range),
-]
-"""Inclusive ``[min, max]`` of floats >= 0 (sampled uniformly)."""
-PositiveRange = Annotated[
-    tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]],
-    AfterValidator(_check_range),
-]
-FractionRange = Annotated[tuple[Fraction, Fraction], AfterValidator(_check_range)]
-AngleRange = Annotated[
-    tuple[Annotated[float, Field(ge=-360, le=720)], Annotated[float, Field(ge=-360, le=720)]],
-    AfterValidator(_check_range),
-]
-CountRange0 = Annotated[
-    tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]],
-    AfterValidator(_check_range),
-]
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
+from robcompose.schema import (
+    AngleRange,
+    CountRange0,
+    Fraction,
+    FractionRange,
+    NonNegRange,
+    PositiveRange,
+)
+from robcompose.schema import RecipeModel as _Model
 
 # --------------------------------------------------------------------------------------------
 # Decoys
@@ -287,24 +260,3 @@ def strip_default_options(dumped: dict[str, Any]) -> dict[str, Any]:
         for name, t in dumped["robot_types"].items()
     }
     return out
-
-
-def check_realism_assets(recipe: Recipe) -> None:
-    """Check the files and cameras the realism options name, before any work: floor masks
-    decode, decoy annotations parse (and yield decoys), homographies are invertible.
-    Raises RecipeError naming the field."""
-    from robcompose.compose.camera import camera_geometry
-    from robcompose.images import read_image
-
-    for i, source in enumerate(recipe.backgrounds):
-        if source.floor_mask is not None:
-            try:
-                read_image(source.floor_mask)
-            except InputError as exc:
-                raise RecipeError(exc.message, where=f"backgrounds.{i}.floor_mask") from exc
-        if source.camera is not None:
-            camera_geometry(source.camera, (1, 1), where=f"backgrounds.{i}.camera")
-    if recipe.decoys is not None:
-        from robcompose.compose.decoys import open_decoys
-
-        open_decoys(recipe.decoys, where="decoys")

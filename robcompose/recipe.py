@@ -1,7 +1,8 @@
 """The recipe: a pydantic model tree (unknown keys are errors) and its YAML loader.
 
-:func:`load_recipe` validates the YAML file's fields, resolves relative paths against the
-recipe's folder, then checks the assets (library, backgrounds) before any work starts.
+:func:`load_recipe` validates the YAML file's fields and resolves relative paths against the
+recipe's folder; it reads nothing else (the files the recipe names are checked before a run
+by :mod:`robcompose.preflight`). Cross-field checks raise RecipeError naming their field.
 Every error is a :class:`~robcompose.errors.RecipeError` whose ``where`` is the dotted
 field path (``robot_types.sphero.size_px``) or the file to fix.
 
@@ -18,45 +19,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from robcompose.errors import InputError, RecipeError, RobcomposeError
+from robcompose.errors import RecipeError, RobcomposeError
 from robcompose.realism import BlendSpec, CameraSpec, DecoySpec, PhysicalSize, ShadowSpec
+from robcompose.schema import CountRange, Fraction, Name, PositiveRange
+from robcompose.schema import RecipeModel as _Model
 
 BUILTIN_PREFIX = "builtin:"
-
-
-def _check_range(value: tuple[float, float]) -> tuple[float, float]:
-    if value[0] > value[1]:
-        raise ValueError(f"range [min, max] needs min <= max, got [{value[0]}, {value[1]}]")
-    return value
-
-
-PositiveRange = Annotated[
-    tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]],
-    AfterValidator(_check_range),
-]
-"""Inclusive ``[min, max]`` of positive floats (sampled uniformly)."""
-CountRange = Annotated[
-    tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]],
-    AfterValidator(_check_range),
-]
-"""Inclusive ``[min, max]`` of positive integers (balanced over its values)."""
-Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
-Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9._-]+$")]
-
-
-class _Model(BaseModel):
-    # NaN and infinity are never a meaningful size, weight or fraction.
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class BackgroundSource(_Model):
@@ -160,13 +130,15 @@ class Recipe(_Model):
     def _cross_checks(self) -> Recipe:
         total = sum(self.splits.values())
         if not math.isclose(total, 1.0, abs_tol=1e-6):
-            raise _FieldError("splits", f"shares must sum to 1, got {total:g}")
+            raise RecipeError(f"shares must sum to 1, got {total:g}", where="splits")
         if self.decoys is not None and self.decoys.label and "decoy" in self.robot_types:
-            raise _FieldError("decoys.label", "robot type 'decoy' clashes with labelled decoys")
+            raise RecipeError(
+                "robot type 'decoy' clashes with labelled decoys", where="decoys.label"
+            )
         names = [b.name for b in self.backgrounds]
         for i, name in enumerate(names):
             if name in names[:i]:
-                raise _FieldError(f"backgrounds.{i}.name", f"duplicate source name {name!r}")
+                raise RecipeError(f"duplicate source name {name!r}", where=f"backgrounds.{i}.name")
         width, height = self.image_size
         for type_name, spec in self.robot_types.items():
             biggest = spec.size_px[1]
@@ -174,19 +146,19 @@ class Recipe(_Model):
             # to sqrt(2) times its longest side.
             limit = min(width, height) / (1.0 if self.allow_truncation else math.sqrt(2.0))
             if biggest > limit:
-                raise _FieldError(
-                    f"robot_types.{type_name}.size_px",
+                raise RecipeError(
                     f"max size {biggest:g} px is larger than the {width}x{height} frame allows"
                     f" ({limit:.0f} px{'' if self.allow_truncation else ' at every rotation'})",
+                    where=f"robot_types.{type_name}.size_px",
                 )
         from robcompose.export import get_exporter
 
         for name, options in self.export_options.items():
             exporter = get_exporter(name, where=f"export_options.{name}")
             if name not in self.exports:
-                raise _FieldError(
-                    f"export_options.{name}",
+                raise RecipeError(
                     f"options for an export that is not in exports: {self.exports}",
+                    where=f"export_options.{name}",
                 )
             try:
                 exporter.Options.model_validate(options)
@@ -194,7 +166,7 @@ class Recipe(_Model):
                 err = exc.errors()[0]
                 path = ".".join(str(p) for p in ("export_options", name, *err["loc"]))
                 msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
-                raise _FieldError(path, msg) from None
+                raise RecipeError(msg, where=path) from None
         return self
 
     def export_options_for(self, name: str) -> BaseModel:
@@ -215,24 +187,12 @@ class Recipe(_Model):
         return strip_default_options(self.model_dump(mode="json"))
 
 
-class _FieldError(ValueError):
-    """A cross-field check failing on a named field (pydantic keeps the message)."""
-
-    def __init__(self, where: str, message: str) -> None:
-        super().__init__(f"@{where}@ {message}")
-
-
 def _recipe_error(exc: ValidationError, source: str | Path | None) -> RecipeError:
     """One-line RecipeError from the first pydantic error, naming the dotted field path."""
     err = exc.errors()[0]
     loc = ".".join(str(p) for p in err["loc"])
     msg = str(err["msg"])
-    if "@" in msg and "@ " in msg:
-        # A cross-field check: it names its own field.
-        start = msg.index("@")
-        end = msg.index("@ ", start + 1)
-        loc, msg = msg[start + 1 : end], msg[end + 2 :]
-    elif err["type"] == "extra_forbidden":
+    if err["type"] == "extra_forbidden":
         msg = "unknown key"
     elif err["type"] == "missing":
         last = err["loc"][-1] if err["loc"] else ""
@@ -294,9 +254,9 @@ def resolve_paths(recipe: Recipe, base_dir: Path) -> Recipe:
     return map_paths(recipe, lambda value: _resolve(value, base_dir))
 
 
-def load_recipe(path: str | Path, *, check_assets: bool = True) -> Recipe:
-    """Read, validate and resolve a recipe YAML file; with ``check_assets`` also check that
-    the library and backgrounds it names are usable (see :func:`check_recipe_assets`)."""
+def load_recipe(path: str | Path) -> Recipe:
+    """Read, validate and resolve a recipe YAML file (its fields only; the files it names
+    are checked by :func:`robcompose.preflight.check_recipe` before a run)."""
     p = Path(path)
     if not p.is_file():
         raise RecipeError("recipe file not found", where=p)
@@ -307,46 +267,7 @@ def load_recipe(path: str | Path, *, check_assets: bool = True) -> Recipe:
         problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         raise RecipeError(f"cannot read YAML{at}: {problem}", where=p) from exc
-    recipe = resolve_paths(parse_recipe(data, source=p), p.resolve().parent)
-    if check_assets:
-        check_recipe_assets(recipe)
-    return recipe
-
-
-def check_recipe_assets(recipe: Recipe) -> None:
-    """Check the library and backgrounds before any work: the library opens and has crops
-    for every recipe type (and listed identity); each background source holds at least one
-    readable image. Raises RecipeError/InputError/LibraryError naming the field or file."""
-    from robcompose.compose.assets import list_backgrounds, open_recipe_library
-
-    library = open_recipe_library(recipe)
-    if len(library) == 0:
-        raise RecipeError(f"crop library {library.root} has no crops", where="library")
-    for type_name, spec in recipe.robot_types.items():
-        crops = library.select(robot_type=type_name)
-        if not crops:
-            known = sorted({r.robot_type for r in library.records})
-            raise RecipeError(
-                f"no crops of this type in the library (it has: {', '.join(known)})",
-                where=f"robot_types.{type_name}",
-            )
-        have = {r.identity for r in crops}
-        for j, identity in enumerate(spec.identities or []):
-            if identity not in have:
-                raise RecipeError(
-                    f"no crops of identity {identity!r} (library has: {', '.join(sorted(have))})",
-                    where=f"robot_types.{type_name}.identities.{j}",
-                )
-    for i, source in enumerate(recipe.backgrounds):
-        try:
-            list_backgrounds(source.path, check=True)
-        except InputError as exc:
-            if exc.where is None:
-                raise RecipeError(exc.message, where=f"backgrounds.{i}.path") from exc
-            raise
-    from robcompose.realism import check_realism_assets
-
-    check_realism_assets(recipe)
+    return resolve_paths(parse_recipe(data, source=p), p.resolve().parent)
 
 
 def recipe_schema() -> dict[str, Any]:

@@ -31,8 +31,9 @@ from robcompose.compose.render import render
 from robcompose.errors import RecipeError
 from robcompose.geometry import homography_jacobian
 from robcompose.images import Image, encode_image, write_image
+from robcompose.preflight import check_recipe
 from robcompose.realism import DecoySpec
-from robcompose.recipe import check_recipe_assets, parse_recipe
+from robcompose.recipe import parse_recipe
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 COCO_REAL = REALDATA / "coco2017-ccby"
@@ -292,7 +293,7 @@ def test_decoy_errors_name_the_field(tmp_path: Path) -> None:
     assert err.value.where == "decoys.annotations"
     data = arrow_recipe(tmp_path, decoys={"annotations": "missing.json", "images": "x"})
     with pytest.raises(RecipeError) as err:
-        check_recipe_assets(recipe_from(tmp_path, data))
+        check_recipe(recipe_from(tmp_path, data))
     assert err.value.where == "decoys.annotations"
 
 
@@ -788,7 +789,7 @@ def test_floor_mask_restricts_placement_through_the_window(tmp_path: Path) -> No
         robots_per_image=[2, 3],
     )
     recipe = recipe_from(tmp_path, data)
-    check_recipe_assets(recipe)
+    check_recipe(recipe)
     assets = Assets(recipe)
     planner = Planner(assets)
     for i in range(15):
@@ -941,7 +942,7 @@ def test_camera_recipe_errors_name_the_field(tmp_path: Path) -> None:
     collinear = [[[0, 0], [0, 0]], [[1, 1], [1, 1]], [[2, 2], [2, 2]], [[0, 5], [0, 5]]]
     data["backgrounds"][0]["camera"]["points"] = collinear
     with pytest.raises(RecipeError) as err:
-        check_recipe_assets(recipe_from(tmp_path, data))
+        check_recipe(recipe_from(tmp_path, data))
     assert err.value.where == "backgrounds.0.camera.points"
 
 
@@ -1239,7 +1240,7 @@ def test_posed_camera_in_a_recipe(tmp_path: Path) -> None:
         robot_types={"arrow": {"size_px": [60, 90], "physical": {"size_cm": [40, 50]}}},
     )
     recipe = recipe_from(tmp_path, data)
-    check_recipe_assets(recipe)
+    check_recipe(recipe)
     plan = Planner(Assets(recipe)).plan(0)
     for r in plan.robots:
         assert r.floor is not None
@@ -1257,7 +1258,7 @@ def test_example_recipe_parses() -> None:
     from robcompose.recipe import load_recipe
 
     path = Path(__file__).resolve().parents[1] / "recipes" / "realism.yaml"
-    recipe = load_recipe(path, check_assets=False)
+    recipe = load_recipe(path)
     assert recipe.blending is not None
     assert recipe.shadows is not None
     assert recipe.allow_truncation

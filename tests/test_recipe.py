@@ -181,8 +181,29 @@ def test_schema_command(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_demo_recipe_validates() -> None:
-    recipe = load_recipe(
-        Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml", check_assets=False
-    )
+    recipe = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml")
     assert recipe.library == "builtin:demo/crops"
     assert recipe.count == 100
+
+
+@pytest.mark.parametrize(
+    ("change", "where"),
+    [
+        ({"shadows": {"blur": [0.1, float("inf")]}}, "shadows.blur.1"),
+        ({"blending": {"feather_px": [1.0, float("nan")]}}, "blending.feather_px.1"),
+        (
+            {"robot_types": {"arrow": {"size_px": [10, float("inf")]}}},
+            "robot_types.arrow.size_px.1",
+        ),
+    ],
+)
+def test_infinity_and_nan_are_refused_in_every_recipe_model(
+    tmp_path: Path, change: dict[str, Any], where: str
+) -> None:
+    """Realism models share the recipe's base model: ``.inf`` in a range is a field error
+    (before the shared base, ``shadows.blur: [0.1, .inf]`` passed and generate crashed)."""
+    data = base_recipe(tmp_path)
+    data.update(change)
+    with pytest.raises(RecipeError) as info:
+        parse_recipe(data)
+    assert info.value.where == where

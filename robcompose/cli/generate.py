@@ -70,7 +70,7 @@ def generate_command(
     from robcompose.pipeline import generate
     from robcompose.recipe import load_recipe
 
-    recipe = load_recipe(recipe_path, check_assets=False)  # generate() checks the assets
+    recipe = load_recipe(recipe_path)  # generate() runs the pre-flight checks
     out = out_dir if out_dir is not None else Path("datasets") / recipe_path.stem
     result = generate(
         recipe,
