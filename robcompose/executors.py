@@ -204,5 +204,5 @@ def get_executor(name: str, *, address: str | None = None) -> Executor:
     if name == "ray":
         return RayExecutor(address)
     if address is not None:
-        raise RecipeError("a Ray address needs --executor ray", where="--ray-address")
+        raise RecipeError("a Ray address needs the ray executor", where="ray_address")
     return LocalExecutor()

@@ -250,11 +250,11 @@ def generate(
     recipe = recipe.model_copy(update=updates)
     n = recipe.count
     if n < 1:
-        raise OutputError("count must be at least 1", where="--count")
+        raise OutputError("count must be at least 1", where="count")
     if recipe.seed < 0:
-        raise OutputError("seed must be >= 0", where="--seed")
+        raise OutputError("seed must be >= 0", where="seed")
     if shard_size is not None and shard_size < 1:
-        raise OutputError("must be at least 1", where="--shard-size")
+        raise OutputError("must be at least 1", where="shard_size")
     run_executor = get_executor(
         executor if executor is not None else recipe.executor,
         address=ray_address,

@@ -16,7 +16,9 @@ from test_export_tfrecord import check_example, examples_by_id
 from test_export_yolo import check_yolo_export, check_yolo_obb_export
 
 from robcompose.cli import main
+from robcompose.errors import RecipeError
 from robcompose.export import EXPORTERS
+from robcompose.export.existing import export_dataset
 from robcompose.export.coco import annotation_file
 from robcompose.records import Sample
 
@@ -121,6 +123,10 @@ def test_unknown_format_lists_the_valid_ones(
     for name in EXPORTERS:
         assert name in err
     assert not (built.root / "voc").exists()
+    # The library names its parameter; only the CLI knows the flag.
+    with pytest.raises(RecipeError) as info:
+        export_dataset(built.root, ["voc"])
+    assert info.value.where == "formats"
 
 
 def test_not_a_dataset_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -9,8 +9,10 @@ Errors a user can cause print as one line ``error: <where>: <message>`` and exit
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import click
 
@@ -47,6 +49,48 @@ for _command in (
     localize_command,
 ):
     cli.add_command(_command)
+
+
+def _flag_names(command: click.Command) -> dict[str, str]:
+    """Python parameter name -> what the user typed: ``shard_size`` -> ``--shard-size``,
+    an argument -> its metavar (``DATASET``)."""
+    names: dict[str, str] = {}
+    for param in command.params:
+        if param.name is None:
+            continue
+        if isinstance(param, click.Option):
+            names[param.name] = max(param.opts, key=len)
+        else:
+            names[param.name] = param.human_readable_name
+    return names
+
+
+def _name_flags_in_errors(command: click.Command) -> None:
+    """Wrap ``command`` (and its sub-commands) so a library error whose ``where`` is one of
+    its parameter names (library code names parameters, never flags) names the flag."""
+    if isinstance(command, click.Group):
+        for sub in command.commands.values():
+            _name_flags_in_errors(sub)
+        return
+    callback = command.callback
+    if callback is None:
+        return
+    flags = _flag_names(command)
+
+    @functools.wraps(callback)
+    def wrapped(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return callback(*args, **kwargs)
+        except RobcomposeError as exc:
+            if exc.where in flags:
+                exc.where = flags[exc.where]
+                exc.args = (str(exc),)
+            raise
+
+    command.callback = wrapped
+
+
+_name_flags_in_errors(cli)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

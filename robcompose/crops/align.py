@@ -127,7 +127,7 @@ def realign_crop(library: CropLibrary, crop_id: str, heading_deg: float) -> Crop
     in the source frame) stays as it was; width and height follow the new PNG.
     """
     if not math.isfinite(heading_deg):
-        raise InputError(f"heading must be a finite number, got {heading_deg}", where="--heading")
+        raise InputError(f"heading must be a finite number, got {heading_deg}", where="heading")
     record = library.get(crop_id)
     new = float(normalize_heading(heading_deg))
     rotated = _robot_edge(

@@ -129,18 +129,18 @@ class BackgroundModel:
         over 15x15 pixels; a single frame gets one global estimate (Immerkaer's).
         """
         if not frames:
-            raise InputError("no background frames given", where="--background")
+            raise InputError("no background frames given", where="backgrounds")
         shape = frames[0].shape
         for i, f in enumerate(frames):
             if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8:
                 raise InputError(
-                    f"background frame {i} is not a BGR uint8 image", where="--background"
+                    f"background frame {i} is not a BGR uint8 image", where="backgrounds"
                 )
             if f.shape != shape:
                 raise InputError(
                     f"background frame {i} is {f.shape[1]}x{f.shape[0]}, "
                     f"frame 0 is {shape[1]}x{shape[0]}",
-                    where="--background",
+                    where="backgrounds",
                 )
         h, w = shape[:2]
         factor = max(1, w // _COARSE_WIDTH)

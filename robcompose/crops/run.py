@@ -99,9 +99,9 @@ class HeadingPlan:
 
     def __post_init__(self) -> None:
         if (self.heading_deg is None) == (not self.per_frame):
-            raise InputError("give either one heading or per-frame headings", where="--heading")
+            raise InputError("give either one heading or per-frame headings", where="heading")
         if self.track and self.heading_deg is None:
-            raise InputError("tracking needs the first frame's heading", where="--track")
+            raise InputError("tracking needs the first frame's heading", where="track")
 
 
 class _Headings:

@@ -67,7 +67,7 @@ class FrameSequence:
 
 
 def open_frames(
-    paths: Sequence[str | Path], *, option: str = "--frames", every: int = 1
+    paths: Sequence[str | Path], *, option: str = "frames", every: int = 1
 ) -> FrameSequence:
     """Frames from image files (decoded when iterated) or from exactly one video file; with
     ``every`` = N only the 1st, (N+1)th, ... frame (video frames keep their own index in
@@ -78,7 +78,7 @@ def open_frames(
     masks would overwrite each other).
     """
     if every < 1:
-        raise InputError(f"must be >= 1, got {every}", where="--every")
+        raise InputError(f"must be >= 1, got {every}", where="every")
     files = [Path(p) for p in paths]
     if not files:
         raise InputError("no frames given", where=option)
@@ -125,7 +125,7 @@ def frames_from_images(
     return FrameSequence(labels, labels, lambda: iter(images))
 
 
-def load_backgrounds(paths: Sequence[str | Path], *, option: str = "--background") -> list[Image]:
+def load_backgrounds(paths: Sequence[str | Path], *, option: str = "backgrounds") -> list[Image]:
     """Decode the empty-scene frames (image files or one video); all must share one size.
 
     Of more than ``MAX_BACKGROUND_FRAMES`` frames, that many evenly spaced ones are decoded.
@@ -198,7 +198,7 @@ def read_headings_csv(path: str | Path, names: Sequence[str]) -> dict[str, float
     return headings
 
 
-def parse_tags(items: Sequence[str], *, option: str = "--tag") -> dict[str, str]:
+def parse_tags(items: Sequence[str], *, option: str = "tags") -> dict[str, str]:
     """``["lighting=lamp", "floor=green"]`` -> ``{"floor": "green", "lighting": "lamp"}``."""
     tags: dict[str, str] = {}
     for item in items:
@@ -211,7 +211,7 @@ def parse_tags(items: Sequence[str], *, option: str = "--tag") -> dict[str, str]
     return dict(sorted(tags.items()))
 
 
-def check_heading(value: float, *, option: str = "--heading") -> float:
+def check_heading(value: float, *, option: str = "heading") -> float:
     """A finite heading wrapped to [0, 360)."""
     if not math.isfinite(value):
         raise InputError(f"heading must be a finite number, got {value}", where=option)

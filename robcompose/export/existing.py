@@ -53,9 +53,9 @@ def export_dataset(
     manifest = read_manifest(dataset)
     classes: list[type[Exporter]] = []
     for name in dict.fromkeys(formats):  # once each, in the order given
-        classes.append(get_exporter(name, where="--format"))
+        classes.append(get_exporter(name, where="formats"))
     if not classes:
-        raise RecipeError("name at least one export format", where="--format")
+        raise RecipeError("name at least one export format", where="formats")
     options = [_options(cls, manifest, dataset / MANIFEST_NAME) for cls in classes]
     targets = [dataset / cls.folder for cls in classes]
     for target in targets:

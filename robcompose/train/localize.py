@@ -107,13 +107,13 @@ class Localizer:
             if robot_type not in config.categories:
                 known = ", ".join(config.categories)
                 raise InputError(
-                    f"type {robot_type!r} is not a stage-1 category ({known})", where="--stage2"
+                    f"type {robot_type!r} is not a stage-1 category ({known})", where="stage2_runs"
                 )
             if cfg.robot_type != robot_type:
                 # Another type's network would name this type's robots with its identities.
                 raise InputError(
                     f"{run} is the stage-2 network of type {cfg.robot_type!r}, not {robot_type!r}",
-                    where="--stage2",
+                    where="stage2_runs",
                 )
             nets[robot_type] = (net.to(device), cfg)
         return cls(model.to(device), config, nets, **kwargs)

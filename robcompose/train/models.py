@@ -247,7 +247,7 @@ class Stage2Net(nn.Module):
 def build_stage2(config: Stage2Config, weights: str | Path | None = None) -> Stage2Net:
     """One type's stage-2 network; ``weights``: optional local file."""
     if config.alpha not in ALPHAS:
-        raise InputError(f"alpha must be one of {ALPHAS}, got {config.alpha}", where="--alpha")
+        raise InputError(f"alpha must be one of {ALPHAS}, got {config.alpha}", where="alpha")
     model = Stage2Net(config)
     if weights is not None:
         load_weights(model, weights)
