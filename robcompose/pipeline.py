@@ -43,10 +43,18 @@ from tqdm import tqdm
 from robcompose import __version__
 from robcompose.compose.compositor import Compositor
 from robcompose.compose.plan import ImagePlan
+from robcompose.dataset import (
+    MANIFEST_NAME,
+    DatasetInfo,
+    annotation_file,
+    is_dataset,
+    read_manifest,
+    read_plan_record,
+    write_manifest,
+)
 from robcompose.errors import OutputError, RobcomposeError
 from robcompose.export import get_exporter
-from robcompose.export.base import DatasetInfo, Exporter
-from robcompose.export.coco import MANIFEST_FORMAT, MANIFEST_NAME
+from robcompose.export.base import Exporter
 from robcompose.images import write_bytes_atomic
 from robcompose.preflight import check_recipe
 from robcompose.recipe import BUILTIN_PREFIX, Recipe, map_paths
@@ -116,6 +124,9 @@ class GenerateResult:
     annotation_files: tuple[Path, ...]
     shards_run: int = 0
     """Shards rendered by this call (fewer than all after ``resume``)."""
+    export_failures: dict[str, RobcomposeError] = field(default_factory=dict)
+    """Extra exports left out because they failed at the end (their error); the images,
+    COCO and manifest are complete: ``robcompose export DATASET --format NAME`` retries."""
 
 
 def partial_dir(out_dir: Path) -> Path:
@@ -127,11 +138,19 @@ def _prepare_out(out_dir: Path, overwrite: bool) -> None:
     if out_dir.exists():
         if not out_dir.is_dir():
             raise OutputError("output exists and is not a folder", where=out_dir)
-        if any(out_dir.iterdir()) and not overwrite:
-            raise OutputError(
-                "output folder exists and is not empty (use --overwrite to replace it)",
-                where=out_dir,
-            )
+        if any(out_dir.iterdir()):
+            if not overwrite:
+                raise OutputError(
+                    "output folder exists and is not empty (use --overwrite to replace it)",
+                    where=out_dir,
+                )
+            if not is_dataset(out_dir):
+                # --overwrite replaces a dataset, never a folder of the user's own files.
+                raise OutputError(
+                    "output folder is not a robcompose dataset (no manifest.json); "
+                    "--overwrite only replaces datasets: choose another --out",
+                    where=out_dir,
+                )
     partial = partial_dir(out_dir)
     if partial.exists() and not overwrite:
         raise OutputError(
@@ -299,7 +318,7 @@ def generate(
             bar.update(n - sum(s.stop - s.start for s in todo))
             for done in run_executor.run(recipe, partial, todo, n_workers):
                 bar.update(done)
-        counts = _assemble(recipe, partial, shards, out, overwrite)
+        counts, failures = _assemble(recipe, partial, shards, out, overwrite)
     except OutputError:
         raise  # the partial run stays for --resume
     except OSError as exc:
@@ -308,12 +327,11 @@ def generate(
         shutil.rmtree(partial, ignore_errors=True)  # bad input: nothing half-written
         raise
     shutil.rmtree(partial, ignore_errors=True)
-    files = tuple(out / "annotations" / f"instances_{s}.json" for s in recipe.splits)
-    return GenerateResult(out, counts, files, shards_run=len(todo))
+    files = tuple(annotation_file(out, s) for s in recipe.splits)
+    return GenerateResult(out, counts, files, shards_run=len(todo), export_failures=failures)
 
 
 def _result(out: Path, recipe: Recipe, shards_run: int) -> GenerateResult:
-    from robcompose.export.coco import read_manifest
 
     c = read_manifest(out).get("counts", {})
     counts = Counts(
@@ -321,7 +339,7 @@ def _result(out: Path, recipe: Recipe, shards_run: int) -> GenerateResult:
         instances=int(c.get("instances", 0)),
         dropped=int(c.get("dropped_robots", 0)),
     )
-    files = tuple(out / "annotations" / f"instances_{s}.json" for s in recipe.splits)
+    files = tuple(annotation_file(out, s) for s in recipe.splits)
     return GenerateResult(out, counts, files, shards_run=shards_run)
 
 
@@ -382,9 +400,10 @@ def _iter_shard_samples(
 
 def _assemble(
     recipe: Recipe, partial: Path, shards: list[ShardSpec], out: Path, overwrite: bool
-) -> Counts:
+) -> tuple[Counts, dict[str, RobcomposeError]]:
     """Build the dataset in ``partial/dataset`` from the complete shards (image order) and
-    rename it to ``out``. Restartable: a previous attempt's folder is discarded first."""
+    rename it to ``out``; returns its counts and the extra exports that failed (see
+    :func:`_finish_exports`). Restartable: a previous attempt's folder is discarded first."""
     root = partial / ASSEMBLY_DIR
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir()
@@ -395,21 +414,26 @@ def _assemble(
     for split in recipe.splits:  # every split is listed, even one that got no image
         counts.splits[split] += 0
     plans_part = root / ".plans.jsonl.part"
-    with contextlib.ExitStack() as stack:
-        exporters: list[Exporter] = []
+    exporters: list[Exporter] = []
+    try:
         for name in recipe.exports:
-            cls = get_exporter(name)
-            exporters.append(stack.enter_context(cls(root, info, recipe.export_options_for(name))))
-        plans = stack.enter_context(plans_part.open("w", encoding="utf-8"))
-        for sample, plan, parts in _iter_shard_samples(partial, shards):
-            for exporter in exporters:
-                part = parts.get(exporter.name)
-                if part is None:
-                    exporter.add(sample)
-                else:
-                    exporter.add_part(sample, part)
-            plans.write(json.dumps(plan, sort_keys=True) + "\n")
-            counts.add(sample, plan)
+            exporter = get_exporter(name)(root, info, recipe.export_options_for(name))
+            exporters.append(exporter.__enter__())
+        with plans_part.open("w", encoding="utf-8") as plans:
+            for sample, plan, parts in _iter_shard_samples(partial, shards):
+                for exporter in exporters:
+                    part = parts.get(exporter.name)
+                    if part is None:
+                        exporter.add(sample)
+                    else:
+                        exporter.add_part(sample, part)
+                plans.write(json.dumps(plan, sort_keys=True) + "\n")
+                counts.add(sample, plan)
+    except BaseException as exc:
+        for exporter in reversed(exporters):
+            exporter.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    failures = _finish_exports(exporters)
     _write_manifest(root, recipe, info, counts, plans_part)
     plans_part.unlink()
     if out.exists():
@@ -417,45 +441,44 @@ def _assemble(
             raise OutputError("output folder appeared while generating; not replaced", where=out)
         shutil.rmtree(out)
     root.rename(out)
-    return counts
+    return counts, failures
+
+
+def _finish_exports(exporters: list[Exporter]) -> dict[str, RobcomposeError]:
+    """Finish every export (COCO first). An extra export that fails on its own settings at
+    the end (a stage-2 quota the data cannot meet) is left out instead of losing the whole
+    rendered run: its folder is removed, the rest of the dataset is kept, and the failure is
+    returned for the user to retry with ``robcompose export``. COCO failing fails the run."""
+    failures: dict[str, RobcomposeError] = {}
+    for i, exporter in enumerate(exporters):
+        try:
+            exporter.__exit__(None, None, None)
+        except RobcomposeError as exc:
+            if exporter.name == "coco":
+                for rest in exporters[i + 1 :]:
+                    rest.__exit__(type(exc), exc, exc.__traceback__)
+                raise
+            failures[exporter.name] = exc
+            shutil.rmtree(exporter.out_dir, ignore_errors=True)
+    return failures
 
 
 def _write_manifest(
     root: Path, recipe: Recipe, info: DatasetInfo, counts: Counts, plans_part: Path
 ) -> None:
-    """manifest.json with sorted keys; ``plans`` holds one image's plan per line, streamed."""
-    head: dict[str, Any] = {
-        "counts": counts.to_json(),
-        "dataset_info": info.to_json(),
-        "format": MANIFEST_FORMAT,
-    }
-    tail: dict[str, Any] = {
-        "recipe": recipe_record(recipe),
-        "robcompose_version": __version__,
-        "seed": recipe.seed,
-    }
-    with (root / MANIFEST_NAME).open("w", encoding="utf-8") as f:
-        f.write(json.dumps(head, sort_keys=True, indent=1)[:-2] + ',\n "plans": [')
-        _copy_array(plans_part, f)
-        f.write("],\n" + json.dumps(tail, sort_keys=True, indent=1)[2:])
-        f.write("\n")
-
-
-def _copy_array(part: Path, out: IO[str]) -> None:
-    first = True
-    with part.open("r", encoding="utf-8") as f:
-        for line in f:
-            out.write(("\n  " if first else ",\n  ") + line.rstrip("\n"))
-            first = False
-    out.write("\n ")
+    """manifest.json of the run; ``plans`` streamed from the assembly's plans part file."""
+    with plans_part.open("r", encoding="utf-8") as lines:
+        write_manifest(
+            root,
+            dataset_info=info,
+            counts=counts.to_json(),
+            recipe=recipe_record(recipe),
+            seed=recipe.seed,
+            version=__version__,
+            plan_lines=lines,
+        )
 
 
 def read_plan(dataset: str | Path, index: int) -> ImagePlan:
     """The plan of image ``index`` from a dataset's manifest (to reproduce one image)."""
-    from robcompose.export.coco import read_manifest
-
-    manifest = read_manifest(dataset)
-    for plan in manifest.get("plans", []):
-        if int(plan["index"]) == index:
-            return ImagePlan.from_json(plan)
-    raise OutputError(f"no image {index} in the manifest", where=Path(dataset) / MANIFEST_NAME)
+    return ImagePlan.from_json(read_plan_record(dataset, index))

@@ -19,6 +19,7 @@ from typing import Any
 
 from robcompose.compose.assets import BackgroundFiles
 from robcompose.compose.compositor import Compositor
+from robcompose.dataset import image_path
 from robcompose.errors import OutputError
 from robcompose.export import get_exporter
 from robcompose.export.base import Exporter
@@ -142,7 +143,7 @@ class ShardWriter:
                 for index in range(shard.start, shard.stop):
                     frame, sample, plan = self.compositor.render(index)
                     data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
-                    target = tmp / "images" / sample.file_name
+                    target = image_path(tmp, sample.file_name)
                     target.parent.mkdir(parents=True, exist_ok=True)
                     target.write_bytes(data)
                     spans: dict[str, Span] = {}

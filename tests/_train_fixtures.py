@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from robcompose.export.coco import MANIFEST_FORMAT
+from robcompose.dataset import MANIFEST_FORMAT
 from robcompose.geometry import heading_to_bin, heading_to_vector, mask_to_box
 
 IDENTITY_COLOURS = {"red": (40, 40, 220), "blue": (220, 60, 40)}  # BGR

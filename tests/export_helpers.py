@@ -21,8 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pycocotools import mask as mask_utils
 
-from robcompose.export.base import DatasetInfo, Exporter
-from robcompose.export.coco import MANIFEST_FORMAT, COCOExporter
+from robcompose.dataset import MANIFEST_FORMAT, DatasetInfo
+from robcompose.export.base import Exporter
+from robcompose.export.coco import COCOExporter
 from robcompose.geometry import mask_to_box
 from robcompose.images import write_image
 from robcompose.records import Instance, Sample

@@ -13,16 +13,10 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
+from robcompose.dataset import MANIFEST_FORMAT, DatasetInfo, annotation_file
 from robcompose.errors import InputError
 from robcompose.export import get_exporter
-from robcompose.export.base import DatasetInfo
-from robcompose.export.coco import (
-    MANIFEST_FORMAT,
-    COCOExporter,
-    annotation_file,
-    iter_samples,
-    read_dataset,
-)
+from robcompose.export.coco import COCOExporter, iter_samples, read_dataset
 from robcompose.geometry import mask_to_box
 from robcompose.records import Instance, Sample
 

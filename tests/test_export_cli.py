@@ -16,10 +16,10 @@ from test_export_tfrecord import check_example, examples_by_id
 from test_export_yolo import check_yolo_export, check_yolo_obb_export
 
 from robcompose.cli import main
+from robcompose.dataset import annotation_file
 from robcompose.errors import RecipeError
 from robcompose.export import EXPORTERS
 from robcompose.export.existing import export_dataset
-from robcompose.export.coco import annotation_file
 from robcompose.records import Sample
 
 

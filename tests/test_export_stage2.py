@@ -24,9 +24,8 @@ from export_helpers import (
 from pycocotools.coco import COCO
 from pydantic import ValidationError
 
+from robcompose.dataset import DatasetInfo, annotation_file
 from robcompose.errors import OutputError, RecipeError
-from robcompose.export.base import DatasetInfo
-from robcompose.export.coco import annotation_file
 from robcompose.export.stage2 import Stage2Exporter, Stage2Options, cut_square_crop, read_index
 
 

@@ -15,8 +15,8 @@ from export_helpers import INFO, STANDARD_FRAMES, Built, build_dataset, run_expo
 from pycocotools.coco import COCO
 from pydantic import ValidationError
 
+from robcompose.dataset import annotation_file
 from robcompose.errors import InputError
-from robcompose.export.coco import annotation_file
 from robcompose.export.tfrecord import (
     EXAMPLE_KINDS,
     TFRecordExporter,

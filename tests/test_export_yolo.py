@@ -18,7 +18,7 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pydantic import ValidationError
 
-from robcompose.export.coco import annotation_file
+from robcompose.dataset import annotation_file
 from robcompose.export.yolo import YOLOExporter, YOLOOBBExporter, YOLOOptions, oriented_corners
 from robcompose.geometry import mask_to_box, mask_to_oriented_box
 

@@ -115,4 +115,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         click.echo(f"error: {exc}", err=True)
         return 1
+    except OSError as exc:
+        # A path the user gave that the OS refused (a file where a folder must be, no
+        # permission, disk full): one line naming it, as for robcompose's own errors.
+        if debug:
+            raise
+        where = exc.filename if exc.filename is not None else ""
+        reason = exc.strerror or str(exc)
+        click.echo(f"error: {where}: {reason}" if where else f"error: {reason}", err=True)
+        return 1
     return 0

@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING
 
 import click
 
+from robcompose.errors import RobcomposeError
+
 if TYPE_CHECKING:
     pass
 
@@ -93,6 +95,14 @@ def generate_command(
     for f in result.annotation_files:
         click.echo(f"  COCO: {f}")
     click.echo(f"dataset: {result.out_dir}")
+    if result.export_failures:
+        name, error = next(iter(result.export_failures.items()))
+        raise RobcomposeError(
+            f"export {name} failed: {error}; the images, COCO and manifest are kept without "
+            f"it: fix export_options.{name} in the recipe, then run robcompose export "
+            f"{result.out_dir} --format {name} --options {recipe_path}",
+            where=f"export_options.{name}",
+        )
 
 
 @click.command("preview")

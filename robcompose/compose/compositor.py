@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from robcompose.compose.assets import Assets, BackgroundFiles
 from robcompose.compose.plan import ImagePlan, Planner
 from robcompose.compose.render import render
-from robcompose.export.base import DatasetInfo
+from robcompose.dataset import DatasetInfo
 from robcompose.images import Image
 from robcompose.recipe import Recipe
 from robcompose.records import Sample

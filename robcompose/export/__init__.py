@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from robcompose.errors import RecipeError
-from robcompose.export.base import DatasetInfo, Exporter
+from robcompose.export.base import Exporter
 from robcompose.export.coco import COCOExporter
 from robcompose.export.stage2 import Stage2Exporter
 from robcompose.export.tfrecord import TFRecordExporter
@@ -28,4 +28,4 @@ def get_exporter(name: str, *, where: str = "exports") -> type[Exporter]:
         raise RecipeError(f"unknown export format {name!r} (valid: {valid})", where=where) from None
 
 
-__all__ = ["EXPORTERS", "DatasetInfo", "Exporter", "get_exporter"]
+__all__ = ["EXPORTERS", "Exporter", "get_exporter"]

@@ -9,14 +9,13 @@ files; with an exception they leave only what the pipeline's temporary folder di
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, ClassVar
+from typing import ClassVar
 
 from pydantic import BaseModel, ConfigDict
 
+from robcompose.dataset import DatasetInfo, image_path
 from robcompose.records import Sample
 
 
@@ -24,54 +23,6 @@ class NoOptions(BaseModel):
     """Options model of an exporter that takes none (unknown keys are errors)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-@dataclass(frozen=True)
-class DatasetInfo:
-    """What every exporter needs to know about the whole dataset before the first sample.
-
-    ``categories`` are robot type names; their COCO / TFRecord / label-map ids are their
-    position + 1 (YOLO class ids: position). ``identities`` lists each type's identities in
-    a fixed order (stage-2 identity index = position). ``splits`` in recipe order. ``seed``
-    is the recipe seed: an exporter that draws (stage-2 jitter) uses
-    ``rng.image_rng(seed, sample.index, Stream.EXPORT)``. Stored in ``manifest.json`` under
-    ``"dataset_info"`` (:meth:`to_json`), so ``robcompose export`` can rebuild it.
-    """
-
-    categories: tuple[str, ...]
-    identities: Mapping[str, tuple[str, ...]]
-    splits: tuple[str, ...]
-    image_width: int
-    image_height: int
-    seed: int
-    image_format: str = "jpg"
-
-    def category_id(self, robot_type: str) -> int:
-        """1-based category id of a robot type (COCO, TFRecord, label map)."""
-        return self.categories.index(robot_type) + 1
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "categories": list(self.categories),
-            "identities": {k: list(v) for k, v in sorted(self.identities.items())},
-            "splits": list(self.splits),
-            "image_width": self.image_width,
-            "image_height": self.image_height,
-            "seed": self.seed,
-            "image_format": self.image_format,
-        }
-
-    @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> DatasetInfo:
-        return cls(
-            categories=tuple(data["categories"]),
-            identities={k: tuple(v) for k, v in data["identities"].items()},
-            splits=tuple(data["splits"]),
-            image_width=int(data["image_width"]),
-            image_height=int(data["image_height"]),
-            seed=int(data["seed"]),
-            image_format=str(data.get("image_format", "jpg")),
-        )
 
 
 class Exporter(ABC):
@@ -95,7 +46,7 @@ class Exporter(ABC):
 
     def image_path(self, sample: Sample) -> Path:
         """Where the sample's encoded frame lies."""
-        return self.dataset_root / "images" / sample.file_name
+        return image_path(self.dataset_root, sample.file_name)
 
     @abstractmethod
     def add(self, sample: Sample) -> None:

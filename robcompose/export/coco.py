@@ -33,23 +33,20 @@ from pathlib import Path
 from typing import IO, Any
 
 from robcompose import __version__
+from robcompose.dataset import (
+    ANNOTATIONS_DIR,
+    DatasetInfo,
+    annotation_file,
+    load_json_object,
+    read_dataset_info,
+)
 from robcompose.errors import InputError
-from robcompose.export.base import DatasetInfo, Exporter
+from robcompose.export.base import Exporter
 from robcompose.records import Instance, Sample
 
-MANIFEST_NAME = "manifest.json"
-"""The dataset manifest at the dataset root; holds ``dataset_info`` (see pipeline.py)."""
-MANIFEST_FORMAT = "robcompose-dataset/1"
-"""Value of ``manifest["format"]``: marks a folder as a robcompose dataset."""
-ANNOTATIONS_DIR = "annotations"
 _ID_PLACEHOLDER = -1
 _ID_SLOT = f'"id": {_ID_PLACEHOLDER}, '
 """Where an annotation line built in a worker gets its id (see COCOExporter.shard_part)."""
-
-
-def annotation_file(dataset_root: Path, split: str) -> Path:
-    """``DATASET/annotations/instances_<split>.json``."""
-    return dataset_root / ANNOTATIONS_DIR / f"instances_{split}.json"
 
 
 def _dumps(obj: Any) -> str:
@@ -228,7 +225,7 @@ class SplitSamples:
         self.info = info
 
     def __iter__(self) -> Iterator[Sample]:
-        data = _load_json(self.path)
+        data = load_json_object(self.path)
         try:
             categories = {int(c["id"]): str(c["name"]) for c in data["categories"]}
             by_image: dict[int, list[dict[str, Any]]] = {}
@@ -247,7 +244,7 @@ class SplitSamples:
                 ) from exc
 
     def __len__(self) -> int:
-        return len(_load_json(self.path).get("images", []))
+        return len(load_json_object(self.path).get("images", []))
 
 
 def _realism_attributes(attrs: dict[str, Any], inst: Instance) -> None:
@@ -306,39 +303,6 @@ def _sample_from_coco(
     )
 
 
-def _load_json(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise InputError("file not found", where=path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=path) from exc
-    if not isinstance(data, dict):
-        raise InputError("expected a JSON object", where=path)
-    return data
-
-
-def read_manifest(root: str | Path) -> dict[str, Any]:
-    """The parsed ``manifest.json`` of a robcompose dataset; :class:`InputError` if ``root``
-    is not one (no folder, no manifest, or a manifest of another kind)."""
-    path = Path(root)
-    if not path.is_dir():
-        raise InputError("dataset folder not found", where=path)
-    manifest_path = path / MANIFEST_NAME
-    if not manifest_path.is_file():
-        raise InputError(
-            f"not a robcompose dataset (no {MANIFEST_NAME}; make one with robcompose generate)",
-            where=path,
-        )
-    manifest = _load_json(manifest_path)
-    if manifest.get("format") != MANIFEST_FORMAT or "dataset_info" not in manifest:
-        raise InputError(
-            f"not a robcompose dataset manifest (format {manifest.get('format')!r})",
-            where=manifest_path,
-        )
-    return manifest
-
-
 def read_dataset(root: str | Path) -> tuple[DatasetInfo, dict[str, SplitSamples]]:
     """Read a dataset written by ``robcompose generate``.
 
@@ -348,11 +312,7 @@ def read_dataset(root: str | Path) -> tuple[DatasetInfo, dict[str, SplitSamples]
     the folder or file when ``root`` is not a robcompose dataset or a file is missing/bad.
     """
     path = Path(root)
-    manifest = read_manifest(path)
-    try:
-        info = DatasetInfo.from_json(manifest["dataset_info"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"bad dataset_info: {exc!r}", where=path / MANIFEST_NAME) from exc
+    info = read_dataset_info(path)
     splits = {}
     for split in info.splits:
         file = annotation_file(path, split)

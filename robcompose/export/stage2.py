@@ -51,6 +51,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, PositiveInt, model_validator
 
+from robcompose.dataset import image_path
 from robcompose.errors import OutputError, RecipeError
 from robcompose.export.base import Exporter
 from robcompose.geometry import heading_to_bin
@@ -336,7 +337,7 @@ class Stage2Exporter(Exporter):
 
     def _frame_of(self, index: int, file_name: str) -> Image:
         if self._frame is None or self._frame[0] != index:
-            self._frame = (index, read_image(self.dataset_root / "images" / file_name))
+            self._frame = (index, read_image(image_path(self.dataset_root, file_name)))
         return self._frame[1]
 
     # -- the end -----------------------------------------------------------------------------

@@ -23,8 +23,8 @@ from numpy.typing import NDArray
 from pydantic import ValidationError
 from torch.utils.data import Dataset
 
+from robcompose.dataset import MANIFEST_NAME, annotation_file, image_path, read_manifest
 from robcompose.errors import InputError
-from robcompose.export.coco import MANIFEST_NAME, read_manifest
 from robcompose.export.stage2 import Stage2Options
 from robcompose.geometry import BoxFormat, convert_boxes, heading_to_bin
 from robcompose.images import read_image
@@ -54,7 +54,7 @@ def to_tensor(image_rgb: NDArray[np.uint8]) -> torch.Tensor:
 
 def load_coco(dataset_root: str | Path, split: str) -> dict[str, Any]:
     """The COCO dict of one split; InputError naming the file when missing or malformed."""
-    path = Path(dataset_root) / "annotations" / f"instances_{split}.json"
+    path = annotation_file(dataset_root, split)
     data = _load_json(path)
     if not isinstance(data, dict) or not {"images", "annotations", "categories"} <= set(data):
         raise InputError("not a COCO detection file (images/annotations/categories)", where=path)
@@ -91,7 +91,7 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
             # The export numbers types 1..N by position; labels k <-> categories[k - 1] rely on it.
             raise InputError(
                 "category ids must be 1..N (robot type position + 1)",
-                where=self.root / "annotations" / f"instances_{split}.json",
+                where=annotation_file(self.root, split),
             )
         self.categories = [str(c["name"]) for c in cats]
         self._anns: dict[Any, list[Mapping[str, Any]]] = {im["id"]: [] for im in self.images}
@@ -102,7 +102,7 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         return len(self.images)
 
     def image_path(self, index: int) -> Path:
-        return self.root / "images" / str(self.images[index]["file_name"])
+        return image_path(self.root, str(self.images[index]["file_name"]))
 
     def load_resized(self, index: int) -> tuple[NDArray[np.uint8], tuple[float, float]]:
         """Resized RGB frame and the (x, y) scale from original to resized pixels."""

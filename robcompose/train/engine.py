@@ -27,6 +27,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from robcompose.dataset import annotation_file
 from robcompose.errors import InputError, OutputError
 from robcompose.images import write_bytes_atomic
 from robcompose.train.augment import apply_stage2, stage1_transform, stage2_transform
@@ -444,7 +445,7 @@ def train_stage1(
     train_set = CocoDetection(dataset_root, opts.train_split, size=input_size, transform=aug)
     val_file = None
     if opts.val_split is not None:
-        val_file = Path(dataset_root) / "annotations" / f"instances_{opts.val_split}.json"
+        val_file = annotation_file(dataset_root, opts.val_split)
     val_set = _optional_val(
         lambda s: CocoDetection(dataset_root, s, size=input_size), opts.val_split, val_file
     )

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from robcompose.dataset import IMAGES_DIR, image_path
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_bytes_atomic
 from robcompose.train.datasets import CocoDetection, Stage2Crops, load_coco
@@ -134,7 +135,7 @@ def evaluate_two_stage_results(
 ) -> dict[str, Any]:
     """Table III (mAP over (type, identity), heading MAE of true positives) from results."""
     coco = load_coco(dataset, split)
-    records = [r for r in records_for_coco(frames, coco, dataset / "images") if r["identity"]]
+    records = [r for r in records_for_coco(frames, coco, dataset / IMAGES_DIR) if r["identity"]]
     report, result, errors = evaluate_two_stage_details(
         coco, records, heading_min_score=heading_min_score
     )
@@ -153,7 +154,7 @@ def localize_split(localizer: Any, dataset: Path, split: str) -> list[dict[str, 
     coco = load_coco(dataset, split)
     frames = []
     for im in sorted(coco["images"], key=lambda im: im["id"]):
-        path = dataset / "images" / str(im["file_name"])
+        path = image_path(dataset, str(im["file_name"]))
         robots, latency = localizer(read_image(path))
         frames.append({"image": str(path), "robots": robots, "latency_ms": latency})
     return frames
