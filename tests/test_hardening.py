@@ -29,7 +29,9 @@ def test_overwrite_refuses_a_folder_that_is_not_a_dataset(
     (out / "thesis.tex").write_text("\\documentclass{article}")
     code, err = _cli(capsys, "generate", recipe, "--out", out, "--overwrite", "--no-progress")
     assert code == 1
-    assert err.count("\n") == 1 and "not a robcompose dataset" in err and str(out) in err
+    assert err.count("\n") == 1
+    assert "not a robcompose dataset" in err
+    assert str(out) in err
     assert (out / "thesis.tex").read_text() == "\\documentclass{article}"
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
@@ -60,7 +62,8 @@ def test_stage2_quota_failure_keeps_the_run_and_export_retries(
     code, err = _cli(capsys, "generate", recipe, "--out", out, "--no-progress")
     assert code == 1
     assert err.count("\n") == 1
-    assert "export_options.stage2" in err and "robcompose export" in err
+    assert "export_options.stage2" in err
+    assert "robcompose export" in err
     # The rendered run is all there, only the failed export is left out.
     assert len(list((out / "images").rglob("*.png"))) == 8
     assert json.loads(annotation_file(out, "train").read_text())["images"]
@@ -84,9 +87,13 @@ def test_export_options_file_errors_are_one_line(
     bad = tmp_path / "bad.yaml"
     bad.write_text("- a list\n")
     code, err = _cli(capsys, "export", out, "--format", "yolo", "--options", bad)
-    assert code == 1 and err.count("\n") == 1 and str(bad) in err
+    assert code == 1
+    assert err.count("\n") == 1
+    assert str(bad) in err
     code, err = _cli(capsys, "export", out, "--format", "yolo", "--options", tmp_path / "no.yaml")
-    assert code == 1 and err.count("\n") == 1 and "not found" in err
+    assert code == 1
+    assert err.count("\n") == 1
+    assert "not found" in err
     assert not (out / "yolo").exists()
 
 
@@ -106,7 +113,8 @@ def test_failed_swap_keeps_the_old_export(
 
     monkeypatch.setattr(Path, "rename", rename)
     code, err = _cli(capsys, "export", out, "--format", "yolo", "--overwrite")
-    assert code == 1 and err.count("\n") == 1
+    assert code == 1
+    assert err.count("\n") == 1
     assert sorted(str(p.relative_to(out)) for p in (out / "yolo").rglob("*")) == before
 
 
@@ -118,5 +126,7 @@ def test_os_errors_on_user_paths_are_one_line(
     afile.write_text("not a folder")
     code, err = _cli(capsys, "preview", recipe, "--count", "1", "--out", afile / "sheet.png")
     assert code == 1
-    assert err.count("\n") == 1 and err.startswith("error: ") and "afile" in err
+    assert err.count("\n") == 1
+    assert err.startswith("error: ")
+    assert "afile" in err
     assert "Traceback" not in err
