@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from robcompose.compose.assets import Assets
-from robcompose.compose.plan import Planner
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
 from robcompose.demo import demo_root
 from robcompose.images import encode_image, read_image, write_image

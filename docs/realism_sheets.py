@@ -19,7 +19,8 @@ import numpy as np
 
 from robcompose.compose.assets import Assets
 from robcompose.compose.camera import apply_homography, draw_floor_grid
-from robcompose.compose.plan import ImagePlan, Planner
+from robcompose.compose.plan import ImagePlan
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
 from robcompose.demo import demo_root
 from robcompose.images import Image, write_image

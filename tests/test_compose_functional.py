@@ -21,7 +21,7 @@ from robcompose.compose.functional import (
     warp_to_roi,
     window,
 )
-from robcompose.compose.plan import Planner
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
 from robcompose.images import read_image, write_image
 

@@ -12,8 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robcompose.compose.assets import Assets
-from robcompose.compose.plan import ImagePlan, Planner, Schedule, cycle_pick
+from robcompose.compose.plan import ImagePlan
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
+from robcompose.compose.schedules import Schedule, cycle_pick
 from robcompose.geometry import rotated_bounds
 
 

@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 from pycocotools import mask as mask_utils
 
 from robcompose.compose.assets import Assets
-from robcompose.compose.plan import ImagePlan, Planner, RobotPlacement
+from robcompose.compose.plan import ImagePlan, RobotPlacement
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
 
 

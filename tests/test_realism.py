@@ -26,7 +26,8 @@ from robcompose.compose.camera import (
     homography_from_points,
 )
 from robcompose.compose.decoys import open_decoys
-from robcompose.compose.plan import ImagePlan, Planner
+from robcompose.compose.plan import ImagePlan
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
 from robcompose.errors import RecipeError
 from robcompose.geometry import homography_jacobian

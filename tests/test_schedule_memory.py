@@ -8,7 +8,7 @@ import tracemalloc
 from pathlib import Path
 
 from robcompose.compose.assets import BackgroundFiles, list_backgrounds
-from robcompose.compose.plan import CountSchedule, Schedule
+from robcompose.compose.schedules import CountSchedule, Schedule
 
 
 def test_rank_counts_earlier_occurrences() -> None:

@@ -6,7 +6,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from robcompose.compose.assets import Assets, BackgroundFiles
-from robcompose.compose.plan import ImagePlan, Planner
+from robcompose.compose.plan import ImagePlan
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
 from robcompose.export.base import DatasetInfo
 from robcompose.images import Image
