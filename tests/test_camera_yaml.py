@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import yaml
 
-from robcompose.compose.camera import camera_block_yaml, reprojection_summary
+from robcompose.compose.calibration import camera_block_yaml, reprojection_summary
 from robcompose.recipe import parse_recipe
 
 
@@ -19,7 +19,10 @@ def test_camera_block_reads_back_as_floats_and_validates() -> None:
     assert all(isinstance(v, int | float) for row in got for v in row)
     assert np.allclose(np.asarray(got, np.float64), h, rtol=1e-9, atol=0)
     assert camera["height_cm"] == 250.5
-    assert text.splitlines()[1].endswith("# floor cm -> image px")
+    # Written by yaml.safe_dump, so no comment beside the key: the units on the line above.
+    assert text.splitlines()[0].endswith("homography: floor cm -> image px")
+    assert text.splitlines()[1] == "camera:"
+    assert len(text.splitlines()) == 7  # one line per homography row
     recipe = {
         "library": "lib",
         "backgrounds": [{"name": "lab", "path": "bg", "camera": camera}],

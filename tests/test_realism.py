@@ -19,12 +19,8 @@ from pycocotools import mask as mask_utils
 from robcompose.cli import main
 from robcompose.compose import blend
 from robcompose.compose.assets import Assets
-from robcompose.compose.camera import (
-    apply_homography,
-    floor_heading,
-    floor_position,
-    homography_from_points,
-)
+from robcompose.compose.calibration import CollinearMarks, homography_from_points
+from robcompose.compose.camera import apply_homography, floor_heading, floor_position
 from robcompose.compose.decoys import open_decoys
 from robcompose.compose.plan import ImagePlan
 from robcompose.compose.planner import Planner
@@ -818,8 +814,9 @@ def test_homography_from_points_recovers_a_known_camera() -> None:
     got = homography_from_points(image, floor)
     for p in [(10.0, 70.0), (90.0, 5.0)]:
         assert np.allclose(apply_homography(got, *p), apply_homography(h, *p), atol=1e-6)
-    with pytest.raises(ValueError, match="collinear"):
+    with pytest.raises(CollinearMarks, match="collinear") as err:
         homography_from_points([*image[:3], (0.0, 0.0)], [(0, 0), (1, 1), (2, 2), (0, 5)])
+    assert (err.value.side, err.value.marks) == ("floor", (0, 1, 2))
 
 
 def test_homography_scale_matches_measured_square() -> None:

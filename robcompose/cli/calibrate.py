@@ -3,14 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import click
 
 from robcompose.errors import RobcomposeError
-
-if TYPE_CHECKING:
-    pass
 
 
 @click.command("calibrate")
@@ -46,35 +42,33 @@ def calibrate_command(
     grid_cm: float,
 ) -> None:
     """Floor homography from typed point pairs; prints the recipe's camera block."""
-    from robcompose.compose.camera import (
+    from robcompose.compose.calibration import (
+        CalibrationError,
         camera_block_yaml,
-        draw_floor_grid,
-        homography_from_points,
+        draw_fit,
+        fit_marks,
         parse_point_pair,
-        reprojection_errors,
         reprojection_summary,
     )
     from robcompose.images import read_image, write_image
 
-    pairs = []
+    marks = []
     for i, text in enumerate(points):
         try:
-            pairs.append(parse_point_pair(text))
-        except ValueError as exc:
-            raise RobcomposeError(str(exc), where=f"--point #{i + 1}") from None
+            marks.append(parse_point_pair(text))
+        except CalibrationError as exc:
+            raise RobcomposeError(exc.message, where=f"--point #{i + 1}") from None
     if height_cm is not None and not height_cm > 0:
         raise RobcomposeError(f"must be > 0, got {height_cm}", where="--height-cm")
     if (image_path is None) != (out_path is None):
         raise RobcomposeError("give --image and --out together", where="--out")
     image = read_image(image_path) if image_path is not None else None
-    image_px = [p[0] for p in pairs]
-    floor_cm = [p[1] for p in pairs]
     try:
-        h = homography_from_points(image_px, floor_cm)
-    except ValueError as exc:
-        raise RobcomposeError(str(exc), where="--point") from None
-    click.echo(camera_block_yaml(h, height_cm), nl=False)
-    click.echo("# " + reprojection_summary(reprojection_errors(h, image_px, floor_cm)))
+        fit = fit_marks(marks)
+    except CalibrationError as exc:
+        raise RobcomposeError(exc.message, where="--point") from None
+    click.echo(camera_block_yaml(fit.h, height_cm), nl=False)
+    click.echo("# " + reprojection_summary(fit.errors))
     if image is not None and out_path is not None:
-        write_image(out_path, draw_floor_grid(image, h, floor_cm, image_px, grid_cm))
+        write_image(out_path, draw_fit(image, fit, grid_cm))
         click.echo(f"# check image: {out_path}")

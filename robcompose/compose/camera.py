@@ -15,6 +15,8 @@ homography (:func:`top_plane_warp`), foreshortened as the camera sees it. Its fl
 the direction of its front on the floor: the image heading vector (CONVENTIONS.md) at the
 crop's centre mapped back by the Jacobian of ``H^-1`` there (the top plane's directions are
 the floor's), as degrees from floor +X towards floor +Y, in [0, 360).
+
+Fitting ``H`` to marked points is :mod:`robcompose.compose.calibration`'s.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robcompose.compose.calibration import CalibrationError, homography_from_points
 from robcompose.errors import RecipeError
 from robcompose.geometry import (
     heading_to_vector,
@@ -38,37 +41,13 @@ from robcompose.realism import CameraSpec
 Matrix = NDArray[np.float64]
 
 
-def homography_from_points(
-    image_px: Sequence[tuple[float, float]], floor_cm: Sequence[tuple[float, float]]
-) -> Matrix:
-    """3x3 floor cm -> image px from >= 4 point pairs (least squares for more than four).
-    Raises ValueError when the points are degenerate (three collinear, repeated)."""
-    src = np.asarray(floor_cm, np.float64).reshape(-1, 2)
-    dst = np.asarray(image_px, np.float64).reshape(-1, 2)
-    if len(src) < 4 or len(src) != len(dst):
-        raise ValueError(f"need at least 4 point pairs, got {len(src)}")
-    for pts, name in ((src, "floor"), (dst, "image")):
-        for i in range(len(pts)):
-            for j in range(i + 1, len(pts)):
-                for k in range(j + 1, len(pts)):
-                    a, b, c = pts[i], pts[j], pts[k]
-                    cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-                    scale = max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]), 1e-9) ** 2
-                    if abs(cross) < 1e-6 * scale:
-                        raise ValueError(f"{name} points {i}, {j}, {k} are collinear")
-    h, _ = cv2.findHomography(src, dst, 0)
-    if h is None or not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-12:
-        raise ValueError("the points give no invertible homography")
-    return np.asarray(h / h[2, 2], np.float64)
-
-
 def camera_homography(spec: CameraSpec, *, where: str) -> Matrix:
     """The spec's floor -> image homography; RecipeError naming ``where`` if unusable."""
     if spec.points is not None:
         try:
             return homography_from_points([p[0] for p in spec.points], [p[1] for p in spec.points])
-        except ValueError as exc:
-            raise RecipeError(str(exc), where=f"{where}.points") from None
+        except CalibrationError as exc:
+            raise RecipeError(exc.message, where=f"{where}.points") from None
     assert spec.homography is not None  # the model checks one of them is given
     h = np.asarray(spec.homography, np.float64)
     if not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-12:
@@ -217,96 +196,3 @@ def floor_position(
     ray_floor = apply_homography(h_inv, *image_xy)
     foot = apply_homography(h_inv, *nadir_xy)
     return lift(ray_floor, foot, 1.0 / k)
-
-
-def parse_point_pair(text: str) -> tuple[tuple[float, float], tuple[float, float]]:
-    """``"u,v=X,Y"`` (image px = floor cm) -> ``((u, v), (X, Y))``; ValueError if malformed."""
-    try:
-        left, right = text.split("=")
-        u, v = (float(t) for t in left.split(","))
-        x, y = (float(t) for t in right.split(","))
-    except ValueError:
-        raise ValueError(f"expected U,V=X,Y (image px = floor cm), got {text!r}") from None
-    if not all(math.isfinite(t) for t in (u, v, x, y)):
-        raise ValueError(f"point pair must be finite numbers, got {text!r}")
-    return (u, v), (x, y)
-
-
-def reprojection_errors(
-    h: Matrix, image_px: Sequence[tuple[float, float]], floor_cm: Sequence[tuple[float, float]]
-) -> list[float]:
-    """Per pair, the distance in image px between the marked point and ``H(floor point)``."""
-    out = []
-    for (u, v), (x, y) in zip(image_px, floor_cm, strict=True):
-        pu, pv = apply_homography(h, x, y)
-        out.append(math.hypot(pu - u, pv - v))
-    return out
-
-
-def draw_floor_grid(
-    image: NDArray[np.uint8],
-    h: Matrix,
-    floor_cm: Sequence[tuple[float, float]],
-    image_px: Sequence[tuple[float, float]],
-    step_cm: float,
-) -> NDArray[np.uint8]:
-    """A copy of ``image`` (BGR) with the floor grid every ``step_cm`` over the marked
-    points' floor span (green) and the marked points (red rings) drawn on it."""
-    out = image.copy()
-    xs = [p[0] for p in floor_cm]
-    ys = [p[1] for p in floor_cm]
-    x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
-
-    def seg(a: tuple[float, float], b: tuple[float, float]) -> None:
-        pa = apply_homography(h, *a)
-        pb = apply_homography(h, *b)
-        # OpenCV draws in pixel-centre coordinates: corner-frame p is p - 0.5 there.
-        cv2.line(
-            out,
-            (round((pa[0] - 0.5) * 16), round((pa[1] - 0.5) * 16)),
-            (round((pb[0] - 0.5) * 16), round((pb[1] - 0.5) * 16)),
-            (0, 220, 0),
-            1,
-            cv2.LINE_AA,
-            shift=4,
-        )
-
-    n_x = math.floor((x1 - x0) / step_cm) + 1
-    n_y = math.floor((y1 - y0) / step_cm) + 1
-    for i in range(n_x):
-        seg((x0 + i * step_cm, y0), (x0 + i * step_cm, y1))
-    for j in range(n_y):
-        seg((x0, y0 + j * step_cm), (x1, y0 + j * step_cm))
-    for u, v in image_px:
-        centre = (round((u - 0.5) * 16), round((v - 0.5) * 16))
-        cv2.circle(out, centre, 6 * 16, (0, 0, 255), 2, cv2.LINE_AA, shift=4)
-    return out
-
-
-def _yaml_number(value: float) -> str:
-    """``value`` with 10 significant digits as a YAML 1.1 float or int: PyYAML reads
-    ``1e-05`` as a string, so an exponent without a decimal point gets ``.0``."""
-    text = f"{value:.10g}"
-    if "e" in text and "." not in text:
-        mantissa, exponent = text.split("e")
-        text = f"{mantissa}.0e{exponent}"
-    return text
-
-
-def camera_block_yaml(h: Matrix, height_cm: float | None) -> str:
-    """The recipe's camera block (``backgrounds[].camera``) for the floor cm -> image px
-    homography ``h`` (3x3) and the camera height over the floor (cm; omitted when None), as
-    YAML text ending in a newline: ``camera:`` then ``homography`` (rows, 10 significant
-    digits) and ``height_cm``. What ``robcompose calibrate`` prints and the workbench saves."""
-    rows = ", ".join("[" + ", ".join(_yaml_number(v) for v in row) + "]" for row in h.tolist())
-    lines = ["camera:", f"  homography: [{rows}]   # floor cm -> image px"]
-    if height_cm is not None:
-        lines.append(f"  height_cm: {_yaml_number(height_cm)}")
-    return "\n".join(lines) + "\n"
-
-
-def reprojection_summary(errors: Sequence[float]) -> str:
-    """One line of :func:`reprojection_errors` (image px): the max, then each point's."""
-    return f"reprojection error, px: max {max(errors):.3f}, per point: " + ", ".join(
-        f"{e:.3f}" for e in errors
-    )

@@ -1,10 +1,9 @@
 """Calibrate camera: click floor marks on a background, type their floor centimetres, fit the
 floor homography and save the recipe's camera block.
 
-The maths is :mod:`robcompose.compose.camera`'s, the code path of ``robcompose calibrate``:
-``homography_from_points`` fits floor cm -> image px, ``reprojection_errors`` and
-``reprojection_summary`` report, ``draw_floor_grid`` draws the check image and
-``camera_block_yaml`` writes the block the CLI prints.
+Everything but the widgets is :mod:`robcompose.compose.calibration`'s, the code path of
+``robcompose calibrate``: the marks and their parsing, ``fit_marks`` (floor cm -> image px),
+the error report, the check grid and the YAML of the camera block and the saved file.
 
 State: the marked points live in the page's table only (one browser session; a page refresh
 empties it). **Save to project** writes ``PROJECT/calibration/<background stem>.yaml``: the
@@ -25,23 +24,28 @@ from __future__ import annotations
 
 import hashlib
 import math
-import re
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import gradio as gr
 import numpy as np
-import yaml
 
-from robcompose.compose.camera import (
-    Matrix,
+from robcompose.compose.calibration import (
+    FIELDS,
+    MIN_MARKS,
+    CollinearMarks,
+    Fit,
+    FloorNotGiven,
+    Mark,
+    TooFewMarks,
+    calibration_file_text,
     camera_block_yaml,
-    draw_floor_grid,
-    homography_from_points,
-    reprojection_errors,
-    reprojection_summary,
+    draw_fit,
+    error_report,
+    fit_marks,
+    parse_marks,
+    read_marked_points,
 )
 from robcompose.errors import InputError
 from robcompose.images import Image, encode_image, read_image, write_bytes_atomic
@@ -53,7 +57,7 @@ from robcompose.workbench.views.frames import FramesPanel
 CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
 UPLOAD_SET = "calibration"  # uploads/calibration/: backgrounds uploaded in this view
 DISPLAY_MAX_PX = 1600  # longer side of the picture sent to the browser
-HEADERS = ["#", "u (px)", "v (px)", "X (cm)", "Y (cm)"]
+HEADERS = ["#", *FIELDS]
 MAX_GRID_LINES = 400  # per direction: a finer grid is unreadable and slow to draw
 MARK_BGR = (0, 230, 255)  # yellow, outlined in black: visible on light and dark floors
 ZOOM = 10  # the zoom picture's enlargement: clicks there land on 1/10 px steps
@@ -76,35 +80,6 @@ backgrounds:
 Robot types with `physical: {size_cm: [min, max]}` are then sized by their floor position
 (docs/realism.md). The same block comes from `robcompose calibrate --point U,V=X,Y ...`.
 """
-
-
-@dataclass(frozen=True)
-class Mark:
-    """One marked point: image pixel ``(u, v)`` (background's pixel-corner frame, float) and
-    its floor position ``(x_cm, y_cm)`` (None until typed)."""
-
-    u: float
-    v: float
-    x_cm: float | None = None
-    y_cm: float | None = None
-
-
-@dataclass(frozen=True)
-class Fit:
-    """A fitted floor homography ``h`` (3x3, floor cm -> image px) over ``marks`` and each
-    mark's reprojection error in image px."""
-
-    h: Matrix
-    marks: tuple[Mark, ...]
-    errors: tuple[float, ...]
-
-    @property
-    def image_px(self) -> list[tuple[float, float]]:
-        return [(m.u, m.v) for m in self.marks]
-
-    @property
-    def floor_cm(self) -> list[tuple[float, float]]:
-        return [(float(m.x_cm or 0.0), float(m.y_cm or 0.0)) for m in self.marks]
 
 
 # -- the background and its calibration file ---------------------------------------------------
@@ -143,42 +118,14 @@ def import_background(project: Project, upload: str | None) -> str:
 # -- the table of marks ---------------------------------------------------------------------
 
 
-def _cell(value: Any, where: str) -> float | None:
-    """A table cell as a finite float; None for an empty one."""
-    if value is None or (isinstance(value, str) and not value.strip()):
-        return None
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"not a number: {value!r}", where=where) from None
-    if math.isnan(number):
-        return None
-    if not math.isfinite(number):
-        raise InputError(f"must be finite, got {value!r}", where=where)
-    return number
-
-
-def parse_marks(rows: Any) -> list[Mark]:
-    """The table's rows ``[#, u, v, X, Y]`` as marks; wholly empty rows are skipped, the
-    ``#`` column is ignored (it is renumbered). InputError names the point and column."""
+def table_marks(rows: Any) -> list[Mark]:
+    """The table's rows ``[#, u, v, X, Y]`` as marks (:func:`parse_marks`; the ``#`` column
+    is ignored, it is renumbered)."""
     if rows is None:
         return []
     if isinstance(rows, dict):  # the client's {"headers": ..., "data": ...} form
         rows = rows.get("data") or []
-    marks: list[Mark] = []
-    for k, row in enumerate(rows, start=1):
-        cells = [*list(row)[1:5], None, None, None, None][:4]
-        values = [
-            _cell(cell, f"point #{k} {header}")
-            for cell, header in zip(cells, HEADERS[1:], strict=True)
-        ]
-        if all(v is None for v in values):
-            continue
-        u, v, x, y = values
-        if u is None or v is None:
-            raise InputError("u and v (image px) must both be given", where=f"point #{k}")
-        marks.append(Mark(u, v, x, y))
-    return marks
+    return parse_marks(list(row)[1:5] for row in rows)
 
 
 def table_rows(marks: list[Mark]) -> list[list[Any]]:
@@ -261,7 +208,7 @@ def render_picture(
     image = read_image(background_path(project, set_name, frame))
     image_wh = (image.shape[1], image.shape[0])
     shown = cv2.resize(image, shown_size(*image_wh), interpolation=cv2.INTER_AREA)
-    return draw_marks(np.asarray(shown, np.uint8), parse_marks(rows), image_wh)
+    return draw_marks(np.asarray(shown, np.uint8), table_marks(rows), image_wh)
 
 
 def render(project: Project, set_name: str | None, frame: str | None, rows: Any) -> str | None:
@@ -279,7 +226,7 @@ def add_click(
     image = read_image(background_path(project, set_name, frame))
     image_wh = (image.shape[1], image.shape[0])
     u, v = click_to_image((float(index[0]), float(index[1])), image_wh, shown_size(*image_wh))
-    return [*parse_marks(rows), Mark(u, v)]
+    return [*table_marks(rows), Mark(u, v)]
 
 
 def zoom_origin(mark: Mark) -> tuple[int, int]:
@@ -317,7 +264,7 @@ def zoom_view(
     project: Project, set_name: str | None, frame: str | None, rows: Any, k: float | None
 ) -> Any:
     """The zoom picture (RGB) on point ``#k`` of the table; None without one."""
-    marks = parse_marks(rows)
+    marks = table_marks(rows)
     if not set_name or not frame or k is None or not 1 <= int(k) <= len(marks):
         return None
     image = read_image(background_path(project, set_name, frame))
@@ -329,7 +276,7 @@ def move_by_zoom(
 ) -> list[Mark]:
     """The marks with point ``#k`` moved to a click ``index`` on its zoom picture (gradio's,
     rounded to a zoom pixel): background ``origin + index / ZOOM``, so 1/ZOOM px steps."""
-    marks = parse_marks(rows)
+    marks = table_marks(rows)
     if k is None or not 1 <= int(k) <= len(marks):
         raise InputError(f"no point #{k} in the table", where="zoom")
     if index is None or len(index) != 2:
@@ -343,36 +290,25 @@ def move_by_zoom(
 
 # -- fitting and saving ------------------------------------------------------------------------
 
-_COLLINEAR = re.compile(r"^(floor|image) points (\d+), (\d+), (\d+) are collinear$")
 
-
-def _numbered(message: str) -> str:
-    """``homography_from_points``' message with the table's 1-based point numbers."""
-    match = _COLLINEAR.match(message)
-    if not match:
-        return message
-    kind, *ids = match.groups()
-    numbers = ", ".join(f"#{int(i) + 1}" for i in ids)
-    return f"{kind} points {numbers} lie on one line: mark points spread over the floor"
-
-
-def fit_marks(marks: list[Mark]) -> Fit:
-    """Fit floor cm -> image px over the marks (>= 4, each with its floor X, Y typed)."""
-    for k, m in enumerate(marks, start=1):
-        if m.x_cm is None or m.y_cm is None:
-            raise InputError("type its floor X and Y (cm) in the table", where=f"point #{k}")
-    if len(marks) < 4:
-        raise InputError(
-            f"need at least 4 points, got {len(marks)}: click more floor marks", where="points"
-        )
-    image_px = [(m.u, m.v) for m in marks]
-    floor_cm = [(float(m.x_cm or 0.0), float(m.y_cm or 0.0)) for m in marks]
+def fit_table(marks: list[Mark]) -> Fit:
+    """:func:`fit_marks` over the table's marks, its errors worded for this view (the
+    table's point numbers, what to click or type)."""
     try:
-        h = homography_from_points(image_px, floor_cm)
-    except ValueError as exc:
-        raise InputError(_numbered(str(exc)), where="points") from None
-    errors = tuple(reprojection_errors(h, image_px, floor_cm))
-    return Fit(h, tuple(marks), errors)
+        return fit_marks(marks)
+    except FloorNotGiven as exc:
+        raise InputError("type its floor X and Y (cm) in the table", where=exc.where) from None
+    except TooFewMarks as exc:
+        raise InputError(
+            f"need at least {MIN_MARKS} points, got {exc.count}: click more floor marks",
+            where="points",
+        ) from None
+    except CollinearMarks as exc:
+        numbers = ", ".join(f"#{i + 1}" for i in exc.marks)
+        raise InputError(
+            f"{exc.side} points {numbers} lie on one line: mark points spread over the floor",
+            where="points",
+        ) from None
 
 
 def check_height(height_cm: float | None) -> float | None:
@@ -387,17 +323,12 @@ def check_height(height_cm: float | None) -> float | None:
 
 
 def check_image(image: Image, fit: Fit, grid_cm: float | None) -> Image:
-    """``draw_floor_grid`` on the background (BGR) shrunk like the clicked picture: drawn
-    after the shrink, through the homography composed with it, so its lines stay one
-    picture pixel wide (a resize maps pixel corners to corners: a diagonal scale)."""
+    """The check picture (:func:`draw_fit`) on the background (BGR) shrunk like the clicked
+    picture, its grid step checked."""
     step = float(grid_cm) if grid_cm is not None else float("nan")
     if not (math.isfinite(step) and step > 0):
         raise InputError(f"must be > 0, got {grid_cm}", where="grid step (cm)")
-    floor = fit.floor_cm
-    span = max(
-        max(p[0] for p in floor) - min(p[0] for p in floor),
-        max(p[1] for p in floor) - min(p[1] for p in floor),
-    )
+    span = fit.floor_span_cm
     if span / step + 1 > MAX_GRID_LINES:
         raise InputError(
             f"gives over {MAX_GRID_LINES} lines over the points' {span:g} cm; choose a larger step",
@@ -405,36 +336,8 @@ def check_image(image: Image, fit: Fit, grid_cm: float | None) -> Image:
         )
     size = shown_size(image.shape[1], image.shape[0])
     shown = np.asarray(cv2.resize(image, size, interpolation=cv2.INTER_AREA), np.uint8)
-    sx, sy = size[0] / image.shape[1], size[1] / image.shape[0]
-    h_shown = np.diag([sx, sy, 1.0]) @ fit.h
-    points = [(u * sx, v * sy) for u, v in fit.image_px]
-    return np.ascontiguousarray(draw_floor_grid(shown, h_shown, floor, points, step))
-
-
-def error_report(fit: Fit) -> str:
-    """The reprojection line of ``robcompose calibrate`` plus a hint on a bad point."""
-    line = reprojection_summary(fit.errors)
-    worst = int(np.argmax(fit.errors))
-    if fit.errors[worst] > 2.0:
-        line += f"; point #{worst + 1} is {fit.errors[worst]:.1f} px off: check its u, v and X, Y"
-    return line
-
-
-def calibration_text(project: Project, background: Path, fit: Fit, height_cm: float) -> str:
-    """The saved file: a comment naming the background, the camera block, the marks."""
-    # One pair per line; PyYAML writes the floats (1e-05 as 1.0e-05, which reads back).
-    marks = "marked_points:\n" + "".join(
-        "  - " + yaml.safe_dump([[m.u, m.v], [m.x_cm, m.y_cm]], default_flow_style=True)
-        for m in fit.marks
-    )
-    return (
-        f"# Camera calibration of {project.relative(background)} (robcompose workbench).\n"
-        "# Put the camera block under backgrounds[].camera of a recipe whose images come from\n"
-        "# this camera; marked_points ([[u, v], [X, Y]]: image px, floor cm) is for the\n"
-        "# workbench's Load saved points and is not part of a recipe.\n"
-        + camera_block_yaml(fit.h, height_cm)
-        + marks
-    )
+    scale = (size[0] / image.shape[1], size[1] / image.shape[0])
+    return draw_fit(shown, fit, step, scale)
 
 
 def save_calibration(
@@ -454,8 +357,9 @@ def save_calibration(
             "is required in a recipe's camera block (backgrounds[].camera.height_cm)",
             where="camera height (cm)",
         )
-    fit = fit_marks(parse_marks(rows))
-    data = calibration_text(project, background, fit, height).encode("utf-8")
+    fit = fit_table(table_marks(rows))
+    text = calibration_file_text(fit, height, str(project.relative(background)))
+    data = text.encode("utf-8")
     path = calibration_path(project, background)
     shown = project.relative(path) if path.exists() else f"{CALIBRATION_DIR}/{path.name}"
     if path.is_file() and path.read_bytes() == data:
@@ -475,15 +379,7 @@ def load_marks(project: Project, set_name: str | None, frame: str | None) -> lis
     where = f"{CALIBRATION_DIR}/{path.name}"
     if not path.is_file():
         raise InputError("no saved calibration for this background", where=where)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        pairs = data["marked_points"]
-        marks = [Mark(float(u), float(v), float(x), float(y)) for (u, v), (x, y) in pairs]
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, ValueError):
-        raise InputError(
-            "has no readable marked_points list of [[u, v], [X, Y]]", where=where
-        ) from None
-    return marks
+    return read_marked_points(path, where=where)
 
 
 def describe(project: Project, set_name: str | None, frame: str | None) -> str:
@@ -682,7 +578,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     def on_undo(
         set_name: str | None, frame: str | None, rows: Any, k: float | None
     ) -> tuple[Any, ...]:
-        return shown(set_name, frame, parse_marks(rows)[:-1], int(k) if k is not None else None)
+        return shown(set_name, frame, table_marks(rows)[:-1], int(k) if k is not None else None)
 
     @user_errors
     def on_clear(set_name: str | None, frame: str | None) -> tuple[Any, ...]:
@@ -701,7 +597,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
         grid_cm: float | None,
     ) -> tuple[str, Any, str]:
         background = read_image(background_path(project, set_name, frame))
-        fit = fit_marks(parse_marks(rows))
+        fit = fit_table(table_marks(rows))
         drawn = check_image(background, fit, grid_cm)
         block = camera_block_yaml(fit.h, check_height(height_cm))
         return error_report(fit), picture_file(project, drawn), block
@@ -715,7 +611,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
         overwrite: bool,
     ) -> tuple[str, str]:
         message = save_calibration(project, set_name, frame, rows, height_cm, overwrite)
-        fit = fit_marks(parse_marks(rows))
+        fit = fit_table(table_marks(rows))
         return message, camera_block_yaml(fit.h, check_height(height_cm))
 
     # The dropdowns registered before this view (the other views' set choices) follow an
