@@ -63,10 +63,7 @@ def calibrate_command(
     if (image_path is None) != (out_path is None):
         raise RobcomposeError("give --image and --out together", where="--out")
     image = read_image(image_path) if image_path is not None else None
-    try:
-        fit = fit_marks(marks)
-    except CalibrationError as exc:
-        raise RobcomposeError(exc.message, where="--point") from None
+    fit = fit_marks(marks)  # its errors name "points", which the CLI shows as --point
     click.echo(camera_block_yaml(fit.h, height_cm), nl=False)
     click.echo("# " + reprojection_summary(fit.errors))
     if image is not None and out_path is not None:

@@ -10,8 +10,9 @@ of the background as stored, and its floor point ``(X, Y)`` in centimetres in th
 frame the user marked. The fitted ``H`` (3x3) maps floor cm -> image px.
 
 Errors are :class:`CalibrationError` subclasses carrying the marks at fault (0-based indices
-in ``marks``; the one-line text numbers marks from 1 as ``point #k``), so every front end
-words them without parsing messages.
+in ``marks``), so every front end words them without parsing messages. Their one-line text
+names one mark as ``point #k`` (k from 1) and the set as ``points``; the collinear message
+keeps the 0-based indices of a recipe's ``points`` list, as it always read.
 """
 
 from __future__ import annotations
