@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 
 from robcompose.compose.assets import Assets
-from robcompose.compose.camera import apply_homography, draw_floor_grid
+from robcompose.compose.calibration import draw_floor_grid
+from robcompose.compose.camera import apply_homography
 from robcompose.compose.plan import ImagePlan
 from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
