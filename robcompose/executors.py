@@ -1,8 +1,15 @@
-"""Executors: what runs the shards of a run (:class:`robcompose.shards.ShardWriter`).
+"""Executors: what runs the shards of a run (:class:`robcompose.shards.ShardWriter`), and
+what a run cost (:class:`RunStats`, :class:`RunMeter`).
 
-- ``local``: worker processes on this machine (``forkserver``: forking a parent whose
-  OpenCV thread pool is running can deadlock the children), each opening the recipe's
-  assets once.
+- ``local``: worker processes on this machine, each a direct child of this process that it
+  waits for before the run returns (so their CPU time is in ``RUSAGE_CHILDREN``). Where
+  forking is safe (see :func:`fork_is_safe`: Linux, no thread besides the main one and
+  tqdm's monitor) the workers are **forked** from a parent that has opened the assets and
+  decoded the crops and backgrounds every worker needs (:meth:`Assets.preload`): they start
+  in milliseconds and share those pixels copy-on-write. Elsewhere they are **spawned**
+  (a fresh interpreter each, which opens the assets itself: about a CPU-second of
+  start-up per worker). OpenCV runs single-threaded in the workers either way:
+  parallelism comes from the processes.
 - ``ray``: one Ray actor per worker on a Ray cluster (a local instance by default, or the
   cluster at ``address``). The recipe, the crop library's files and the background file
   lists (listed once by the driver) travel once through Ray's object store, so workers need
@@ -17,24 +24,58 @@ Both give byte-identical datasets: a shard's bytes depend on the recipe and its 
 from __future__ import annotations
 
 import multiprocessing
-import os
+import pickle
+import resource
 import shutil
+import signal
+import sys
 import tempfile
+import threading
+import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any, ClassVar
 
-from robcompose.compose.assets import BackgroundFiles, list_recipe_backgrounds
-from robcompose.errors import OptionalDependencyError, RecipeError, RobcomposeError
+from robcompose.compose.assets import BackgroundFiles, CacheStats, list_recipe_backgrounds
+from robcompose.errors import OptionalDependencyError, OutputError, RecipeError, RobcomposeError
 from robcompose.recipe import Recipe
 from robcompose.shards import ShardSpec, ShardWriter
 
 
+@dataclass
+class WorkerReport:
+    """What one worker did, sent back when it stops: its background cache's counts, the
+    CPU seconds of its process (used where its CPU is not in ``RUSAGE_CHILDREN``) and how
+    many of them went to starting (up to its writer being ready)."""
+
+    cache: CacheStats
+    cpu_s: float
+    startup_cpu_s: float
+
+
+def _own_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 class Executor(ABC):
-    """Runs shards; yields each finished shard's image count (any order)."""
+    """Runs shards; yields each finished shard's image count (any order). After a run,
+    :attr:`cache` holds its workers' background-cache counts, :attr:`remote_cpu_s` the CPU
+    seconds of workers that are not this process's children (Ray actors), and
+    :attr:`start_method` how the workers were started, :attr:`startup_cpu_s` the CPU
+    seconds spent before the first shard (workers' start and the parent's preload)."""
 
     name: ClassVar[str]
+
+    def __init__(self) -> None:
+        self.cache = CacheStats()
+        self.remote_cpu_s = 0.0
+        self.startup_cpu_s = 0.0
+        self.start_method = "none"
+        self.workers_started = 0
 
     @abstractmethod
     def run(
@@ -42,34 +83,162 @@ class Executor(ABC):
     ) -> Iterator[int]: ...
 
 
+# ---- run statistics -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunStats:
+    """What a ``generate`` call cost: ``images`` rendered, wall seconds, CPU seconds of the
+    whole process tree (this process, its waited-for workers, Ray actors as they report),
+    the workers and how they started, the CPU seconds all of them spent starting, and the
+    background cache over all workers."""
+
+    images: int
+    wall_s: float
+    cpu_s: float
+    workers: int
+    start_method: str
+    startup_cpu_s: float = 0.0
+    cache: CacheStats = field(default_factory=CacheStats)
+
+    @property
+    def images_per_s(self) -> float:
+        return self.images / self.wall_s if self.wall_s > 0 else 0.0
+
+    @property
+    def cpu_s_per_image(self) -> float:
+        return self.cpu_s / self.images if self.images else 0.0
+
+    def summary(self) -> str:
+        """One line: throughput, CPU per image, workers, background cache."""
+        if not self.images:
+            return f"nothing rendered (all shards were done), {self.wall_s:.1f} s"
+        line = (
+            f"{self.images} images in {self.wall_s:.1f} s: {self.images_per_s:.1f} images/s,"
+            f" {self.cpu_s_per_image:.4f} CPU-s per image"
+            f" ({self.workers} worker{'s' if self.workers != 1 else ''}, {self.start_method},"
+            f" {self.startup_cpu_s:.2f} CPU-s of start-up)"
+        )
+        rate = self.cache.hit_rate
+        if rate is not None:
+            line += (
+                f"; background cache {rate:.0%} hits of {self.cache.hits + self.cache.misses},"
+                f" {self.cache.peak_bytes / 2**20:.0f} MiB peak per worker"
+            )
+        return line
+
+
+class RunMeter:
+    """Wall and CPU time of a run from its start: this process's CPU (every thread) plus
+    its children's (``RUSAGE_CHILDREN``: counted once they were waited for, which every
+    executor does before its run ends) plus what remote workers report."""
+
+    def __init__(self) -> None:
+        self.wall0 = time.perf_counter()
+        self.cpu0 = self._tree_cpu()
+
+    @staticmethod
+    def _tree_cpu() -> float:
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return _own_cpu_s() + kids.ru_utime + kids.ru_stime
+
+    def stop(self, executor: Executor, images: int, workers: int) -> RunStats:
+        return RunStats(
+            images=images,
+            wall_s=time.perf_counter() - self.wall0,
+            cpu_s=self._tree_cpu() - self.cpu0 + executor.remote_cpu_s,
+            workers=executor.workers_started if executor.workers_started else workers,
+            start_method=executor.start_method,
+            startup_cpu_s=executor.startup_cpu_s,
+            cache=executor.cache,
+        )
+
+
 # ---- local processes ------------------------------------------------------------------------
 
-_WRITER: ShardWriter | Exception | None = None  # per worker process, set by _init_worker
+
+def fork_is_safe() -> bool:
+    """Whether workers may be forked from this process: on Linux (macOS frameworks are not
+    fork-safe, Windows has no fork) and with no thread running besides the main one and
+    tqdm's monitor (which only ever holds tqdm's own lock, never used in a worker). A
+    forked child has only the forking thread; a lock another thread held at the fork
+    would stay locked in the child forever. OpenCV's idle thread pool is safe: the
+    parent sets ``cv2.setNumThreads(1)`` before forking, so no worker enters the pool."""
+    if not sys.platform.startswith("linux"):
+        return False
+    for thread in threading.enumerate():
+        if thread is threading.main_thread():
+            continue
+        if type(thread).__name__ == "TMonitor" and type(thread).__module__.startswith("tqdm"):
+            continue
+        return False
+    return True
 
 
-def _init_worker(recipe: Recipe, partial: Path, backgrounds: dict[str, BackgroundFiles]) -> None:
-    global _WRITER
-    import cv2
-
-    cv2.setNumThreads(1)  # parallelism comes from the processes
+def _serve(make_writer: Callable[[], ShardWriter], conn: Connection) -> None:
+    """A worker's loop: receive a shard, render it, answer ``("done", images)``; on
+    ``None`` answer ``("report", WorkerReport)`` and stop; on an error answer
+    ``("error", exc)`` and stop."""
+    # Ctrl-C reaches the whole process group: the parent stops the workers itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        _WRITER = ShardWriter(recipe, partial, backgrounds=backgrounds)
+        writer = make_writer()
+        ready = _own_cpu_s()  # a forked child's count starts at the fork, a spawned one's at exec
+        while (shard := conn.recv()) is not None:
+            conn.send(("done", writer.run(shard)))
+        cache = writer.compositor.assets.cache_stats
+        conn.send(("report", WorkerReport(cache, _own_cpu_s(), ready)))
     except Exception as exc:
-        # A Pool restarts workers whose initializer raises, forever: keep the error and
-        # raise it from the first task instead, so the parent reports it.
-        _WRITER = exc
+        conn.send(("error", _sendable(exc)))
+    finally:
+        conn.close()
 
 
-def _work(shard: ShardSpec) -> int:
-    if isinstance(_WRITER, Exception):
-        raise _WRITER
-    if _WRITER is None:
-        raise RuntimeError("worker process not initialised")
-    return _WRITER.run(shard)
+def _sendable(exc: Exception) -> Exception:
+    """The exception itself when it pickles (RobcomposeError subclasses do), else a
+    RuntimeError with its text."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+    return exc
+
+
+class _ForkedWriter:
+    """The parent's prepared writer, handed to forked children in memory (not pickled)."""
+
+    def __init__(self, writer: ShardWriter) -> None:
+        self.writer = writer
+
+    def __call__(self) -> ShardWriter:
+        return self.writer
+
+
+@dataclass(frozen=True)
+class _SpawnedWriter:
+    """What a spawned worker needs to open its own writer (pickled to it once)."""
+
+    recipe: Recipe
+    partial: Path
+    backgrounds: dict[str, BackgroundFiles]
+
+    def __call__(self) -> ShardWriter:
+        import cv2
+
+        # Only here: a forked worker inherits the parent's setting (and must not touch
+        # the parent's OpenCV thread pool, which it does not have).
+        cv2.setNumThreads(1)
+        return ShardWriter(self.recipe, self.partial, backgrounds=self.backgrounds)
 
 
 class LocalExecutor(Executor):
     name = "local"
+
+    def __init__(self, start_method: str | None = None) -> None:
+        """``start_method``: ``fork`` or ``spawn`` to force one (tests, benchmarks); by
+        default fork where :func:`fork_is_safe`, else spawn."""
+        super().__init__()
+        self.force = start_method
 
     def run(
         self, recipe: Recipe, partial: Path, shards: Sequence[ShardSpec], workers: int
@@ -77,17 +246,90 @@ class LocalExecutor(Executor):
         if not shards:
             return
         if workers <= 1 or len(shards) == 1:
+            self.start_method, self.workers_started = "in-process", 1
+            cpu0 = _own_cpu_s()
             writer = ShardWriter(recipe, partial)
+            self.startup_cpu_s = _own_cpu_s() - cpu0
             for shard in shards:
                 yield writer.run(shard)
+            self.cache.merge(writer.compositor.assets.cache_stats)
             return
-        ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
-        n = min(workers, len(shards))
-        # Listed once here, pickled once per worker (a large folder is not listed n times).
+        yield from self._run_workers(recipe, partial, shards, min(workers, len(shards)))
+
+    def _run_workers(
+        self, recipe: Recipe, partial: Path, shards: Sequence[ShardSpec], n: int
+    ) -> Iterator[int]:
+        import cv2
+
+        method = self.force or ("fork" if fork_is_safe() else "spawn")
+        self.start_method, self.workers_started = method, n
+        # Listed once here (a large folder is not listed n times).
         lists = list_recipe_backgrounds(recipe)
-        args = (recipe, partial, lists)
-        with ctx.Pool(n, initializer=_init_worker, initargs=args) as pool:
-            yield from pool.imap_unordered(_work, shards)
+        threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)  # before any OpenCV call of the preload: no pool in the children
+        make: Callable[[], ShardWriter]
+        if method == "fork":
+            cpu0 = _own_cpu_s()
+            writer = ShardWriter(recipe, partial, backgrounds=lists)
+            writer.compositor.assets.preload(sum(s.stop - s.start for s in shards))
+            self.startup_cpu_s = _own_cpu_s() - cpu0
+            make = _ForkedWriter(writer)
+        else:
+            make = _SpawnedWriter(recipe, partial, lists)
+        ctx: Any = multiprocessing.get_context(method)
+        procs: list[Any] = []
+        conns: list[Connection] = []
+        todo = iter(shards)
+        busy: set[int] = set()
+        try:
+            for _ in range(n):
+                here, there = ctx.Pipe()
+                proc = ctx.Process(target=_serve, args=(make, there), daemon=True)
+                proc.start()
+                there.close()
+                procs.append(proc)
+                conns.append(here)
+            if method == "fork":
+                del make, writer  # the parent's copy is not needed any more
+            for k, conn in enumerate(conns):
+                busy.add(k)
+                conn.send(next(todo, None))
+            while busy:
+                ready = wait([conns[k] for k in busy] + [procs[k].sentinel for k in busy])
+                for k in sorted(busy):
+                    conn = conns[k]
+                    if conn not in ready and procs[k].sentinel not in ready:
+                        continue
+                    try:
+                        if not conn.poll():
+                            raise EOFError
+                        kind, value = conn.recv()
+                    except EOFError:  # it exited without a word: killed (OOM, a signal)
+                        procs[k].join()
+                        raise OutputError(
+                            f"worker process {procs[k].pid} died (exit code "
+                            f"{procs[k].exitcode}); run again with --resume",
+                            where=partial,
+                        ) from None
+                    if kind == "error":
+                        raise value
+                    if kind == "report":
+                        self.cache.merge(value.cache)
+                        self.startup_cpu_s += value.startup_cpu_s
+                        busy.discard(k)
+                        continue
+                    conn.send(next(todo, None))
+                    yield int(value)
+        finally:
+            for proc in procs:
+                if proc.is_alive() and proc.exitcode is None and busy:
+                    proc.terminate()  # stopping early (an error, an interrupt)
+            for proc in procs:
+                proc.join()  # every worker waited for: its CPU is in RUSAGE_CHILDREN
+                proc.close()
+            for conn in conns:
+                conn.close()
+            cv2.setNumThreads(threads)
 
 
 # ---- Ray ------------------------------------------------------------------------------------
@@ -119,6 +361,7 @@ class RayShardWorker:
     ) -> None:
         import cv2
 
+        self.cpu0 = _own_cpu_s()  # an actor may reuse a Ray worker process: count from here
         cv2.setNumThreads(1)
         self.folder = Path(tempfile.mkdtemp(prefix="robcompose-library-"))
         for rel, data in bundle.items():
@@ -127,12 +370,15 @@ class RayShardWorker:
             target.write_bytes(data)
         local = recipe.model_copy(update={"library": str(self.folder)})
         self.writer = ShardWriter(local, Path(partial), backgrounds=backgrounds)
+        self.ready = _own_cpu_s() - self.cpu0
 
     def run(self, shard: ShardSpec) -> int:
         return self.writer.run(shard)
 
-    def close(self) -> None:
+    def close(self) -> WorkerReport:
         shutil.rmtree(self.folder, ignore_errors=True)
+        cache = self.writer.compositor.assets.cache_stats
+        return WorkerReport(cache, _own_cpu_s() - self.cpu0, self.ready)
 
 
 def _import_ray() -> Any:
@@ -147,6 +393,8 @@ class RayExecutor(Executor):
     name = "ray"
 
     def __init__(self, address: str | None = None) -> None:
+        super().__init__()
+        self.start_method = "ray"
         self.address = address
         self.ray = _import_ray()
 
@@ -171,6 +419,7 @@ class RayExecutor(Executor):
             lists_ref = ray.put(list_recipe_backgrounds(recipe))
             actor_cls = ray.remote(num_cpus=1)(RayShardWorker)
             n = min(workers, len(shards))
+            self.workers_started = n
             actors = [
                 actor_cls.remote(recipe_ref, bundle_ref, lists_ref, str(partial)) for _ in range(n)
             ]
@@ -184,7 +433,10 @@ class RayExecutor(Executor):
                     raise cause from None
                 raise
             finally:
-                ray.get([a.close.remote() for a in actors])
+                for report in ray.get([a.close.remote() for a in actors]):
+                    self.cache.merge(report.cache)
+                    self.remote_cpu_s += report.cpu_s
+                    self.startup_cpu_s += report.startup_cpu_s
                 for a in actors:
                     ray.kill(a)
         finally:

@@ -36,7 +36,7 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -65,6 +65,9 @@ from robcompose.shards import (
     sample_from_json,
     shard_done,
 )
+
+if TYPE_CHECKING:
+    from robcompose.executors import RunStats
 
 # --------------------------------------------------------------------------------------------
 # generate()
@@ -117,6 +120,8 @@ class GenerateResult:
     annotation_files: tuple[Path, ...]
     shards_run: int = 0
     """Shards rendered by this call (fewer than all after ``resume``)."""
+    stats: RunStats | None = None
+    """What this call cost (images/s, CPU-s per image, background cache)."""
 
 
 def partial_dir(out_dir: Path) -> Path:
@@ -241,8 +246,9 @@ def generate(
     input (nothing is left at ``out_dir`` then) and OutputError when writing fails (the
     partial run is kept for ``resume``).
     """
-    from robcompose.executors import get_executor
+    from robcompose.executors import RunMeter, get_executor
 
+    meter = RunMeter()
     updates: dict[str, Any] = {}
     if count is not None:
         updates["count"] = count
@@ -312,7 +318,8 @@ def generate(
         raise
     shutil.rmtree(partial, ignore_errors=True)
     files = tuple(out / "annotations" / f"instances_{s}.json" for s in recipe.splits)
-    return GenerateResult(out, counts, files, shards_run=len(todo))
+    stats = meter.stop(run_executor, sum(s.stop - s.start for s in todo), n_workers)
+    return GenerateResult(out, counts, files, shards_run=len(todo), stats=stats)
 
 
 def _result(out: Path, recipe: Recipe, shards_run: int) -> GenerateResult:

@@ -133,6 +133,12 @@ class Recipe(_Model):
         description="What runs the shards: local processes or Ray tasks (--executor"
         " overrides; not recorded in the manifest, the dataset does not depend on it).",
     )
+    background_cache_mb: float = Field(
+        256.0,
+        ge=0,
+        description="Per-worker budget of decoded backgrounds kept for reuse, MiB"
+        " (--background-cache overrides; not recorded, the dataset does not depend on it).",
+    )
     max_truncated_fraction: Fraction = Field(
         1.0,
         description="With allow_truncation: largest fraction of a robot's pixels the frame"
@@ -212,7 +218,9 @@ class Recipe(_Model):
         omitted, so recipes that use none of them record exactly what they did before."""
         from robcompose.realism import strip_default_options
 
-        return strip_default_options(self.model_dump(mode="json"))
+        # How a run is executed is no part of the dataset (run.json records the same).
+        data = self.model_dump(mode="json", exclude={"background_cache_mb"})
+        return strip_default_options(data)
 
 
 class _FieldError(ValueError):

@@ -52,6 +52,14 @@ if TYPE_CHECKING:
     default=None,
     help="Images per shard (default: up to 256). Output does not depend on it.",
 )
+@click.option(
+    "--background-cache",
+    "background_cache_mb",
+    type=click.FloatRange(min=0),
+    default=None,
+    metavar="MIB",
+    help="Per-worker budget of decoded backgrounds, MiB (default: the recipe's, 256).",
+)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 def generate_command(
     recipe_path: Path,
@@ -64,6 +72,7 @@ def generate_command(
     executor: str | None,
     ray_address: str | None,
     shard_size: int | None,
+    background_cache_mb: float | None,
     no_progress: bool,
 ) -> None:
     """Generate the dataset of RECIPE (YAML): images, COCO annotations, manifest.json."""
@@ -71,6 +80,8 @@ def generate_command(
     from robcompose.recipe import load_recipe
 
     recipe = load_recipe(recipe_path, check_assets=False)  # generate() checks the assets
+    if background_cache_mb is not None:
+        recipe = recipe.model_copy(update={"background_cache_mb": background_cache_mb})
     out = out_dir if out_dir is not None else Path("datasets") / recipe_path.stem
     result = generate(
         recipe,
@@ -90,6 +101,8 @@ def generate_command(
         f"generated {c.images} images with {c.instances} robots"
         + (f" ({c.dropped} robots left out: no placement)" if c.dropped else "")
     )
+    if result.stats is not None:
+        click.echo(result.stats.summary())
     for f in result.annotation_files:
         click.echo(f"  COCO: {f}")
     click.echo(f"dataset: {result.out_dir}")

@@ -38,7 +38,8 @@ if TYPE_CHECKING:
 DEFAULT_MASK_THRESHOLD = 0.5
 """Alpha (0..1) above which a crop pixel belongs to the robot when its record has none."""
 BACKGROUND_CACHE_BYTES = 256 * 2**20
-"""Per-process budget of decoded backgrounds kept for reuse."""
+"""Per-process budget of decoded backgrounds kept for reuse (the recipe's
+``background_cache_mb`` default)."""
 
 
 def resolve_asset(value: str) -> Path:
@@ -162,6 +163,28 @@ def probe_image_size(path: Path) -> tuple[int, int]:
     return header.width, header.height
 
 
+@dataclass
+class CacheStats:
+    """What a background cache did: lookups that found the decoded background (``hits``)
+    or decoded it (``misses``), and the most bytes it held at once (``peak_bytes``)."""
+
+    hits: int = 0
+    misses: int = 0
+    peak_bytes: int = 0
+
+    def merge(self, other: CacheStats) -> None:
+        """Add another worker's counts; the peak is the largest worker's (each worker has
+        its own cache)."""
+        self.hits += other.hits
+        self.misses += other.misses
+        self.peak_bytes = max(self.peak_bytes, other.peak_bytes)
+
+    @property
+    def hit_rate(self) -> float | None:
+        lookups = self.hits + self.misses
+        return self.hits / lookups if lookups else None
+
+
 @dataclass(frozen=True)
 class PreparedCrop:
     """A library crop ready to paste: premultiplied BGRA and its boolean-mask threshold."""
@@ -183,11 +206,13 @@ class Assets:
         self,
         recipe: Recipe,
         *,
-        background_budget: int = BACKGROUND_CACHE_BYTES,
+        background_budget: int | None = None,
         backgrounds: Mapping[str, BackgroundFiles] | None = None,
     ):
-        """``backgrounds``: the sources' file lists when already listed (an executor lists
-        them once and ships them to its workers); else each source is listed here."""
+        """``background_budget``: bytes of decoded backgrounds kept (default the recipe's
+        ``background_cache_mb``). ``backgrounds``: the sources' file lists when already
+        listed (an executor lists them once and ships them to its workers); else each
+        source is listed here."""
         self.recipe = recipe
         self.library = open_recipe_library(recipe)
         self.backgrounds = (
@@ -196,7 +221,12 @@ class Assets:
         self._crops: dict[str, PreparedCrop] = {}
         self._bg_cache: OrderedDict[tuple[str, str], Image] = OrderedDict()
         self._bg_bytes = 0
-        self._bg_budget = background_budget
+        self._bg_budget = (
+            int(recipe.background_cache_mb * 2**20)
+            if background_budget is None
+            else background_budget
+        )
+        self.cache_stats = CacheStats()
         self.decoys: DecoySet | None = None
         if recipe.decoys is not None:
             from robcompose.compose.decoys import open_decoys
@@ -232,7 +262,9 @@ class Assets:
         hit = self._bg_cache.get(key)
         if hit is not None:
             self._bg_cache.move_to_end(key)
+            self.cache_stats.hits += 1
             return hit, True
+        self.cache_stats.misses += 1
         out_w, out_h = self.recipe.image_size
         image = resize_cover(
             decode_for_size(self.background_path(source, file_name), out_w, out_h), out_w, out_h
@@ -244,7 +276,33 @@ class Assets:
         while self._bg_bytes > self._bg_budget:
             _, old = self._bg_cache.popitem(last=False)
             self._bg_bytes -= old.nbytes
+        self.cache_stats.peak_bytes = max(self.cache_stats.peak_bytes, self._bg_bytes)
         return image, True
+
+    def preload(self, count: int) -> None:
+        """Decode ahead what every worker of a ``count``-image run would decode for itself:
+        each crop the recipe's types may draw, when there are no more of them than robots
+        in the run, and every background file, when the sources hold no more files than
+        ``count`` and their frames fit the cache budget. A parent calls it before forking
+        its workers, which then share these pixels copy-on-write (the lookups made here
+        are not counted in :attr:`cache_stats`)."""
+        r = self.recipe
+        records = [
+            rec
+            for t, spec in r.robot_types.items()
+            for rec in self.library.select(robot_type=t)
+            if not spec.identities or rec.identity in spec.identities
+        ]
+        if len(records) <= count * max(1, r.robots_per_image[0]):
+            for rec in records:
+                self.crop(rec.id)
+        out_w, out_h = r.image_size
+        files = [(s, f) for s, fs in self.backgrounds.items() for f in range(len(fs))]
+        if not files or len(files) > count or len(files) * out_w * out_h * 3 > self._bg_budget:
+            return
+        for source, i in files:
+            self.background(source, self.backgrounds[source].name(i))
+        self.cache_stats = CacheStats(peak_bytes=self._bg_bytes)
 
     def background_frame(self, source: str, file_name: str, fx: float, fy: float) -> Image:
         """A fresh ``image_size`` frame (BGR uint8) cut from the background at window
