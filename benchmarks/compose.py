@@ -8,9 +8,19 @@ masks, RLE labels) + JPEG encode, in one process, OpenCV single-threaded, with
 - ``cached``: backgrounds decoded once at output size and reused (the default LRU), and
 - ``uncached``: a zero-byte background budget, so every image decodes its background.
 
-Prints images per CPU-second for each and the ratios to the floor. Run:
+and, as a generate worker does it (``ShardWriter.run``: plan, render, encode, write the frame
+and its ``samples.jsonl`` line), next to the **encode-only ceiling**: encoding one 1600x1200
+frame per image at the recipe's quality and nothing else. Prints images per CPU-second for
+each and the ratios. Run:
 
     .venv/bin/python benchmarks/compose.py [--images 40] [--rounds 3]
+
+With ``--cache`` it measures instead the background cache on a library of ``--distinct``
+(500) distinct 1600x1200 backgrounds: a one-worker run of 2 x that many images (each file
+drawn twice, an epoch apart) at several budgets, with its hit rate, peak bytes and images
+per CPU-second from the run summary:
+
+    .venv/bin/python benchmarks/compose.py --cache [--distinct 500]
 
 With ``--options`` it measures instead the cost of each realism option (docs/realism.md)
 relative to plain alpha pasting, all in the same run with interleaved rounds, both for plan +
@@ -22,6 +32,7 @@ render alone and for plan + render + JPEG encode (cached backgrounds):
 from __future__ import annotations
 
 import argparse
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -58,6 +69,37 @@ def _backgrounds(folder: Path, n: int) -> list[Path]:
         write_image(path, image, jpeg_quality=QUALITY)
         out.append(path)
     return out
+
+
+def _ceiling(frame: np.ndarray, n: int) -> float:
+    """Encode-only: images per CPU-second of encoding one 1600x1200 frame per image."""
+    t0 = time.process_time()
+    for _ in range(n):
+        encode_image(frame, ".jpg", jpeg_quality=QUALITY)
+    return n / (time.process_time() - t0)
+
+
+class _Writer:
+    """A generate worker's shard writer (everything a worker does per image)."""
+
+    def __init__(self, folder: Path, out: Path) -> None:
+        from robcompose.shards import ShardWriter
+
+        recipe = _Compositor(folder, 1 << 30).assets.recipe
+        self.writer = ShardWriter(recipe, out)
+        self.next = 0
+        self.shards = 0
+
+    def run(self, n: int) -> float:
+        from robcompose.shards import ShardSpec
+
+        shard = ShardSpec(self.shards, self.next, self.next + n)
+        t0 = time.process_time()
+        self.writer.run(shard)
+        rate = n / (time.process_time() - t0)
+        self.next += n
+        self.shards += 1
+        return rate
 
 
 def _floor(paths: list[Path], n: int) -> float:
@@ -196,25 +238,36 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--backgrounds", type=int, default=8)
     parser.add_argument("--options", action="store_true", help="cost of each realism option")
+    parser.add_argument("--cache", action="store_true", help="the background cache")
+    parser.add_argument("--distinct", type=int, default=500, help="backgrounds for --cache")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if args.options:
         _options_main(args)
         return
-    floors, cached, uncached = [], [], []
+    if args.cache:
+        _cache_main(args)
+        return
+    floors, cached, uncached, ceilings, shards = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "bg"
         paths = _backgrounds(folder, args.backgrounds)
         with_cache = _Compositor(folder, 1 << 30)
         without = _Compositor(folder, 0)
+        writer = _Writer(folder, Path(tmp) / "partial")
         with_cache.run(args.backgrounds)  # warm-up: fills the cache once
         without.run(2)
-        # Rounds interleave the three measurements so load changes hit all of them alike.
+        writer.run(args.backgrounds)
+        frame = read_image(paths[0])
+        # Rounds interleave the measurements so load changes hit all of them alike.
         for _ in range(args.rounds):
             floors.append(_floor(paths, args.images))
             cached.append(with_cache.run(args.images))
             uncached.append(without.run(args.images))
+            ceilings.append(_ceiling(frame, args.images))
+            shards.append(writer.run(args.images))
     f, c, u = (float(np.median(v)) for v in (floors, cached, uncached))
+    e, w = float(np.median(ceilings)), float(np.median(shards))
     robots = with_cache.robots / with_cache.images
     print(
         f"{args.rounds} rounds x {args.images} images at {W}x{H} JPEG q{QUALITY}, "
@@ -229,6 +282,64 @@ def main() -> None:
         f"{cu / fl:.2f}/{uu / fl:.2f}" for fl, cu, uu in zip(floors, cached, uncached, strict=True)
     )
     print(f"per round (cached/uncached vs floor): {ratios}")
+    print(f"encode-only ceiling (encode 1 frame):         {e:7.2f}")
+    print(f"generate worker (ShardWriter.run, cached):    {w:7.2f}")
+    per = [cu / ce for cu, ce in zip(cached, ceilings, strict=True)]
+    per_w = [ww / ce for ww, ce in zip(shards, ceilings, strict=True)]
+    print(
+        f"ratio compose / encode-only: {float(np.median(per)):.2f},"
+        f" worker / encode-only: {float(np.median(per_w)):.2f}  (target >= 0.8);"
+        f" per round {', '.join(f'{a:.2f}/{b:.2f}' for a, b in zip(per, per_w, strict=True))}"
+    )
+    print(
+        f"beyond the encode: {1000 / c - 1000 / e:.2f} ms per image (compose),"
+        f" {1000 / w - 1000 / e:.2f} ms (worker); the encode {1000 / e:.2f} ms (CPU)"
+    )
+
+
+def _distinct_backgrounds(folder: Path, n: int) -> None:
+    """``n`` distinct 1600x1200 JPEG files (a demo photo shifted, flipped and tinted per
+    file: cheap to make, each decodes to different pixels)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    photos = [
+        cv2.resize(read_image(p), (W, H), interpolation=cv2.INTER_CUBIC)
+        for p in sorted((demo_root() / "photos").glob("*.jpg"))
+    ]
+    for i in range(n):
+        base = np.roll(photos[i % len(photos)], (7 * i) % H, axis=0)
+        if (i // len(photos)) % 2:
+            base = base[:, ::-1]
+        tint = np.array([(i * 37) % 41, (i * 53) % 43, (i * 71) % 47], np.uint8)
+        write_image(folder / f"bg_{i:04d}.jpg", cv2.add(base, tint), jpeg_quality=QUALITY)
+
+
+def _cache_main(args: argparse.Namespace) -> None:
+    """The background cache on ``--distinct`` distinct backgrounds, at several budgets."""
+    from robcompose.pipeline import generate
+
+    frame_mb = W * H * 3 / 2**20
+    budgets = [0.0, 256.0, 1024.0, args.distinct * frame_mb * 1.05]
+    n = 2 * args.distinct
+    print(
+        f"background cache: {args.distinct} distinct {W}x{H} JPEG backgrounds, {n} images"
+        f" (every file drawn twice), 1 worker, a decoded frame is {frame_mb:.1f} MiB"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "bg"
+        _distinct_backgrounds(folder, args.distinct)
+        recipe = _Compositor(folder, 0).assets.recipe.model_copy(update={"count": n})
+        for budget in budgets:
+            r = recipe.model_copy(update={"background_cache_mb": budget})
+            result = generate(r, Path(tmp) / f"ds_{budget:.0f}", workers=1, progress=False)
+            stats = result.stats
+            assert stats is not None
+            rate = stats.cache.hit_rate or 0.0
+            print(
+                f"   budget {budget:7.0f} MiB: hit rate {rate:6.1%}, peak"
+                f" {stats.cache.peak_bytes / 2**20:7.0f} MiB, {1 / stats.cpu_s_per_image:6.1f}"
+                f" images per CPU-s, {stats.images_per_s:6.1f} images/s"
+            )
+            shutil.rmtree(result.out_dir)
 
 
 if __name__ == "__main__":

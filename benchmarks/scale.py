@@ -6,21 +6,29 @@
 3. Parent memory and serial assembly with every export on (``--exports``: COCO, YOLO,
    YOLO OBB, TFRecord, stage 2): peak RSS of the parent, 1,000 vs 10,000 images, and the
    assembly's (one process) time per image.
-4. Throughput: images per second of the local executor with 1 worker (and its images per
-   CPU-second) and with ``--workers``, and of the Ray executor (when ray is importable)
-   with ``--workers``, on the same recipe; wall time includes start-up (Ray's: seconds).
+4. Throughput at the paper's frame size (1600 x 1200 JPEG q90, 200 images): 1 worker vs
+   ``--workers`` forked workers vs the same spawned, in interleaved rounds (medians), as
+   images per second (wall, start-up included) and images per CPU-second of the whole
+   process tree (``RUSAGE_SELF`` + ``RUSAGE_CHILDREN`` after every worker was waited for;
+   Ray actors as they report), the start-up CPU and the load average; with ``--ray`` also
+   the Ray executor on a local instance it starts, with ``--ray-address`` on a running
+   cluster (``ray start --head``).
 
 Every run is a fresh subprocess (``ru_maxrss`` of itself and its waited-for children), on
 the built-in demo crops and code-generated backgrounds. Run:
 
     .venv/bin/python benchmarks/scale.py [--small 1000] [--large 10000] [--workers 2]
         [--only 3]
+    .venv/bin/python benchmarks/scale.py --only 4 [--speed-count 200] [--rounds 3]
+        [--ray] [--ray-address 127.0.0.1:6379]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -37,10 +45,12 @@ import json, os, resource, sys, threading, time
 from robcompose.pipeline import generate
 from robcompose.recipe import parse_recipe
 
-# Peak RSS of the workers: forkserver / Ray workers are not children this process waits
-# for, so poll VmHWM (the kernel's peak RSS) of every descendant until the end.
+# Local workers are children this process waits for: their peak RSS is RUSAGE_CHILDREN's
+# ru_maxrss. Ray actors are not: poll VmHWM (the kernel's peak RSS) of every descendant
+# (a thread, so only for Ray: a running thread makes the local executor spawn, not fork).
 peaks = {}
 done = threading.Event()
+executor, start = sys.argv[4], sys.argv[5]
 
 def descendants():
     parent_of = {}
@@ -72,7 +82,11 @@ def poll():
                 pass
         done.wait(0.05)
 
-threading.Thread(target=poll, daemon=True).start()
+if executor == "ray":
+    threading.Thread(target=poll, daemon=True).start()
+import robcompose.executors as executors
+if start == "spawn":
+    executors.fork_is_safe = lambda: False
 import robcompose.pipeline as pipeline
 assembly = [0.0]
 _assemble = pipeline._assemble
@@ -86,19 +100,27 @@ def timed_assemble(*args, **kwargs):
 
 pipeline._assemble = timed_assemble
 recipe = parse_recipe(json.loads(sys.argv[1]))
+address = sys.argv[6] if len(sys.argv) > 6 else None
 t0 = time.perf_counter()
 cpu0 = resource.getrusage(resource.RUSAGE_SELF)
-generate(recipe, sys.argv[2], workers=int(sys.argv[3]), executor=sys.argv[4], progress=False)
+result = generate(recipe, sys.argv[2], workers=int(sys.argv[3]), executor=executor,
+                  ray_address=address, progress=False)
 wall = time.perf_counter() - t0
 done.set()
 me = resource.getrusage(resource.RUSAGE_SELF)
 kids = resource.getrusage(resource.RUSAGE_CHILDREN)
 cpu = me.ru_utime + me.ru_stime - cpu0.ru_utime - cpu0.ru_stime + kids.ru_utime + kids.ru_stime
+stats = result.stats
 from pathlib import Path
 size = sum(f.stat().st_size for f in Path(sys.argv[2]).rglob("*") if f.is_file())
-print(json.dumps({"wall_s": wall, "cpu_s": cpu, "rss_parent_kb": me.ru_maxrss,
-                  "rss_children_kb": max(peaks.values(), default=0), "assembly_s": assembly[0],
-                  "bytes_per_image": size / recipe.count}))
+# Ray actors are not children: their CPU is what they report (in stats.cpu_s).
+print(json.dumps({"wall_s": wall, "cpu_s": cpu if executor == "local" else stats.cpu_s,
+                  "stats_cpu_s": stats.cpu_s, "startup_cpu_s": stats.startup_cpu_s,
+                  "start_method": stats.start_method, "cache_hit_rate": stats.cache.hit_rate,
+                  "cache_peak_mb": stats.cache.peak_bytes / 2**20,
+                  "rss_parent_kb": me.ru_maxrss,
+                  "rss_children_kb": max([*peaks.values(), kids.ru_maxrss]),
+                  "assembly_s": assembly[0], "bytes_per_image": size / recipe.count}))
 """
 
 
@@ -137,16 +159,23 @@ def recipe(
     }
 
 
-def run(data: dict[str, Any], out: Path, workers: int, executor: str) -> dict[str, float]:
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD, json.dumps(data), str(out), str(workers), executor],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
+def run(
+    data: dict[str, Any],
+    out: Path,
+    workers: int,
+    executor: str,
+    start: str = "auto",
+    address: str | None = None,
+) -> dict[str, Any]:
+    """One ``generate`` in a fresh interpreter; ``start``: ``auto`` (fork where safe) or
+    ``spawn`` (forced); ``address``: a running Ray cluster."""
+    argv = [sys.executable, "-c", CHILD, json.dumps(data), str(out), str(workers), executor]
+    argv += [start] + ([address] if address else [])
+    proc = subprocess.run(argv, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise SystemExit(proc.stderr)
-    result: dict[str, float] = json.loads(proc.stdout.strip().splitlines()[-1])
+    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    shutil.rmtree(out, ignore_errors=True)
     return result
 
 
@@ -199,33 +228,88 @@ def assembly(args: argparse.Namespace, tmp: Path, few: Path) -> None:
     print(f"   parent peak ratio {args.large} / {args.small} images: {ratio:.3f}")
 
 
-def throughput(args: argparse.Namespace, tmp: Path, few: Path) -> None:
-    w = args.speed_size
-    print(f"4. throughput, {args.speed_count} images {w}x{w * 3 // 4} JPEG, {args.workers} workers")
-    executors = ["local"]
-    try:
-        import ray  # noqa: F401
+def speed_recipe(count: int, bg: Path, executor: str) -> dict[str, Any]:
+    """The issue's setting: 1600 x 1200 JPEG q90, 1-4 demo robots of 100-200 px."""
+    return {
+        "seed": 3,
+        "count": count,
+        "image_size": [1600, 1200],
+        "library": str(demo_root() / "crops"),
+        "backgrounds": [{"name": "photos", "path": str(bg)}],
+        "robots_per_image": [1, 4],
+        "robot_types": {t: {"size_px": [100, 200]} for t in ("sphero", "copter", "youbot")},
+        "jpeg_quality": 90,
+        "executor": executor,
+    }
 
-        executors.append("ray")
-    except ImportError:
-        print("   (ray not installed: pip install 'robcompose[ray]')")
-    speed = {}
-    for ex, workers in [("local", 1)] + [(ex, args.workers) for ex in executors]:
-        data = recipe(args.speed_count, few, ex, size=w)
-        r = run(data, tmp / f"speed_{ex}_{workers}", workers, ex)
-        speed[ex, workers] = args.speed_count / r["wall_s"]
-        line = f"   {ex:>5}, {workers} worker(s): {speed[ex, workers]:6.1f} images/s"
-        if workers == 1:  # in-process: the CPU time is all this process's
-            line += f" ({args.speed_count / r['cpu_s']:.1f} images per CPU-second)"
+
+def throughput(args: argparse.Namespace, tmp: Path) -> None:
+    """1 vs ``--workers`` workers (forked, and forced spawn), and Ray, interleaved rounds."""
+    from compose import _backgrounds  # benchmarks/compose.py: camera-like 1600x1200 JPEGs
+
+    bg = tmp / "bg_speed"
+    _backgrounds(bg, 4)
+    n, w = args.speed_count, args.workers
+    configs: list[tuple[str, str, int, str, str | None]] = [
+        ("local, 1 worker", "local", 1, "auto", None),
+        (f"local, {w} forked", "local", w, "auto", None),
+        (f"local, {w} spawned", "local", w, "spawn", None),
+    ]
+    if args.ray or args.ray_address:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            print("   (ray not installed: pip install 'robcompose[ray]')")
+        else:
+            if args.ray:
+                configs.append((f"ray local instance, {w}", "ray", w, "auto", None))
+            if args.ray_address:
+                configs.append(
+                    (f"ray at {args.ray_address}, {w}", "ray", w, "auto", args.ray_address)
+                )
+    load0 = os.getloadavg()
+    print(
+        f"4. throughput, {n} images 1600x1200 JPEG q90, 1-4 robots of 100-200 px, 4 background"
+        f" files; {args.rounds} interleaved rounds, medians; load average before"
+        f" {load0[0]:.2f} / {load0[1]:.2f} (1 / 5 min) on {os.cpu_count()} CPUs"
+    )
+    rows: dict[str, list[dict[str, Any]]] = {name: [] for name, *_ in configs}
+    for k in range(args.rounds):
+        for name, ex, workers, start, address in configs:
+            out = tmp / f"speed_{k}_{len(rows[name])}_{ex}_{workers}_{start}"
+            rows[name].append(run(speed_recipe(n, bg, ex), out, workers, ex, start, address))
+    load1 = os.getloadavg()
+
+    def med(name: str, f: Any) -> float:
+        return float(np.median([f(r) for r in rows[name]]))
+
+    for name, *_ in configs:
+        r0 = rows[name][0]
         print(
-            line + f", {r['wall_s']:.1f} s wall incl. start-up, "
-            f"{r['bytes_per_image'] / 1024:.0f} KiB per image on disk"
+            f"   {name:28s} {med(name, lambda r: n / r['wall_s']):6.1f} images/s,"
+            f" {med(name, lambda r: n / r['cpu_s']):6.1f} images per CPU-s (process tree),"
+            f" start-up {med(name, lambda r: r['startup_cpu_s']):5.2f} CPU-s"
+            f" [{r0['start_method']}], {r0['bytes_per_image'] / 1024:.0f} KiB per image"
         )
-    local = speed["local", args.workers]
-    print(f"   local {args.workers} / 1 worker(s): {local / speed['local', 1]:.2f}")
-    if ("ray", args.workers) in speed:
-        ratio = speed["ray", args.workers] / local
-        print(f"   ray / local at {args.workers} workers: {ratio:.2f}")
+    one = rows["local, 1 worker"]
+    for name in (f"local, {w} forked", f"local, {w} spawned"):
+        eff = [o["cpu_s"] / r["cpu_s"] for o, r in zip(one, rows[name], strict=True)]
+        wall = [o["wall_s"] / r["wall_s"] for o, r in zip(one, rows[name], strict=True)]
+        print(
+            f"   {name} / 1 worker: images per CPU-s {np.median(eff):.2f}"
+            f" (rounds {', '.join(f'{e:.2f}' for e in eff)}; goal >= 0.9),"
+            f" wall throughput {np.median(wall):.2f}x"
+            f" (rounds {', '.join(f'{e:.2f}' for e in wall)}; goal >= 1.8 when idle)"
+        )
+    for name, ex, *_ in configs:
+        if ex == "ray":
+            ratio = med(name, lambda r: r["wall_s"])
+            local = med(f"local, {w} forked", lambda r: r["wall_s"])
+            print(f"   {name} / local forked, wall throughput: {local / ratio:.2f}")
+    print(
+        f"   load average after {load1[0]:.2f} / {load1[1]:.2f}: above 0 the wall ratios"
+        " measure a shared machine, not the idle one the 1.8x goal is about"
+    )
 
 
 def main() -> None:
@@ -234,8 +318,10 @@ def main() -> None:
     parser.add_argument("--large", type=int, default=10000)
     parser.add_argument("--many-backgrounds", type=int, default=10000)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--speed-count", type=int, default=600)
-    parser.add_argument("--speed-size", type=int, default=320, help="frame width, pixels")
+    parser.add_argument("--speed-count", type=int, default=200, help="images per run (4.)")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (4.)")
+    parser.add_argument("--ray", action="store_true", help="4.: also Ray, a local instance per run")
+    parser.add_argument("--ray-address", default=None, help="4.: also the Ray cluster there")
     parser.add_argument(
         "--only", type=int, action="append", choices=[1, 2, 3, 4], help="sections to run"
     )
@@ -253,7 +339,7 @@ def main() -> None:
         if 3 in only:
             assembly(args, tmp, few)
         if 4 in only:
-            throughput(args, tmp, few)
+            throughput(args, tmp)
 
 
 if __name__ == "__main__":

@@ -246,13 +246,20 @@ class LocalExecutor(Executor):
         if not shards:
             return
         if workers <= 1 or len(shards) == 1:
+            import cv2
+
             self.start_method, self.workers_started = "in-process", 1
-            cpu0 = _own_cpu_s()
-            writer = ShardWriter(recipe, partial)
-            self.startup_cpu_s = _own_cpu_s() - cpu0
-            for shard in shards:
-                yield writer.run(shard)
-            self.cache.merge(writer.compositor.assets.cache_stats)
+            threads = cv2.getNumThreads()
+            cv2.setNumThreads(1)  # as in the workers: ROI-sized calls gain nothing from threads
+            try:
+                cpu0 = _own_cpu_s()
+                writer = ShardWriter(recipe, partial)
+                self.startup_cpu_s = _own_cpu_s() - cpu0
+                for shard in shards:
+                    yield writer.run(shard)
+                self.cache.merge(writer.compositor.assets.cache_stats)
+            finally:
+                cv2.setNumThreads(threads)
             return
         yield from self._run_workers(recipe, partial, shards, min(workers, len(shards)))
 
@@ -277,6 +284,13 @@ class LocalExecutor(Executor):
         else:
             make = _SpawnedWriter(recipe, partial, lists)
         ctx: Any = multiprocessing.get_context(method)
+        # Spawning starts multiprocessing's resource tracker, a process that would outlive
+        # the run: when this run starts it, it stops and waits for it at the end (a private
+        # API, guarded; CPython's own tests stop it the same way).
+        from multiprocessing import resource_tracker
+
+        tracker: Any = getattr(resource_tracker, "_resource_tracker", None)
+        own_tracker = method == "spawn" and getattr(tracker, "_fd", 0) is None
         procs: list[Any] = []
         conns: list[Connection] = []
         todo = iter(shards)
@@ -329,6 +343,8 @@ class LocalExecutor(Executor):
                 proc.close()
             for conn in conns:
                 conn.close()
+            if own_tracker and hasattr(tracker, "_stop"):
+                tracker._stop()
             cv2.setNumThreads(threads)
 
 
