@@ -377,7 +377,6 @@ class RayShardWorker:
     ) -> None:
         import cv2
 
-        self.cpu0 = _own_cpu_s()  # an actor may reuse a Ray worker process: count from here
         cv2.setNumThreads(1)
         self.folder = Path(tempfile.mkdtemp(prefix="robcompose-library-"))
         for rel, data in bundle.items():
@@ -386,7 +385,9 @@ class RayShardWorker:
             target.write_bytes(data)
         local = recipe.model_copy(update={"library": str(self.folder)})
         self.writer = ShardWriter(local, Path(partial), backgrounds=backgrounds)
-        self.ready = _own_cpu_s() - self.cpu0
+        # CPU counted from the process start: a Ray worker process is dedicated to its actor
+        # (started for it or prestarted for this job), so its boot is this run's start-up.
+        self.ready = _own_cpu_s()
 
     def run(self, shard: ShardSpec) -> int:
         return self.writer.run(shard)
@@ -394,7 +395,7 @@ class RayShardWorker:
     def close(self) -> WorkerReport:
         shutil.rmtree(self.folder, ignore_errors=True)
         cache = self.writer.compositor.assets.cache_stats
-        return WorkerReport(cache, _own_cpu_s() - self.cpu0, self.ready)
+        return WorkerReport(cache, _own_cpu_s(), self.ready)
 
 
 def _import_ray() -> Any:

@@ -84,3 +84,69 @@ def test_recipe_executor_key_and_worker_errors(
     assert err.count("\n") == 1, err
     assert "bg_noise/bg_" in err
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.slow
+def test_running_cluster_via_ray_address(tmp_path: Path) -> None:
+    """A Ray cluster started apart (``ray start --head``, as a user would), then
+    ``generate --executor ray --ray-address``: the run connects (no instance started for
+    it) and gives the local executor's bytes. The cluster is this test's own (its own
+    port and temp folder, stopped by its process, never ``ray stop``)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    port = _free_port()
+    temp = tempfile.mkdtemp(prefix="rc-ray-", dir="/tmp")  # short: Ray's socket paths
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    ray_bin = Path(sys.executable).with_name("ray")
+    argv = [str(ray_bin), "start", "--head", "--block", f"--port={port}", "--num-cpus=2"]
+    argv += ["--include-dashboard=false", "--node-ip-address=127.0.0.1", f"--temp-dir={temp}"]
+    head = subprocess.Popen(
+        [*argv, "--disable-usage-stats"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        start_new_session=True,  # its own process group: stopped as a whole below
+    )
+    try:
+        assert head.stdout is not None
+        for line in head.stdout:  # until the runtime is up (or the command ends)
+            if "Ray runtime started" in line:
+                break
+        assert head.poll() is None, "ray start --head failed"
+        path = write_recipe(tmp_path, base_recipe(tmp_path, count=6, exports=["coco", "yolo"]))
+        cli = [sys.executable, "-m", "robcompose.cli", "generate", str(path), "--workers", "2"]
+        for name, extra in (
+            ("local", []),
+            ("ray", ["--executor", "ray", "--ray-address", f"127.0.0.1:{port}"]),
+        ):
+            run = subprocess.run(
+                [*cli, "--out", str(tmp_path / name), "--no-progress", *extra],
+                capture_output=True,
+                text=True,
+                env=env,
+                check=False,
+            )
+            assert run.returncode == 0, run.stderr
+        assert "Connecting to existing Ray cluster" in run.stderr
+        assert "(2 workers, ray," in run.stdout
+        assert hashes(tmp_path / "ray") == hashes(tmp_path / "local")
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)  # --block: it stops the processes it started
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait()
