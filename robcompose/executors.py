@@ -428,7 +428,9 @@ class RayExecutor(Executor):
                 # A local instance for this run only: its workers' CPUs, loopback only.
                 kwargs["num_cpus"] = workers
                 kwargs["_node_ip_address"] = "127.0.0.1"
-            ray.init(address=self.address, **kwargs)
+            # "local": a new instance even where `ray start` left a cluster record or
+            # RAY_ADDRESS is set (None would connect there, or fail on num_cpus).
+            ray.init(address=self.address or "local", **kwargs)
         try:
             # Shipped once: every actor gets the same object-store copies.
             recipe_ref = ray.put(recipe)

@@ -42,6 +42,7 @@ def test_cli_starts_and_stops_its_own_local_ray(tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[Any]:
     ray.init(
+        address="local",  # a new instance, whatever cluster `ray start` may have recorded
         num_cpus=2,
         include_dashboard=False,
         log_to_driver=False,
