@@ -36,7 +36,7 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -72,6 +72,9 @@ from robcompose.shards import (
     sample_from_json,
     shard_done,
 )
+
+if TYPE_CHECKING:
+    from robcompose.executors import RunStats
 
 # --------------------------------------------------------------------------------------------
 # generate()
@@ -127,6 +130,8 @@ class GenerateResult:
     export_failures: dict[str, RobcomposeError] = field(default_factory=dict)
     """Extra exports left out because they failed at the end (their error); the images,
     COCO and manifest are complete: ``robcompose export DATASET --format NAME`` retries."""
+    stats: RunStats | None = None
+    """What this call cost (images/s, CPU-s per image, background cache)."""
 
 
 def partial_dir(out_dir: Path) -> Path:
@@ -259,8 +264,9 @@ def generate(
     input (nothing is left at ``out_dir`` then) and OutputError when writing fails (the
     partial run is kept for ``resume``).
     """
-    from robcompose.executors import get_executor
+    from robcompose.executors import RunMeter, get_executor
 
+    meter = RunMeter()
     updates: dict[str, Any] = {}
     if count is not None:
         updates["count"] = count
@@ -328,7 +334,10 @@ def generate(
         raise
     shutil.rmtree(partial, ignore_errors=True)
     files = tuple(annotation_file(out, s) for s in recipe.splits)
-    return GenerateResult(out, counts, files, shards_run=len(todo), export_failures=failures)
+    stats = meter.stop(run_executor, sum(s.stop - s.start for s in todo), n_workers)
+    return GenerateResult(
+        out, counts, files, shards_run=len(todo), export_failures=failures, stats=stats
+    )
 
 
 def _result(out: Path, recipe: Recipe, shards_run: int) -> GenerateResult:
