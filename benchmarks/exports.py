@@ -50,7 +50,7 @@ def main() -> None:
 
         t0 = time.process_time()
         for sample in samples:
-            read_image(dataset / "images" / sample.file_name)
+            read_image(sample.image_path(dataset))
         floor = n / (time.process_time() - t0)
         print(f"{n} images, {instances} instances, 1600x1200 JPEG")
         print(f"floor (decode each frame): {floor:8.1f} images/CPU-s")

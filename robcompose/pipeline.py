@@ -214,7 +214,7 @@ class ShardWriter:
                 for index in range(shard.start, shard.stop):
                     frame, sample, plan = self.compositor.render(index)
                     data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
-                    target = tmp / "images" / sample.file_name
+                    target = sample.image_path(tmp)
                     target.parent.mkdir(parents=True, exist_ok=True)
                     target.write_bytes(data)
                     spans: dict[str, Span] = {}

@@ -9,10 +9,26 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 CropMethod = Literal["auto", "manual"]
 Box = tuple[float, float, float, float]
+
+
+IMAGES_DIR = "images"
+"""The dataset's frame folder: ``DATASET/images/<split>/<file_name>`` (the COCO 2017 layout)."""
+
+
+def split_images_dir(dataset_root: str | Path, split: str) -> Path:
+    """``DATASET/images/<split>``: the image root of ``annotations/instances_<split>.json``."""
+    return Path(dataset_root) / IMAGES_DIR / split
+
+
+def frame_path(dataset_root: str | Path, split: str, file_name: str) -> Path:
+    """Where a dataset's frame lies: ``DATASET/images/<split>/<file_name>``, ``file_name``
+    being the bare name that COCO's ``images[].file_name`` holds (``000007.jpg``)."""
+    return split_images_dir(dataset_root, split) / file_name
 
 
 def _check_box(name: str, box: Box) -> None:
@@ -147,8 +163,9 @@ class Sample:
     """One composited frame and its labels.
 
     ``index`` is the image's position in the run (0-based; what its generators derive
-    from); ``file_name`` is relative to the dataset's ``images/`` folder
-    (``train/000007.jpg``); ``background`` names the background source and file.
+    from); ``file_name`` is the frame's bare name (``000007.jpg``), the frame lying in
+    ``DATASET/images/<split>/`` (:meth:`image_path`); ``background`` names the background
+    source and file.
     """
 
     index: int
@@ -165,3 +182,9 @@ class Sample:
             raise ValueError(f"Sample.index must be >= 0, got {self.index}")
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"Sample size must be positive, got {self.width}x{self.height}")
+        if not self.file_name or Path(self.file_name).name != self.file_name:
+            raise ValueError(f"Sample.file_name must be a bare file name, got {self.file_name!r}")
+
+    def image_path(self, dataset_root: str | Path) -> Path:
+        """The frame's path in the dataset at ``dataset_root``."""
+        return frame_path(dataset_root, self.split, self.file_name)

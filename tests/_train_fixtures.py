@@ -173,8 +173,8 @@ def make_coco(
                         },
                     }
                 )
-            name = f"{split}/{image_id:06d}.png"
-            cv2.imwrite(str(root / "images" / name), frame)
+            name = f"{image_id:06d}.png"
+            cv2.imwrite(str(root / "images" / split / name), frame)
             images.append({"id": image_id, "file_name": name, "width": width, "height": height})
         (root / "annotations").mkdir(parents=True, exist_ok=True)
         coco = {

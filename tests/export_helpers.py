@@ -102,7 +102,8 @@ def build_dataset(
     suffix: str = ".png",
     export_options: Mapping[str, Any] | None = None,
 ) -> Built:
-    """Draw ``(split, robots)`` frames into ``root/images``, write COCO and the manifest."""
+    """Draw ``(split, robots)`` frames into ``root/images/<split>``, write COCO and the
+    manifest."""
     samples, masks, pictures = [], [], []
     for index, (split, robots) in enumerate(frames):
         frame = background(info.image_width, info.image_height)
@@ -129,8 +130,8 @@ def build_dataset(
                 )
             )
             visible_masks.append(visible)
-        file_name = f"{split}/{index:06d}{suffix}"
-        write_image(root / "images" / file_name, frame)
+        file_name = f"{index:06d}{suffix}"
+        write_image(root / "images" / split / file_name, frame)
         samples.append(
             Sample(
                 index=index,

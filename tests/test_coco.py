@@ -70,7 +70,7 @@ def _samples() -> list[Sample]:
             Sample(
                 index=i,
                 split=split,
-                file_name=f"{split}/{i:06d}.jpg",
+                file_name=f"{i:06d}.jpg",
                 width=W,
                 height=H,
                 background_source="lab",

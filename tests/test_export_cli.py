@@ -44,7 +44,7 @@ def check_tfrecord_export(built: Built, folder: Path) -> None:
         examples = examples_by_id(folder, split)
         assert sorted(examples) == sorted(coco.getImgIds())
         for image_id, ex in examples.items():
-            check_example(built, coco, image_id, ex)
+            check_example(built, coco, split, image_id, ex)
 
 
 def check_stage2(built: Built, folder: Path) -> None:
@@ -160,9 +160,9 @@ def test_failure_leaves_the_dataset_untouched(
     built: Built, capsys: pytest.CaptureFixture[str]
 ) -> None:
     sample: Sample = built.samples[1]
-    (built.root / "images" / sample.file_name).unlink()  # a frame went missing
+    sample.image_path(built.root).unlink()  # a frame went missing
     assert run("export", built.root, "--format", "yolo", "--format", "tfrecord") == 1
-    assert sample.file_name.split("/")[-1] in capsys.readouterr().err
+    assert sample.file_name in capsys.readouterr().err
     assert not (built.root / "yolo").exists()
     assert not (built.root / "tfrecord").exists()
     assert not list(built.root.glob(".export-*"))

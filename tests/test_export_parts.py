@@ -76,7 +76,7 @@ def test_worker_parts_equal_one_process_export(tmp_path: Path) -> None:
         draws = children[position].uniform(lo, hi, size=(16, 4))  # quotas here are <= 7
         window = jitter_window(sample.instances[position].bbox, draws[row["crop_index"]])
         assert row["box_xywh"] == [float(v) for v in window]
-        frame = read_image(out / "images" / sample.file_name)
+        frame = read_image(sample.image_path(out))
         crop = read_image(out / "stage2" / robot_type / split / row["file"])
         assert np.array_equal(crop, cut_square_crop(frame, window, 24, (0, 0, 0)))
 

@@ -115,14 +115,14 @@ def test_round_trip_exact_against_coco(built: Built) -> None:
         examples = examples_by_id(folder, split)
         assert sorted(examples) == sorted(coco.getImgIds())
         for image_id, ex in examples.items():
-            check_example(built, coco, image_id, ex)
+            check_example(built, coco, split, image_id, ex)
 
 
-def check_example(built: Built, coco: COCO, image_id: int, ex: dict) -> None:
+def check_example(built: Built, coco: COCO, split: str, image_id: int, ex: dict) -> None:
     """Every field of one Example against the COCO record and the frame file."""
     image = coco.loadImgs([image_id])[0]
     w, h = image["width"], image["height"]
-    encoded = (built.root / "images" / image["file_name"]).read_bytes()
+    encoded = (built.root / "images" / split / image["file_name"]).read_bytes()
     assert set(ex) == set(EXAMPLE_KINDS)
     assert set(ex) >= DECODER_KEYS
     assert ex["image/encoded"] == [encoded]
@@ -261,7 +261,7 @@ def test_bad_options() -> None:
 
 
 def test_missing_frame_names_the_file(built: Built) -> None:
-    (built.root / "images" / built.samples[0].file_name).unlink()
+    built.samples[0].image_path(built.root).unlink()
     exporter = TFRecordExporter(built.root, built.info)
     with pytest.raises(InputError, match=r"000000\.png"):
         run_exporters(built.root, built.info, built.samples, [exporter])
@@ -323,7 +323,7 @@ def test_tensorflow_parses_shards_and_writes_the_same_bytes(built: Built, tmp_pa
                     assert ex_tf["image/object/difficult"] == []  # absent keys: defaults
                     tf_view = {k: ex_tf[k] for k in EXAMPLE_KINDS}
                     assert tf_view == ex_ours  # TF and our reader agree on every field
-                    check_example(built, coco, int(ex_tf["image/source_id"][0]), tf_view)
+                    check_example(built, coco, split, int(ex_tf["image/source_id"][0]), tf_view)
                     features = {
                         key: tf.train.Feature(**{kinds[kind]: lists[kinds[kind]](value=ex_tf[key])})
                         for key, kind in EXAMPLE_KINDS.items()

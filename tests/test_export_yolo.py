@@ -77,7 +77,7 @@ def check_yolo_export(built: Built, folder: Path) -> None:
     for split in built.info.splits:
         _, anns_of = coco_by_image(built, split)
         for file_name, anns in anns_of.items():
-            rows = parse_labels(folder / "labels" / f"{Path(file_name).with_suffix('.txt')}")
+            rows = parse_labels(folder / "labels" / split / f"{Path(file_name).stem}.txt")
             assert [c for c, _ in rows] == [a["category_id"] - 1 for a in anns]
             for (_, values), ann in zip(rows, anns, strict=True):
                 x, y, bw, bh = ann["bbox"]
@@ -117,7 +117,7 @@ def check_yolo_obb_export(built: Built, folder: Path) -> None:
     for split in built.info.splits:
         _, anns_of = coco_by_image(built, split)
         for file_name, anns in anns_of.items():
-            rows = parse_labels(folder / "labels" / f"{Path(file_name).with_suffix('.txt')}")
+            rows = parse_labels(folder / "labels" / split / f"{Path(file_name).stem}.txt")
             assert [c for c, _ in rows] == [a["category_id"] - 1 for a in anns]
             for (_, values), ann in zip(rows, anns, strict=True):
                 assert len(values) == 8

@@ -182,7 +182,7 @@ def _instances(dataset: Path) -> list[dict[str, Any]]:
         names = {c["id"]: c["name"] for c in coco["categories"]}
         for ann in coco["annotations"]:
             image = images[ann["image_id"]]
-            frame = _imread(dataset / "images" / image["file_name"])
+            frame = _imread(dataset / "images" / split / image["file_name"])
             assert frame.shape == (image["height"], image["width"], 3)
             out.append(
                 {

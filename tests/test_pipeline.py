@@ -67,7 +67,7 @@ def test_other_seed_differs(recipe: Recipe, run_1: Path, tmp_path: Path) -> None
 
 def test_image_7_alone_equals_image_7_of_run(recipe: Recipe, run_1: Path) -> None:
     frame, sample = render_image(recipe, 7)
-    on_disk = run_1 / "images" / sample.file_name
+    on_disk = sample.image_path(run_1)
     assert encode_image(frame, ".png") == on_disk.read_bytes()
     _, splits = read_dataset(run_1)
     from_coco = next(s for s in splits[sample.split] if s.index == 7)
@@ -107,7 +107,7 @@ def test_coco_loads_and_gt_vs_gt_is_perfect(run_1: Path) -> None:
         dets = [{**a, "score": 1.0} for a in anns]
         for a in anns:
             image = gt.imgs[a["image_id"]]
-            assert (run_1 / "images" / image["file_name"]).is_file()
+            assert (run_1 / "images" / "train" / image["file_name"]).is_file()
         for iou_type in ("bbox", "segm"):
             ev = COCOeval(
                 gt, gt.loadRes([{k: v for k, v in d.items() if k != "id"} for d in dets]), iou_type
@@ -126,7 +126,7 @@ def test_labels_match_written_pixels(run_1: Path) -> None:
         for sample in split:
             if sample.background_source != "black":
                 continue
-            frame = cv2.imread(str(run_1 / "images" / sample.file_name))
+            frame = cv2.imread(str(sample.image_path(run_1)))
             lit = frame.max(axis=2) > 127
             from pycocotools import mask as mask_utils
 
@@ -244,6 +244,6 @@ def test_real_photo_backgrounds(tmp_path: Path) -> None:
     frame, sample = render_image(recipe, 3)
     _, splits = read_dataset(tmp_path / "ds")
     assert next(s for s in splits[sample.split] if s.index == 3) == sample
-    on_disk = cv2.imread(str(tmp_path / "ds" / "images" / sample.file_name))
+    on_disk = cv2.imread(str(sample.image_path(tmp_path / "ds")))
     assert on_disk.shape == (240, 320, 3)
     assert np.abs(on_disk.astype(int) - frame.astype(int)).mean() < 4  # JPEG only

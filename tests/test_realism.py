@@ -1002,7 +1002,7 @@ def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> Non
     frame, sample = render_image(recipe, 5)
     assert samples[5] == sample  # truncated flags etc. survive the COCO round trip
     assert all(inst.truncated is not None for inst in sample.instances)
-    on_disk = (tmp_path / "one" / "images" / sample.file_name).read_bytes()
+    on_disk = (sample.image_path(tmp_path / "one")).read_bytes()
     assert on_disk == encode_image(frame, ".png")  # image 5 alone equals image 5 of the run
 
 

@@ -45,7 +45,7 @@ def _perfect_results(root: Path, split: str) -> Path:
             if a["image_id"] == im["id"]
         ]
         lines.append(
-            json.dumps({"image": str(root / "images" / im["file_name"]), "robots": robots})
+            json.dumps({"image": str(root / "images" / split / im["file_name"]), "robots": robots})
         )
     path = root / "perfect.jsonl"
     path.write_text("\n".join(lines) + "\n")

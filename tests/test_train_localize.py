@@ -143,7 +143,7 @@ def test_localizer_cuts_the_crops_of_the_export_its_network_was_trained_on(
         files = {im["id"]: im["file_name"] for im in coco["images"]}
         folder = ds / "stage2" / "arrow" / split
         for row in map(json.loads, (folder / "index.jsonl").read_text().splitlines()):
-            frame = read_rgb(ds / "images" / files[row["image_id"]])
+            frame = read_rgb(ds / "images" / split / files[row["image_id"]])
             exported = read_rgb(folder / row["file"])
             crop = stage2_input(frame, tuple(anns[row["annotation_id"]]["bbox"]), cfg)
             np.testing.assert_array_equal(crop, exported)
@@ -159,7 +159,7 @@ def test_localizer_cuts_the_crops_of_the_export_its_network_was_trained_on(
         a for a in coco["annotations"] if a["image_id"] == image["id"] and a["category_id"] == 1
     ]
     assert arrows, "the first val frame has an arrow"
-    frame_bgr = read_rgb(ds / "images" / image["file_name"])[..., ::-1]
+    frame_bgr = read_rgb(ds / "images" / "val" / image["file_name"])[..., ::-1]
     boxes = [[x, y, x + w, y + h] for x, y, w, h in (a["bbox"] for a in arrows)]
     localizer.stage1 = _GroundTruthDetector(boxes, label=1)  # 160x120 frame = input: scale 1
     recording = _Recording(net)

@@ -63,9 +63,9 @@ from robcompose.images import Image
 from robcompose.records import Instance, Sample
 
 
-def image_file_name(split: str, index: int, suffix: str) -> str:
-    """Frame path relative to ``DATASET/images/``: ``train/000007.jpg``."""
-    return f"{split}/{index:06d}{suffix}"
+def image_file_name(index: int, suffix: str) -> str:
+    """The frame's bare file name, ``000007.jpg``; it lies in ``DATASET/images/<split>/``."""
+    return f"{index:06d}{suffix}"
 
 
 def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
@@ -156,7 +156,7 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
     sample = Sample(
         index=plan.index,
         split=plan.split,
-        file_name=image_file_name(plan.split, plan.index, recipe.image_suffix),
+        file_name=image_file_name(plan.index, recipe.image_suffix),
         width=width,
         height=height,
         background_source=plan.background_source,

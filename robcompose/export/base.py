@@ -95,7 +95,7 @@ class Exporter(ABC):
 
     def image_path(self, sample: Sample) -> Path:
         """Where the sample's encoded frame lies."""
-        return self.dataset_root / "images" / sample.file_name
+        return sample.image_path(self.dataset_root)
 
     @abstractmethod
     def add(self, sample: Sample) -> None:

@@ -3,9 +3,10 @@
 Writes ``DATASET/annotations/instances_<split>.json``, one file per split of
 :attr:`DatasetInfo.splits` (empty splits give a valid file with no images):
 
-- ``images``: ``id`` = image index + 1 (unique over all splits), ``file_name`` relative to
-  ``DATASET/images/`` (``train/000007.jpg``), ``width``, ``height``, plus
-  ``background_source`` and ``background_file``.
+- ``images``: ``id`` = image index + 1 (unique over all splits), ``file_name`` the bare
+  frame name (``000007.jpg``) in ``DATASET/images/<split>/``, so the annotation file and
+  that folder are a standard COCO pair (as COCO 2017's ``train2017/``), ``width``,
+  ``height``, plus ``background_source`` and ``background_file``.
 - ``categories``: ``id`` = position of the robot type in :attr:`DatasetInfo.categories` + 1,
   ``name`` = robot type, ``supercategory`` = ``"robot"``.
 - ``annotations``: ``id`` in image order (1-based, unique over all splits), ``bbox``

@@ -55,7 +55,7 @@ from robcompose.errors import OutputError, RecipeError
 from robcompose.export.base import Exporter
 from robcompose.geometry import heading_to_bin
 from robcompose.images import Image, read_image, write_bytes_atomic, write_image
-from robcompose.records import Box, Sample
+from robcompose.records import Box, Sample, frame_path
 from robcompose.rng import Stream, image_rng
 
 FOLDER = "stage2"
@@ -320,7 +320,7 @@ class Stage2Exporter(Exporter):
                 os.replace(self._cut_path(ref, j), target)
             else:
                 window = jitter_window(ref.bbox, draws[j])
-                write_image(target, self._cut(self._frame_of(ref.index, file_name), window))
+                write_image(target, self._cut(self._frame_of(ref, file_name), window))
             row = {
                 "file": file,
                 "identity": ref.identity,
@@ -334,9 +334,9 @@ class Stage2Exporter(Exporter):
             }
             rows.write(json.dumps(row, sort_keys=True) + "\n")
 
-    def _frame_of(self, index: int, file_name: str) -> Image:
-        if self._frame is None or self._frame[0] != index:
-            self._frame = (index, read_image(self.dataset_root / "images" / file_name))
+    def _frame_of(self, ref: _Ref, file_name: str) -> Image:
+        if self._frame is None or self._frame[0] != ref.index:
+            self._frame = (ref.index, read_image(frame_path(self.dataset_root, ref.split, file_name)))
         return self._frame[1]
 
     # -- the end -----------------------------------------------------------------------------

@@ -90,7 +90,7 @@ class _UltralyticsExporter(Exporter):
         raise NotImplementedError
 
     def image_target(self, sample: Sample) -> Path:
-        return self.out_dir / "images" / sample.split / Path(sample.file_name).name
+        return self.out_dir / "images" / sample.split / sample.file_name
 
     def label_target(self, sample: Sample) -> Path:
         return self.out_dir / "labels" / sample.split / f"{Path(sample.file_name).stem}.txt"

@@ -1,7 +1,7 @@
 """torch Datasets over robcompose's exports on disk (needs the ``[train]`` extra).
 
-- :class:`CocoDetection`: ``DATASET/annotations/instances_<split>.json`` + ``DATASET/images/``,
-  in torchvision's detection format.
+- :class:`CocoDetection`: ``DATASET/annotations/instances_<split>.json`` +
+  ``DATASET/images/<split>/``, in torchvision's detection format.
 - :class:`Stage2Crops`: ``DATASET/stage2/<type>/<split>/index.jsonl`` square crops with
   identity index and heading.
 
@@ -28,6 +28,7 @@ from robcompose.export.coco import MANIFEST_NAME, read_manifest
 from robcompose.export.stage2 import Stage2Options
 from robcompose.geometry import BoxFormat, convert_boxes, heading_to_bin
 from robcompose.images import read_image
+from robcompose.records import frame_path
 
 Stage1Transform = Callable[..., dict[str, Any]]
 Stage2Transform = Callable[[NDArray[np.uint8], float], tuple[NDArray[np.uint8], float]]
@@ -102,7 +103,7 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         return len(self.images)
 
     def image_path(self, index: int) -> Path:
-        return self.root / "images" / str(self.images[index]["file_name"])
+        return frame_path(self.root, self.split, str(self.images[index]["file_name"]))
 
     def load_resized(self, index: int) -> tuple[NDArray[np.uint8], tuple[float, float]]:
         """Resized RGB frame and the (x, y) scale from original to resized pixels."""

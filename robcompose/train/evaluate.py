@@ -16,6 +16,7 @@ import numpy as np
 
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_bytes_atomic
+from robcompose.records import frame_path, split_images_dir
 from robcompose.train.datasets import CocoDetection, Stage2Crops, load_coco
 from robcompose.train.metrics import ClassCurve, evaluate_two_stage_details, heading_errors
 
@@ -111,7 +112,8 @@ def records_for_coco(
     """Attach COCO ``image_id`` to each robot record by the frame's image path.
 
     A frame matches the ground-truth image whose ``images_root / file_name`` is the same
-    file; frames of other images are an error (they would silently count as nothing).
+    file (``images_root`` = ``DATASET/images/<split>``); frames of other images are an error
+    (they would silently count as nothing).
     """
     by_path = {(images_root / str(im["file_name"])).resolve(): im["id"] for im in coco["images"]}
     records = []
@@ -134,7 +136,7 @@ def evaluate_two_stage_results(
 ) -> dict[str, Any]:
     """Table III (mAP over (type, identity), heading MAE of true positives) from results."""
     coco = load_coco(dataset, split)
-    records = [r for r in records_for_coco(frames, coco, dataset / "images") if r["identity"]]
+    records = [r for r in records_for_coco(frames, coco, split_images_dir(dataset, split)) if r["identity"]]
     report, result, errors = evaluate_two_stage_details(
         coco, records, heading_min_score=heading_min_score
     )
@@ -153,7 +155,7 @@ def localize_split(localizer: Any, dataset: Path, split: str) -> list[dict[str, 
     coco = load_coco(dataset, split)
     frames = []
     for im in sorted(coco["images"], key=lambda im: im["id"]):
-        path = dataset / "images" / str(im["file_name"])
+        path = frame_path(dataset, split, str(im["file_name"]))
         robots, latency = localizer(read_image(path))
         frames.append({"image": str(path), "robots": robots, "latency_ms": latency})
     return frames
