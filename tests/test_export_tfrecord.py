@@ -333,24 +333,3 @@ def test_tensorflow_parses_shards_and_writes_the_same_bytes(built: Built, tmp_pa
                     seen += 1
             assert rebuilt.read_bytes() == shard.read_bytes()
         assert seen == len(coco.getImgIds())
-
-
-def test_od_api_protos_parse_config_and_label_map(built: Built) -> None:
-    """Optional: where the TF Object Detection API is installed, its own protos parse both
-    files strictly (text_format rejects unknown fields)."""
-    pipeline_pb2 = pytest.importorskip("object_detection.protos.pipeline_pb2")
-    label_map_pb2 = pytest.importorskip("object_detection.protos.string_int_label_map_pb2")
-    from google.protobuf import text_format
-
-    folder = export(built, num_shards=2)
-    config = text_format.Parse(
-        (folder / "pipeline.config").read_text(), pipeline_pb2.TrainEvalPipelineConfig()
-    )
-    assert config.model.ssd.num_classes == 2
-    assert config.model.ssd.image_resizer.fixed_shape_resizer.width == 400
-    assert config.model.ssd.image_resizer.fixed_shape_resizer.height == 300
-    assert config.train_config.batch_size == 16
-    label_map = text_format.Parse(
-        (folder / "label_map.pbtxt").read_text(), label_map_pb2.StringIntLabelMap()
-    )
-    assert [(i.id, i.name) for i in label_map.item] == [(1, "sphero"), (2, "copter")]

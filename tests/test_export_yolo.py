@@ -228,44 +228,6 @@ def test_bad_options() -> None:
         YOLOOptions.model_validate({"path": "/x"})
 
 
-@pytest.mark.slow
-def test_ultralytics_reads_both_exports(
-    built: Built, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Optional: Ultralytics' own dataset check and label reader on the exports, run from
-    another working directory (no `path:` key in data.yaml)."""
-    monkeypatch.setenv("YOLO_CONFIG_DIR", str(tmp_path / "ultralytics-settings"))
-    monkeypatch.setenv("YOLO_OFFLINE", "1")
-    pytest.importorskip("ultralytics")
-    from ultralytics.data import YOLODataset
-    from ultralytics.data.utils import check_det_dataset
-
-    folders = {"detect": export(built), "obb": export(built, YOLOOBBExporter)}
-    elsewhere = tmp_path / "elsewhere"
-    elsewhere.mkdir()
-    monkeypatch.chdir(elsewhere)
-    for task, folder in folders.items():
-        data = check_det_dataset(str(folder / "data.yaml"), autodownload=False)
-        assert Path(data["train"]) == folder / "images" / "train"
-        assert data["names"] == {0: "sphero", 1: "copter"}
-        for split in built.info.splits:
-            dataset = YOLODataset(img_path=data[split], data=data, task=task, augment=False)
-            by_name = {Path(lb["im_file"]).stem: lb for lb in dataset.get_labels()}
-            for sample in (s for s in built.samples if s.split == split):
-                ours = parse_labels(
-                    folder / "labels" / split / f"{Path(sample.file_name).stem}.txt"
-                )
-                theirs = by_name[Path(sample.file_name).stem]
-                assert theirs["cls"].reshape(-1).tolist() == [c for c, _ in ours]
-                if not ours:
-                    continue
-                if task == "detect":
-                    np.testing.assert_allclose(theirs["bboxes"], [v for _, v in ours], atol=1e-6)
-                else:
-                    got = np.array(theirs["segments"]).reshape(len(ours), 8)
-                    np.testing.assert_allclose(got, [v for _, v in ours], atol=1e-6)
-
-
 def test_oriented_corners_use_the_whole_mask_when_the_box_disagrees(built: Built) -> None:
     from dataclasses import replace
 

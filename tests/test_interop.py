@@ -1,0 +1,266 @@
+"""The tools users open robcompose datasets in, reading them: Datumaro (coco_instances,
+tf_detection_api, yolo), FiftyOne's COCO detection importer, Ultralytics (dataset check,
+label reader, one training epoch, OBB) and the TF Object Detection API's protos.
+
+Each tool runs in the consumer virtualenv (``.venv-consumers``, made by ``.ci/run`` from
+``.ci/consumers.txt``; another with ``ROBCOMPOSE_CONSUMERS_VENV``) through
+``tests/consumers/read.py``, which imports nothing of robcompose; its report is compared here,
+exactly where the format allows, with the labels the test frames were drawn with
+(``export_helpers``: masks from the drawing, not from robcompose's RLE). Without that
+virtualenv these tests skip on a user's machine and fail in CI (``CI=true``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from export_helpers import STANDARD_FRAMES, Built, build_dataset, run_exporters
+
+from robcompose.export.tfrecord import TFRecordExporter
+from robcompose.export.yolo import YOLOExporter, YOLOOBBExporter
+from robcompose.records import Sample
+
+ROOT = Path(__file__).resolve().parents[1]
+READER = Path(__file__).parent / "consumers" / "read.py"
+PX = 1e-9  # pixels: exact up to float printing
+
+
+def consumer_python() -> Path:
+    """The consumer virtualenv's python; skip without it, fail in CI."""
+    venv = Path(os.environ.get("ROBCOMPOSE_CONSUMERS_VENV", ROOT / ".venv-consumers"))
+    python = venv / "bin" / "python"
+    if not python.is_file():
+        message = f"no consumer virtualenv at {venv} (.ci/run makes it from .ci/consumers.txt)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    return python
+
+
+def consume(tool: str, work: Path, *args: str | Path) -> dict[str, Any]:
+    """Run one reader of tests/consumers/read.py; its JSON report."""
+    python = consumer_python()
+    work.mkdir(parents=True, exist_ok=True)
+    out = work / f"{tool}.json"
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env.update(
+        TF_CPP_MIN_LOG_LEVEL="3",
+        # The OD API package's generated *_pb2.py predate protobuf 4's C++ descriptors.
+        PROTOCOL_BUFFERS_PYTHON_IMPLEMENTATION="python",
+        FIFTYONE_DO_NOT_TRACK="true",
+        HOME=str(work),  # the tools' own config folders go here, not to the user's home
+    )
+    proc = subprocess.run(
+        [str(python), str(READER), tool, str(out), *map(str, args)],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
+    assert proc.returncode == 0, f"{tool} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+    report: dict[str, Any] = json.loads(out.read_text(encoding="utf-8"))
+    return report
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Built:
+    """The five standard frames with the COCO files, TFRecords, yolo and yolo_obb exports."""
+    b = build_dataset(tmp_path_factory.mktemp("interop") / "ds", STANDARD_FRAMES)
+    exporters = [
+        TFRecordExporter(b.root, b.info),
+        YOLOExporter(b.root, b.info),
+        YOLOOBBExporter(b.root, b.info),
+    ]
+    run_exporters(b.root, b.info, b.samples, exporters)
+    return b
+
+
+def stem(sample: Sample) -> str:
+    return Path(sample.file_name).stem
+
+
+def drawn(built: Built) -> dict[str, tuple[Sample, list[list[int]]]]:
+    """Frame stem -> (sample, flat indices of each instance's drawn visible mask)."""
+    return {
+        stem(s): (s, [[int(i) for i in np.flatnonzero(m)] for m in masks])
+        for s, masks in zip(built.samples, built.masks, strict=True)
+    }
+
+
+# ---- Datumaro ----------------------------------------------------------------------------
+
+
+def test_datumaro_coco_loads_every_image_with_boxes_masks_and_attributes(
+    built: Built, tmp_path: Path
+) -> None:
+    report = consume("datumaro-coco", tmp_path, built.root)
+    truth = drawn(built)
+    assert sorted(it["id"] for it in report["items"]) == sorted(truth)
+    for item in report["items"]:
+        sample, masks = truth[item["id"]]
+        assert item["subset"] == sample.split
+        assert Path(item["path"]) == sample.image_path(built.root)
+        assert item["shape"] == [sample.height, sample.width, 3]  # decoded: loadable
+        by_kind: dict[str, list[dict[str, Any]]] = {"Bbox": [], "RleMask": []}
+        for ann in sorted(item["annotations"], key=lambda a: a["id"]):
+            by_kind[ann["kind"]].append(ann)
+        assert set(by_kind) == {"Bbox", "RleMask"}
+        for kind, anns in by_kind.items():
+            assert len(anns) == len(sample.instances), kind
+            for ann, inst, mask in zip(anns, sample.instances, masks, strict=True):
+                assert ann["label"] == inst.robot_type
+                assert ann["bbox"] == pytest.approx(list(inst.bbox), abs=PX)
+                attrs = ann["attributes"]
+                assert attrs["identity"] == inst.identity
+                assert attrs["heading_deg"] == inst.heading_deg
+                assert attrs["visible_fraction"] == inst.visible_fraction
+                if kind == "RleMask":
+                    assert ann["mask"] == mask
+
+
+def test_datumaro_tf_detection_api_reads_the_tfrecords(built: Built, tmp_path: Path) -> None:
+    report = consume("datumaro-tfrecord", tmp_path, built.root / "tfrecord")
+    truth = drawn(built)
+    assert sorted(it["id"] for it in report["items"]) == sorted(truth)
+    for item in report["items"]:
+        sample, _ = truth[item["id"]]
+        assert item["subset"].split("-")[0] == sample.split  # Datumaro names it by shard
+        assert item["source_id"] == str(sample.index + 1)
+        assert item["shape"] == [sample.height, sample.width, 3]
+        assert [a["label"] for a in item["annotations"]] == [i.robot_type for i in sample.instances]
+        for ann, inst in zip(item["annotations"], sample.instances, strict=True):
+            # Normalised float32 corners: exact to float32 rounding of the frame size.
+            assert ann["bbox"] == pytest.approx(list(inst.bbox), abs=1e-4)
+
+
+def test_datumaro_yolo_reads_the_yolo_export(built: Built, tmp_path: Path) -> None:
+    """Datumaro's ``yolo`` importer knows the Ultralytics layout of axis-aligned boxes; it has
+    no reader of Ultralytics OBB lines (those are read by Ultralytics below)."""
+    report = consume("datumaro-yolo", tmp_path, built.root / "yolo")
+    truth = drawn(built)
+    assert sorted(it["id"] for it in report["items"]) == sorted(truth)
+    for item in report["items"]:
+        sample, _ = truth[item["id"]]
+        assert item["subset"] == sample.split
+        assert item["shape"] == [sample.height, sample.width, 3]
+        assert [a["label"] for a in item["annotations"]] == [i.robot_type for i in sample.instances]
+        for ann, inst in zip(item["annotations"], sample.instances, strict=True):
+            # 6 decimals of the frame side.
+            assert ann["bbox"] == pytest.approx(list(inst.bbox), abs=1e-6 * sample.width)
+
+
+# ---- FiftyOne ----------------------------------------------------------------------------
+
+
+def test_fiftyone_coco_importer_reads_labels_masks_and_attributes(
+    built: Built, tmp_path: Path
+) -> None:
+    truth = drawn(built)
+    report = consume("fiftyone-coco", tmp_path, built.root, *built.info.splits)
+    assert sorted(Path(im["path"]).stem for im in report["images"]) == sorted(truth)
+    for image in report["images"]:
+        sample, masks = truth[Path(image["path"]).stem]
+        assert image["split"] == sample.split
+        assert Path(image["path"]) == sample.image_path(built.root)
+        assert (image["width"], image["height"]) == (sample.width, sample.height)
+        for field in ("detections", "segmentations"):
+            rows = image["labels"].get(field, [])
+            assert len(rows) == len(sample.instances), field
+            for row, inst, mask in zip(rows, sample.instances, masks, strict=True):
+                assert row["label"] == inst.robot_type
+                assert row["bbox"] == pytest.approx(list(inst.bbox), abs=1e-9)
+                assert row["identity"] == inst.identity
+                assert row["heading_deg"] == inst.heading_deg
+                assert row["visible_fraction"] == inst.visible_fraction
+                if field == "segmentations":
+                    assert row["mask"] == mask
+
+
+# ---- Ultralytics -------------------------------------------------------------------------
+
+
+def test_ultralytics_checks_and_reads_the_yolo_export(built: Built, tmp_path: Path) -> None:
+    folder = built.root / "yolo"
+    report = consume("ultralytics-read", tmp_path, folder / "data.yaml", "detect", tmp_path)
+    assert Path(report["data"]["train"]) == folder / "images" / "train"
+    assert Path(report["data"]["val"]) == folder / "images" / "val"
+    assert report["names"] == {"0": "sphero", "1": "copter"}
+    truth = drawn(built)
+    assert sorted(Path(n).stem for n in report["labels"]) == sorted(truth)
+    for name, label in report["labels"].items():
+        sample, _ = truth[Path(name).stem]
+        assert label["split"] == sample.split
+        assert label["cls"] == [built.info.categories.index(i.robot_type) for i in sample.instances]
+        for xywhn, inst in zip(label["xywhn"], sample.instances, strict=True):
+            x, y, w, h = inst.bbox
+            expected = [
+                (x + w / 2) / sample.width,
+                (y + h / 2) / sample.height,
+                w / sample.width,
+                h / sample.height,
+            ]
+            assert xywhn == pytest.approx(expected, abs=1e-6)  # 6 decimals, float32
+
+
+def test_ultralytics_reads_the_obb_export_as_oriented_boxes(built: Built, tmp_path: Path) -> None:
+    """Read back as OBB: each rectangle's first edge is the robot's front, so the centre ->
+    mid-front direction is the heading (away from the frame border, where corners are
+    clipped), and every drawn mask pixel centre lies inside it."""
+    folder = built.root / "yolo_obb"
+    report = consume("ultralytics-read", tmp_path, folder / "data.yaml", "obb", tmp_path)
+    truth = drawn(built)
+    assert sorted(Path(n).stem for n in report["labels"]) == sorted(truth)
+    checked = 0
+    for name, label in report["labels"].items():
+        sample, masks = truth[Path(name).stem]
+        assert label["cls"] == [built.info.categories.index(i.robot_type) for i in sample.instances]
+        for flat, inst, mask in zip(label["corners"], sample.instances, masks, strict=True):
+            corners = np.array(flat).reshape(4, 2) * (sample.width, sample.height)
+            if np.any(np.isclose(flat, 0.0) | np.isclose(flat, 1.0)):
+                continue  # clipped at the border (tests/test_export_yolo.py covers it)
+            centre = corners.mean(axis=0)
+            front = (corners[0] + corners[1]) / 2 - centre
+            heading = math.degrees(math.atan2(-front[1], front[0])) % 360.0
+            assert abs((heading - inst.heading_deg + 180.0) % 360.0 - 180.0) < 1e-3
+            rows, cols = np.unravel_index(mask, (sample.height, sample.width))
+            points = np.stack([cols + 0.5, rows + 0.5], axis=1)
+            for k in range(4):  # inside every edge (clockwise on screen, y down)
+                a, b = corners[k], corners[(k + 1) % 4]
+                cross = (b[0] - a[0]) * (points[:, 1] - a[1]) - (b[1] - a[1]) * (
+                    points[:, 0] - a[0]
+                )
+                assert np.all(cross >= -1e-3)
+            checked += 1
+    assert checked >= 3
+
+
+@pytest.mark.slow
+def test_ultralytics_trains_one_epoch_on_the_yolo_export(built: Built, tmp_path: Path) -> None:
+    report = consume("ultralytics-train", tmp_path, built.root / "yolo" / "data.yaml", tmp_path)
+    assert report["epochs_done"] == 1
+    assert report["train_images"] == sum(s.split == "train" for s in built.samples)
+    assert report["last_weights"]
+    assert all(math.isfinite(v) for v in report["metrics"].values())
+
+
+# ---- TF Object Detection API -------------------------------------------------------------
+
+
+def test_od_api_protos_parse_pipeline_config_and_label_map(built: Built, tmp_path: Path) -> None:
+    report = consume("odapi-protos", tmp_path, built.root / "tfrecord")
+    assert report["num_classes"] == len(built.info.categories)
+    assert report["resizer"] == [400, 300]
+    assert report["batch_size"] == 16
+    assert report["label_map"] == [[1, "sphero"], [2, "copter"]]
+    assert report["label_map_path"] == "tfrecord/label_map.pbtxt"
+    assert report["train_input"] == ["tfrecord/train-?????-of-00001.tfrecord"]
+    assert report["eval_input"] == [["tfrecord/val-?????-of-00001.tfrecord"]]
