@@ -117,6 +117,9 @@ def test_fields_and_ids(tmp_path: Path) -> None:
     train = json.loads(annotation_file(tmp_path, "train").read_text())
     val = json.loads(annotation_file(tmp_path, "val").read_text())
     assert [im["id"] for im in train["images"]] == [1, 2, 3, 5]
+    # The COCO 2017 layout: bare names, the split's frames in images/<split>/.
+    assert [im["file_name"] for im in val["images"]] == ["000003.jpg"]
+    assert _samples()[3].image_path(tmp_path) == tmp_path / "images" / "val" / "000003.jpg"
     assert [im["id"] for im in val["images"]] == [4]
     ids = [a["id"] for a in train["annotations"]] + [a["id"] for a in val["annotations"]]
     assert sorted(ids) == list(range(1, len(ids) + 1))
@@ -176,6 +179,18 @@ def test_not_a_dataset(tmp_path: Path) -> None:
         read_dataset(tmp_path)
     with pytest.raises(InputError, match="not found"):
         read_dataset(tmp_path / "missing")
+
+
+def test_file_name_with_a_folder_is_refused(tmp_path: Path) -> None:
+    """The layout of earlier robcompose versions (``train/000000.jpg``) is named, not
+    followed into ``images/train/train/``."""
+    _write(tmp_path, _samples())
+    path = annotation_file(tmp_path, "train")
+    data = json.loads(path.read_text())
+    data["images"][0]["file_name"] = "train/000000.jpg"
+    path.write_text(json.dumps(data))
+    with pytest.raises(InputError, match=r"instances_train\.json.*not a bare file name"):
+        list(iter_samples(tmp_path))
 
 
 def test_missing_annotation_file(tmp_path: Path) -> None:

@@ -21,10 +21,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from composekit import base_recipe, recipe_from
 from export_helpers import STANDARD_FRAMES, Built, build_dataset, run_exporters
+from pycocotools import mask as mask_utils
 
+from robcompose.export.coco import iter_samples
 from robcompose.export.tfrecord import TFRecordExporter
 from robcompose.export.yolo import YOLOExporter, YOLOOBBExporter
+from robcompose.pipeline import generate
 from robcompose.records import Sample
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -125,6 +129,36 @@ def test_datumaro_coco_loads_every_image_with_boxes_masks_and_attributes(
                 assert attrs["visible_fraction"] == inst.visible_fraction
                 if kind == "RleMask":
                     assert ann["mask"] == mask
+
+
+def test_datumaro_coco_opens_a_generated_dataset(tmp_path: Path) -> None:
+    """``robcompose generate``'s own output (JPEG frames, two splits) as Datumaro reads it:
+    every frame found and decoded, every label with its box, mask and attributes."""
+    root = tmp_path / "gen"
+    generate(
+        recipe_from(tmp_path, base_recipe(tmp_path, image_format="jpg")),
+        root,
+        workers=1,
+        progress=False,
+    )
+    samples = {stem(s): s for s in iter_samples(root)}
+    report = consume("datumaro-coco", tmp_path / "work", root)
+    assert sorted(it["id"] for it in report["items"]) == sorted(samples)
+    for item in report["items"]:
+        sample = samples[item["id"]]
+        assert (item["subset"], Path(item["path"])) == (sample.split, sample.image_path(root))
+        assert item["shape"] == [sample.height, sample.width, 3]
+        masks = sorted(
+            (a for a in item["annotations"] if a["kind"] == "RleMask"), key=lambda a: a["id"]
+        )
+        assert len(masks) == len(sample.instances)
+        for ann, inst in zip(masks, sample.instances, strict=True):
+            assert ann["label"] == inst.robot_type
+            assert ann["bbox"] == pytest.approx(list(inst.bbox), abs=PX)
+            assert ann["attributes"]["identity"] == inst.identity
+            assert ann["attributes"]["heading_deg"] == inst.heading_deg
+            ours = mask_utils.decode({**inst.segmentation})
+            assert ann["mask"] == [int(i) for i in np.flatnonzero(ours)]
 
 
 def test_datumaro_tf_detection_api_reads_the_tfrecords(built: Built, tmp_path: Path) -> None:

@@ -295,10 +295,16 @@ def _sample_from_coco(
                 ),
             )
         )
+    file_name = str(image["file_name"])
+    if "/" in file_name or "\\" in file_name:
+        raise ValueError(
+            f"file_name {file_name!r} is not a bare file name (frames lie in images/{split}/; "
+            "a dataset of an earlier robcompose: generate it again)"
+        )
     return Sample(
         index=int(image["id"]) - 1,
         split=split,
-        file_name=str(image["file_name"]),
+        file_name=file_name,
         width=int(image["width"]),
         height=int(image["height"]),
         background_source=str(image.get("background_source", "")),

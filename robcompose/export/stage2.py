@@ -336,7 +336,10 @@ class Stage2Exporter(Exporter):
 
     def _frame_of(self, ref: _Ref, file_name: str) -> Image:
         if self._frame is None or self._frame[0] != ref.index:
-            self._frame = (ref.index, read_image(frame_path(self.dataset_root, ref.split, file_name)))
+            self._frame = (
+                ref.index,
+                read_image(frame_path(self.dataset_root, ref.split, file_name)),
+            )
         return self._frame[1]
 
     # -- the end -----------------------------------------------------------------------------

@@ -136,7 +136,9 @@ def evaluate_two_stage_results(
 ) -> dict[str, Any]:
     """Table III (mAP over (type, identity), heading MAE of true positives) from results."""
     coco = load_coco(dataset, split)
-    records = [r for r in records_for_coco(frames, coco, split_images_dir(dataset, split)) if r["identity"]]
+    records = [
+        r for r in records_for_coco(frames, coco, split_images_dir(dataset, split)) if r["identity"]
+    ]
     report, result, errors = evaluate_two_stage_details(
         coco, records, heading_min_score=heading_min_score
     )
