@@ -1,4 +1,4 @@
-"""Executors: what runs the shards of a run (:class:`robcompose.pipeline.ShardWriter`).
+"""Executors: what runs the shards of a run (:class:`robcompose.shards.ShardWriter`).
 
 - ``local``: worker processes on this machine (``forkserver``: forking a parent whose
   OpenCV thread pool is running can deadlock the children), each opening the recipe's
@@ -27,8 +27,8 @@ from typing import Any, ClassVar
 
 from robcompose.compose.assets import BackgroundFiles, list_recipe_backgrounds
 from robcompose.errors import OptionalDependencyError, RecipeError, RobcomposeError
-from robcompose.pipeline import ShardSpec, ShardWriter
 from robcompose.recipe import Recipe
+from robcompose.shards import ShardSpec, ShardWriter
 
 
 class Executor(ABC):
@@ -204,5 +204,5 @@ def get_executor(name: str, *, address: str | None = None) -> Executor:
     if name == "ray":
         return RayExecutor(address)
     if address is not None:
-        raise RecipeError("a Ray address needs --executor ray", where="--ray-address")
+        raise RecipeError("a Ray address needs the ray executor", where="ray_address")
     return LocalExecutor()
