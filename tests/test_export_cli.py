@@ -18,8 +18,8 @@ from test_export_yolo import check_yolo_export, check_yolo_obb_export
 from robcompose.cli import main
 from robcompose.errors import RecipeError
 from robcompose.export import EXPORTERS
-from robcompose.export.existing import export_dataset
 from robcompose.export.coco import annotation_file
+from robcompose.export.existing import export_dataset
 from robcompose.records import Sample
 
 
