@@ -16,21 +16,6 @@ CropMethod = Literal["auto", "manual"]
 Box = tuple[float, float, float, float]
 
 
-IMAGES_DIR = "images"
-"""The dataset's frame folder: ``DATASET/images/<split>/<file_name>`` (the COCO 2017 layout)."""
-
-
-def split_images_dir(dataset_root: str | Path, split: str) -> Path:
-    """``DATASET/images/<split>``: the image root of ``annotations/instances_<split>.json``."""
-    return Path(dataset_root) / IMAGES_DIR / split
-
-
-def frame_path(dataset_root: str | Path, split: str, file_name: str) -> Path:
-    """Where a dataset's frame lies: ``DATASET/images/<split>/<file_name>``, ``file_name``
-    being the bare name that COCO's ``images[].file_name`` holds (``000007.jpg``)."""
-    return split_images_dir(dataset_root, split) / file_name
-
-
 def _check_box(name: str, box: Box) -> None:
     if len(box) != 4 or not all(math.isfinite(v) for v in box):
         raise ValueError(f"{name} must be 4 finite numbers [x, y, w, h], got {box!r}")
@@ -164,8 +149,8 @@ class Sample:
 
     ``index`` is the image's position in the run (0-based; what its generators derive
     from); ``file_name`` is the frame's bare name (``000007.jpg``), the frame lying in
-    ``DATASET/images/<split>/`` (:meth:`image_path`); ``background`` names the background
-    source and file.
+    ``DATASET/images/<split>/`` (:func:`robcompose.dataset.image_path`); ``background``
+    names the background source and file.
     """
 
     index: int
@@ -184,7 +169,3 @@ class Sample:
             raise ValueError(f"Sample size must be positive, got {self.width}x{self.height}")
         if not self.file_name or Path(self.file_name).name != self.file_name:
             raise ValueError(f"Sample.file_name must be a bare file name, got {self.file_name!r}")
-
-    def image_path(self, dataset_root: str | Path) -> Path:
-        """The frame's path in the dataset at ``dataset_root``."""
-        return frame_path(dataset_root, self.split, self.file_name)

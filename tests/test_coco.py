@@ -13,16 +13,10 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
+from robcompose.dataset import MANIFEST_FORMAT, DatasetInfo, annotation_file, image_path
 from robcompose.errors import InputError
 from robcompose.export import get_exporter
-from robcompose.export.base import DatasetInfo
-from robcompose.export.coco import (
-    MANIFEST_FORMAT,
-    COCOExporter,
-    annotation_file,
-    iter_samples,
-    read_dataset,
-)
+from robcompose.export.coco import COCOExporter, iter_samples, read_dataset
 from robcompose.geometry import mask_to_box
 from robcompose.records import Instance, Sample
 
@@ -119,7 +113,7 @@ def test_fields_and_ids(tmp_path: Path) -> None:
     assert [im["id"] for im in train["images"]] == [1, 2, 3, 5]
     # The COCO 2017 layout: bare names, the split's frames in images/<split>/.
     assert [im["file_name"] for im in val["images"]] == ["000003.jpg"]
-    assert _samples()[3].image_path(tmp_path) == tmp_path / "images" / "val" / "000003.jpg"
+    assert image_path(tmp_path, "val", "000003.jpg") == tmp_path / "images" / "val" / "000003.jpg"
     assert [im["id"] for im in val["images"]] == [4]
     ids = [a["id"] for a in train["annotations"]] + [a["id"] for a in val["annotations"]]
     assert sorted(ids) == list(range(1, len(ids) + 1))

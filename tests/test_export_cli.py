@@ -16,9 +16,9 @@ from test_export_tfrecord import check_example, examples_by_id
 from test_export_yolo import check_yolo_export, check_yolo_obb_export
 
 from robcompose.cli import main
+from robcompose.dataset import annotation_file
 from robcompose.errors import RecipeError
 from robcompose.export import EXPORTERS
-from robcompose.export.coco import annotation_file
 from robcompose.export.existing import export_dataset
 from robcompose.records import Sample
 
@@ -166,7 +166,7 @@ def test_failure_leaves_the_dataset_untouched(
     built: Built, capsys: pytest.CaptureFixture[str]
 ) -> None:
     sample: Sample = built.samples[1]
-    sample.image_path(built.root).unlink()  # a frame went missing
+    (built.root / "images" / sample.split / sample.file_name).unlink()  # a frame went missing
     assert run("export", built.root, "--format", "yolo", "--format", "tfrecord") == 1
     assert sample.file_name in capsys.readouterr().err
     assert not (built.root / "yolo").exists()

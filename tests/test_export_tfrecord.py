@@ -15,8 +15,8 @@ from export_helpers import INFO, STANDARD_FRAMES, Built, build_dataset, run_expo
 from pycocotools.coco import COCO
 from pydantic import ValidationError
 
+from robcompose.dataset import annotation_file, image_path
 from robcompose.errors import InputError
-from robcompose.export.coco import annotation_file
 from robcompose.export.tfrecord import (
     EXAMPLE_KINDS,
     TFRecordExporter,
@@ -261,7 +261,7 @@ def test_bad_options() -> None:
 
 
 def test_missing_frame_names_the_file(built: Built) -> None:
-    built.samples[0].image_path(built.root).unlink()
+    image_path(built.root, built.samples[0].split, built.samples[0].file_name).unlink()
     exporter = TFRecordExporter(built.root, built.info)
     with pytest.raises(InputError, match=r"000000\.png"):
         run_exporters(built.root, built.info, built.samples, [exporter])

@@ -25,6 +25,7 @@ from composekit import base_recipe, recipe_from
 from export_helpers import STANDARD_FRAMES, Built, build_dataset, run_exporters
 from pycocotools import mask as mask_utils
 
+from robcompose.dataset import image_path
 from robcompose.export.coco import iter_samples
 from robcompose.export.tfrecord import TFRecordExporter
 from robcompose.export.yolo import YOLOExporter, YOLOOBBExporter
@@ -112,7 +113,7 @@ def test_datumaro_coco_loads_every_image_with_boxes_masks_and_attributes(
     for item in report["items"]:
         sample, masks = truth[item["id"]]
         assert item["subset"] == sample.split
-        assert Path(item["path"]) == sample.image_path(built.root)
+        assert Path(item["path"]) == image_path(built.root, sample.split, sample.file_name)
         assert item["shape"] == [sample.height, sample.width, 3]  # decoded: loadable
         by_kind: dict[str, list[dict[str, Any]]] = {"Bbox": [], "RleMask": []}
         for ann in sorted(item["annotations"], key=lambda a: a["id"]):
@@ -146,7 +147,10 @@ def test_datumaro_coco_opens_a_generated_dataset(tmp_path: Path) -> None:
     assert sorted(it["id"] for it in report["items"]) == sorted(samples)
     for item in report["items"]:
         sample = samples[item["id"]]
-        assert (item["subset"], Path(item["path"])) == (sample.split, sample.image_path(root))
+        assert (item["subset"], Path(item["path"])) == (
+            sample.split,
+            image_path(root, sample.split, sample.file_name),
+        )
         assert item["shape"] == [sample.height, sample.width, 3]
         masks = sorted(
             (a for a in item["annotations"] if a["kind"] == "RleMask"), key=lambda a: a["id"]
@@ -204,7 +208,7 @@ def test_fiftyone_coco_importer_reads_labels_masks_and_attributes(
     for image in report["images"]:
         sample, masks = truth[Path(image["path"]).stem]
         assert image["split"] == sample.split
-        assert Path(image["path"]) == sample.image_path(built.root)
+        assert Path(image["path"]) == image_path(built.root, sample.split, sample.file_name)
         assert (image["width"], image["height"]) == (sample.width, sample.height)
         for field in ("detections", "segmentations"):
             rows = image["labels"].get(field, [])

@@ -19,6 +19,7 @@ from robcompose import __version__
 from robcompose.cli import main
 from robcompose.compose.compositor import Compositor, render_image
 from robcompose.compose.plan import ImagePlan
+from robcompose.dataset import image_path
 from robcompose.errors import OutputError
 from robcompose.export.coco import read_dataset
 from robcompose.images import encode_image
@@ -68,7 +69,7 @@ def test_other_seed_differs(recipe: Recipe, run_1: Path, tmp_path: Path) -> None
 
 def test_image_7_alone_equals_image_7_of_run(recipe: Recipe, run_1: Path) -> None:
     frame, sample = render_image(recipe, 7)
-    on_disk = sample.image_path(run_1)
+    on_disk = image_path(run_1, sample.split, sample.file_name)
     assert encode_image(frame, ".png") == on_disk.read_bytes()
     _, splits = read_dataset(run_1)
     from_coco = next(s for s in splits[sample.split] if s.index == 7)
@@ -127,7 +128,7 @@ def test_labels_match_written_pixels(run_1: Path) -> None:
         for sample in split:
             if sample.background_source != "black":
                 continue
-            frame = cv2.imread(str(sample.image_path(run_1)))
+            frame = cv2.imread(str(image_path(run_1, sample.split, sample.file_name)))
             lit = frame.max(axis=2) > 127
             from pycocotools import mask as mask_utils
 
@@ -245,6 +246,6 @@ def test_real_photo_backgrounds(tmp_path: Path) -> None:
     frame, sample = render_image(recipe, 3)
     _, splits = read_dataset(tmp_path / "ds")
     assert next(s for s in splits[sample.split] if s.index == 3) == sample
-    on_disk = cv2.imread(str(sample.image_path(tmp_path / "ds")))
+    on_disk = cv2.imread(str(image_path(tmp_path / "ds", sample.split, sample.file_name)))
     assert on_disk.shape == (240, 320, 3)
     assert np.abs(on_disk.astype(int) - frame.astype(int)).mean() < 4  # JPEG only

@@ -51,11 +51,12 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, PositiveInt, model_validator
 
+from robcompose.dataset import image_path
 from robcompose.errors import OutputError, RecipeError
 from robcompose.export.base import Exporter
 from robcompose.geometry import heading_to_bin
 from robcompose.images import Image, read_image, write_bytes_atomic, write_image
-from robcompose.records import Box, Sample, frame_path
+from robcompose.records import Box, Sample
 from robcompose.rng import Stream, image_rng
 
 FOLDER = "stage2"
@@ -336,10 +337,8 @@ class Stage2Exporter(Exporter):
 
     def _frame_of(self, ref: _Ref, file_name: str) -> Image:
         if self._frame is None or self._frame[0] != ref.index:
-            self._frame = (
-                ref.index,
-                read_image(frame_path(self.dataset_root, ref.split, file_name)),
-            )
+            frame = read_image(image_path(self.dataset_root, ref.split, file_name))
+            self._frame = (ref.index, frame)
         return self._frame[1]
 
     # -- the end -----------------------------------------------------------------------------

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from robcompose.dataset import image_path, split_images_dir
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_bytes_atomic
-from robcompose.records import frame_path, split_images_dir
 from robcompose.train.datasets import CocoDetection, Stage2Crops, load_coco
 from robcompose.train.metrics import ClassCurve, evaluate_two_stage_details, heading_errors
 
@@ -112,8 +112,7 @@ def records_for_coco(
     """Attach COCO ``image_id`` to each robot record by the frame's image path.
 
     A frame matches the ground-truth image whose ``images_root / file_name`` is the same
-    file (``images_root`` = ``DATASET/images/<split>``); frames of other images are an error
-    (they would silently count as nothing).
+    file; frames of other images are an error (they would silently count as nothing).
     """
     by_path = {(images_root / str(im["file_name"])).resolve(): im["id"] for im in coco["images"]}
     records = []
@@ -157,7 +156,7 @@ def localize_split(localizer: Any, dataset: Path, split: str) -> list[dict[str, 
     coco = load_coco(dataset, split)
     frames = []
     for im in sorted(coco["images"], key=lambda im: im["id"]):
-        path = frame_path(dataset, split, str(im["file_name"]))
+        path = image_path(dataset, split, str(im["file_name"]))
         robots, latency = localizer(read_image(path))
         frames.append({"image": str(path), "robots": robots, "latency_ms": latency})
     return frames
