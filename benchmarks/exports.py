@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from robcompose.dataset import image_path
 from robcompose.export import EXPORTERS
 from robcompose.export.coco import iter_samples, read_dataset
 from robcompose.images import read_image
@@ -50,7 +51,7 @@ def main() -> None:
 
         t0 = time.process_time()
         for sample in samples:
-            read_image(dataset / "images" / sample.file_name)
+            read_image(image_path(dataset, sample.split, sample.file_name))
         floor = n / (time.process_time() - t0)
         print(f"{n} images, {instances} instances, 1600x1200 JPEG")
         print(f"floor (decode each frame): {floor:8.1f} images/CPU-s")

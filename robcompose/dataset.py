@@ -6,7 +6,7 @@ training, evaluation, the workbench) takes paths and the manifest from here::
 
     DATASET/
       manifest.json                        MANIFEST_FORMAT, dataset_info, counts, plans, recipe
-      images/<file_name>                   the frames (file_name is ``<split>/<id>.<ext>``)
+      images/<split>/<file_name>           the frames (file_name is the bare ``<id>.<ext>``)
       annotations/instances_<split>.json   COCO, one file per split
 """
 
@@ -81,9 +81,16 @@ def annotation_file(dataset_root: str | Path, split: str) -> Path:
     return Path(dataset_root) / ANNOTATIONS_DIR / f"instances_{split}.json"
 
 
-def image_path(dataset_root: str | Path, file_name: str) -> Path:
-    """Where the frame of a COCO image record's ``file_name`` lies in the dataset."""
-    return Path(dataset_root) / IMAGES_DIR / file_name
+def split_images_dir(dataset_root: str | Path, split: str) -> Path:
+    """``DATASET/images/<split>``: the image root of ``annotations/instances_<split>.json``,
+    so the two are a standard COCO pair (as COCO 2017's ``train2017/``)."""
+    return Path(dataset_root) / IMAGES_DIR / split
+
+
+def image_path(dataset_root: str | Path, split: str, file_name: str) -> Path:
+    """Where the frame of a split's COCO image record lies: ``file_name`` is the bare name
+    (``000007.jpg``) in ``DATASET/images/<split>/``."""
+    return split_images_dir(dataset_root, split) / file_name
 
 
 def load_json_object(path: Path) -> dict[str, Any]:

@@ -143,7 +143,7 @@ class ShardWriter:
                 for index in range(shard.start, shard.stop):
                     frame, sample, plan = self.compositor.render(index)
                     data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
-                    target = image_path(tmp, sample.file_name)
+                    target = image_path(tmp, sample.split, sample.file_name)
                     target.parent.mkdir(parents=True, exist_ok=True)
                     target.write_bytes(data)
                     spans: dict[str, Span] = {}

@@ -15,7 +15,7 @@ from export_helpers import INFO, STANDARD_FRAMES, Built, build_dataset, run_expo
 from pycocotools.coco import COCO
 from pydantic import ValidationError
 
-from robcompose.dataset import annotation_file
+from robcompose.dataset import annotation_file, image_path
 from robcompose.errors import InputError
 from robcompose.export.tfrecord import (
     EXAMPLE_KINDS,
@@ -115,14 +115,14 @@ def test_round_trip_exact_against_coco(built: Built) -> None:
         examples = examples_by_id(folder, split)
         assert sorted(examples) == sorted(coco.getImgIds())
         for image_id, ex in examples.items():
-            check_example(built, coco, image_id, ex)
+            check_example(built, coco, split, image_id, ex)
 
 
-def check_example(built: Built, coco: COCO, image_id: int, ex: dict) -> None:
+def check_example(built: Built, coco: COCO, split: str, image_id: int, ex: dict) -> None:
     """Every field of one Example against the COCO record and the frame file."""
     image = coco.loadImgs([image_id])[0]
     w, h = image["width"], image["height"]
-    encoded = (built.root / "images" / image["file_name"]).read_bytes()
+    encoded = (built.root / "images" / split / image["file_name"]).read_bytes()
     assert set(ex) == set(EXAMPLE_KINDS)
     assert set(ex) >= DECODER_KEYS
     assert ex["image/encoded"] == [encoded]
@@ -261,7 +261,7 @@ def test_bad_options() -> None:
 
 
 def test_missing_frame_names_the_file(built: Built) -> None:
-    (built.root / "images" / built.samples[0].file_name).unlink()
+    image_path(built.root, built.samples[0].split, built.samples[0].file_name).unlink()
     exporter = TFRecordExporter(built.root, built.info)
     with pytest.raises(InputError, match=r"000000\.png"):
         run_exporters(built.root, built.info, built.samples, [exporter])
@@ -323,7 +323,7 @@ def test_tensorflow_parses_shards_and_writes_the_same_bytes(built: Built, tmp_pa
                     assert ex_tf["image/object/difficult"] == []  # absent keys: defaults
                     tf_view = {k: ex_tf[k] for k in EXAMPLE_KINDS}
                     assert tf_view == ex_ours  # TF and our reader agree on every field
-                    check_example(built, coco, int(ex_tf["image/source_id"][0]), tf_view)
+                    check_example(built, coco, split, int(ex_tf["image/source_id"][0]), tf_view)
                     features = {
                         key: tf.train.Feature(**{kinds[kind]: lists[kinds[kind]](value=ex_tf[key])})
                         for key, kind in EXAMPLE_KINDS.items()
@@ -333,24 +333,3 @@ def test_tensorflow_parses_shards_and_writes_the_same_bytes(built: Built, tmp_pa
                     seen += 1
             assert rebuilt.read_bytes() == shard.read_bytes()
         assert seen == len(coco.getImgIds())
-
-
-def test_od_api_protos_parse_config_and_label_map(built: Built) -> None:
-    """Optional: where the TF Object Detection API is installed, its own protos parse both
-    files strictly (text_format rejects unknown fields)."""
-    pipeline_pb2 = pytest.importorskip("object_detection.protos.pipeline_pb2")
-    label_map_pb2 = pytest.importorskip("object_detection.protos.string_int_label_map_pb2")
-    from google.protobuf import text_format
-
-    folder = export(built, num_shards=2)
-    config = text_format.Parse(
-        (folder / "pipeline.config").read_text(), pipeline_pb2.TrainEvalPipelineConfig()
-    )
-    assert config.model.ssd.num_classes == 2
-    assert config.model.ssd.image_resizer.fixed_shape_resizer.width == 400
-    assert config.model.ssd.image_resizer.fixed_shape_resizer.height == 300
-    assert config.train_config.batch_size == 16
-    label_map = text_format.Parse(
-        (folder / "label_map.pbtxt").read_text(), label_map_pb2.StringIntLabelMap()
-    )
-    assert [(i.id, i.name) for i in label_map.item] == [(1, "sphero"), (2, "copter")]

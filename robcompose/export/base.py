@@ -46,7 +46,7 @@ class Exporter(ABC):
 
     def image_path(self, sample: Sample) -> Path:
         """Where the sample's encoded frame lies."""
-        return image_path(self.dataset_root, sample.file_name)
+        return image_path(self.dataset_root, sample.split, sample.file_name)
 
     @abstractmethod
     def add(self, sample: Sample) -> None:

@@ -321,7 +321,7 @@ class Stage2Exporter(Exporter):
                 os.replace(self._cut_path(ref, j), target)
             else:
                 window = jitter_window(ref.bbox, draws[j])
-                write_image(target, self._cut(self._frame_of(ref.index, file_name), window))
+                write_image(target, self._cut(self._frame_of(ref, file_name), window))
             row = {
                 "file": file,
                 "identity": ref.identity,
@@ -335,9 +335,10 @@ class Stage2Exporter(Exporter):
             }
             rows.write(json.dumps(row, sort_keys=True) + "\n")
 
-    def _frame_of(self, index: int, file_name: str) -> Image:
-        if self._frame is None or self._frame[0] != index:
-            self._frame = (index, read_image(image_path(self.dataset_root, file_name)))
+    def _frame_of(self, ref: _Ref, file_name: str) -> Image:
+        if self._frame is None or self._frame[0] != ref.index:
+            frame = read_image(image_path(self.dataset_root, ref.split, file_name))
+            self._frame = (ref.index, frame)
         return self._frame[1]
 
     # -- the end -----------------------------------------------------------------------------

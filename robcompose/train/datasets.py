@@ -102,7 +102,7 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         return len(self.images)
 
     def image_path(self, index: int) -> Path:
-        return image_path(self.root, str(self.images[index]["file_name"]))
+        return image_path(self.root, self.split, str(self.images[index]["file_name"]))
 
     def load_resized(self, index: int) -> tuple[NDArray[np.uint8], tuple[float, float]]:
         """Resized RGB frame and the (x, y) scale from original to resized pixels."""
