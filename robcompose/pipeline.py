@@ -36,21 +36,28 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-import numpy as np
 from tqdm import tqdm
 
 from robcompose import __version__
-from robcompose.compose.assets import Assets
 from robcompose.compose.compositor import Compositor
 from robcompose.compose.plan import ImagePlan
-from robcompose.errors import LibraryError, OutputError, RecipeError, RobcomposeError
+from robcompose.dataset import (
+    MANIFEST_NAME,
+    DatasetInfo,
+    annotation_file,
+    is_dataset,
+    read_manifest,
+    read_plan_record,
+    write_manifest,
+)
+from robcompose.errors import OutputError, RobcomposeError
 from robcompose.export import get_exporter
-from robcompose.export.base import DatasetInfo, Exporter
-from robcompose.export.coco import MANIFEST_FORMAT, MANIFEST_NAME
-from robcompose.images import read_header, write_bytes_atomic
-from robcompose.recipe import BUILTIN_PREFIX, Recipe, check_recipe_assets, map_paths
+from robcompose.export.base import Exporter
+from robcompose.images import write_bytes_atomic
+from robcompose.preflight import check_recipe
+from robcompose.recipe import BUILTIN_PREFIX, Recipe, map_paths
 from robcompose.records import Sample
 from robcompose.shards import (
     ASSEMBLY_DIR,
@@ -65,6 +72,9 @@ from robcompose.shards import (
     sample_from_json,
     shard_done,
 )
+
+if TYPE_CHECKING:
+    from robcompose.executors import RunStats
 
 # --------------------------------------------------------------------------------------------
 # generate()
@@ -117,6 +127,11 @@ class GenerateResult:
     annotation_files: tuple[Path, ...]
     shards_run: int = 0
     """Shards rendered by this call (fewer than all after ``resume``)."""
+    export_failures: dict[str, RobcomposeError] = field(default_factory=dict)
+    """Extra exports left out because they failed at the end (their error); the images,
+    COCO and manifest are complete: ``robcompose export DATASET --format NAME`` retries."""
+    stats: RunStats | None = None
+    """What this call cost (images/s, CPU-s per image, background cache)."""
 
 
 def partial_dir(out_dir: Path) -> Path:
@@ -128,11 +143,19 @@ def _prepare_out(out_dir: Path, overwrite: bool) -> None:
     if out_dir.exists():
         if not out_dir.is_dir():
             raise OutputError("output exists and is not a folder", where=out_dir)
-        if any(out_dir.iterdir()) and not overwrite:
-            raise OutputError(
-                "output folder exists and is not empty (use --overwrite to replace it)",
-                where=out_dir,
-            )
+        if any(out_dir.iterdir()):
+            if not overwrite:
+                raise OutputError(
+                    "output folder exists and is not empty (use --overwrite to replace it)",
+                    where=out_dir,
+                )
+            if not is_dataset(out_dir):
+                # --overwrite replaces a dataset, never a folder of the user's own files.
+                raise OutputError(
+                    "output folder is not a robcompose dataset (no manifest.json); "
+                    "--overwrite only replaces datasets: choose another --out",
+                    where=out_dir,
+                )
     partial = partial_dir(out_dir)
     if partial.exists() and not overwrite:
         raise OutputError(
@@ -241,8 +264,9 @@ def generate(
     input (nothing is left at ``out_dir`` then) and OutputError when writing fails (the
     partial run is kept for ``resume``).
     """
-    from robcompose.executors import get_executor
+    from robcompose.executors import RunMeter, get_executor
 
+    meter = RunMeter()
     updates: dict[str, Any] = {}
     if count is not None:
         updates["count"] = count
@@ -251,18 +275,16 @@ def generate(
     recipe = recipe.model_copy(update=updates)
     n = recipe.count
     if n < 1:
-        raise OutputError("count must be at least 1", where="--count")
+        raise OutputError("count must be at least 1", where="count")
     if recipe.seed < 0:
-        raise OutputError("seed must be >= 0", where="--seed")
+        raise OutputError("seed must be >= 0", where="seed")
     if shard_size is not None and shard_size < 1:
-        raise OutputError("must be at least 1", where="--shard-size")
+        raise OutputError("must be at least 1", where="shard_size")
     run_executor = get_executor(
         executor if executor is not None else recipe.executor,
         address=ray_address,
     )
-    check_recipe_assets(recipe)
-    check_crop_files(recipe)
-    check_robots_fit(recipe)
+    check_recipe(recipe)
     out = Path(out_dir).absolute()
     partial = partial_dir(out)
     n_workers = max(1, workers if workers is not None else (os.cpu_count() or 1))
@@ -302,7 +324,7 @@ def generate(
             bar.update(n - sum(s.stop - s.start for s in todo))
             for done in run_executor.run(recipe, partial, todo, n_workers):
                 bar.update(done)
-        counts = _assemble(recipe, partial, shards, out, overwrite)
+        counts, failures = _assemble(recipe, partial, shards, out, overwrite)
     except OutputError:
         raise  # the partial run stays for --resume
     except OSError as exc:
@@ -311,12 +333,14 @@ def generate(
         shutil.rmtree(partial, ignore_errors=True)  # bad input: nothing half-written
         raise
     shutil.rmtree(partial, ignore_errors=True)
-    files = tuple(out / "annotations" / f"instances_{s}.json" for s in recipe.splits)
-    return GenerateResult(out, counts, files, shards_run=len(todo))
+    files = tuple(annotation_file(out, s) for s in recipe.splits)
+    stats = meter.stop(run_executor, sum(s.stop - s.start for s in todo), n_workers)
+    return GenerateResult(
+        out, counts, files, shards_run=len(todo), export_failures=failures, stats=stats
+    )
 
 
 def _result(out: Path, recipe: Recipe, shards_run: int) -> GenerateResult:
-    from robcompose.export.coco import read_manifest
 
     c = read_manifest(out).get("counts", {})
     counts = Counts(
@@ -324,7 +348,7 @@ def _result(out: Path, recipe: Recipe, shards_run: int) -> GenerateResult:
         instances=int(c.get("instances", 0)),
         dropped=int(c.get("dropped_robots", 0)),
     )
-    files = tuple(out / "annotations" / f"instances_{s}.json" for s in recipe.splits)
+    files = tuple(annotation_file(out, s) for s in recipe.splits)
     return GenerateResult(out, counts, files, shards_run=shards_run)
 
 
@@ -385,9 +409,10 @@ def _iter_shard_samples(
 
 def _assemble(
     recipe: Recipe, partial: Path, shards: list[ShardSpec], out: Path, overwrite: bool
-) -> Counts:
+) -> tuple[Counts, dict[str, RobcomposeError]]:
     """Build the dataset in ``partial/dataset`` from the complete shards (image order) and
-    rename it to ``out``. Restartable: a previous attempt's folder is discarded first."""
+    rename it to ``out``; returns its counts and the extra exports that failed (see
+    :func:`_finish_exports`). Restartable: a previous attempt's folder is discarded first."""
     root = partial / ASSEMBLY_DIR
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir()
@@ -398,21 +423,26 @@ def _assemble(
     for split in recipe.splits:  # every split is listed, even one that got no image
         counts.splits[split] += 0
     plans_part = root / ".plans.jsonl.part"
-    with contextlib.ExitStack() as stack:
-        exporters: list[Exporter] = []
+    exporters: list[Exporter] = []
+    try:
         for name in recipe.exports:
-            cls = get_exporter(name)
-            exporters.append(stack.enter_context(cls(root, info, recipe.export_options_for(name))))
-        plans = stack.enter_context(plans_part.open("w", encoding="utf-8"))
-        for sample, plan, parts in _iter_shard_samples(partial, shards):
-            for exporter in exporters:
-                part = parts.get(exporter.name)
-                if part is None:
-                    exporter.add(sample)
-                else:
-                    exporter.add_part(sample, part)
-            plans.write(json.dumps(plan, sort_keys=True) + "\n")
-            counts.add(sample, plan)
+            exporter = get_exporter(name)(root, info, recipe.export_options_for(name))
+            exporters.append(exporter.__enter__())
+        with plans_part.open("w", encoding="utf-8") as plans:
+            for sample, plan, parts in _iter_shard_samples(partial, shards):
+                for exporter in exporters:
+                    part = parts.get(exporter.name)
+                    if part is None:
+                        exporter.add(sample)
+                    else:
+                        exporter.add_part(sample, part)
+                plans.write(json.dumps(plan, sort_keys=True) + "\n")
+                counts.add(sample, plan)
+    except BaseException as exc:
+        for exporter in reversed(exporters):
+            exporter.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    failures = _finish_exports(exporters)
     _write_manifest(root, recipe, info, counts, plans_part)
     plans_part.unlink()
     if out.exists():
@@ -420,106 +450,44 @@ def _assemble(
             raise OutputError("output folder appeared while generating; not replaced", where=out)
         shutil.rmtree(out)
     root.rename(out)
-    return counts
+    return counts, failures
 
 
-def check_crop_files(recipe: Recipe) -> None:
-    """Every crop the recipe may paste has its PNG, and the PNG stores alpha (its header
-    only, before any work): an index line naming a missing or alpha-less file fails here,
-    not in whichever image first draws that crop."""
-    from robcompose.compose.assets import open_recipe_library
-    from robcompose.crops.library import INDEX_NAME
-
-    library = open_recipe_library(recipe)
-    for type_name in recipe.robot_types:
-        for record in library.select(robot_type=type_name):
-            path = library.path_of(record)
-            try:
-                with path.open("rb") as f:
-                    header = read_header(f.read(4096))
-            except FileNotFoundError:
-                raise LibraryError(
-                    f"crop {record.id!r} of {library.root / INDEX_NAME} has no file", where=path
-                ) from None
-            except OSError as exc:
-                raise LibraryError(f"cannot read crop: {exc.strerror}", where=path) from exc
-            if header is not None and not header.alpha:
-                raise LibraryError("crop is not an RGBA PNG (no alpha channel)", where=path)
-
-
-def check_robots_fit(recipe: Recipe) -> None:
-    """Refuse ``robots_per_image`` minimums that can never fit the frame.
-
-    Visible pixels of different robots are disjoint, and every placed robot keeps at least
-    ``v`` of its pixels visible (``min_visible_fraction``; without truncation also
-    ``1 - max_occlusion``). The smallest robot has ``fill * size_min**2`` pixels, ``fill``
-    the smallest mask-pixels / longest-side**2 over the type's crops. So ``min`` robots
-    need at least ``min * v * that`` frame pixels (a necessary condition only)."""
-
-    v = recipe.min_visible_fraction
-    if not recipe.allow_truncation:
-        v = max(v, 1.0 - recipe.max_occlusion)
-    width, height = recipe.image_size
-    lo = recipe.robots_per_image[0]
-    # fill <= 1: when even full squares would fit, no crop needs to be read.
-    if lo * v * min(t.size_px[0] for t in recipe.robot_types.values()) ** 2 <= width * height:
-        return
-    assets = Assets(recipe)
-    smallest = math.inf
-    for type_name, spec in recipe.robot_types.items():
-        fill = math.inf
-        for record in assets.library.select(robot_type=type_name):
-            if spec.identities and record.identity not in spec.identities:
-                continue
-            crop = assets.crop(record.id)
-            pixels = int(np.count_nonzero(crop.premultiplied[..., 3] > crop.alpha_threshold))
-            fill = min(fill, pixels / max(record.width, record.height) ** 2)
-        smallest = min(smallest, fill * spec.size_px[0] ** 2)
-    need = lo * v * smallest
-    if need > width * height:
-        raise RecipeError(
-            f"{recipe.robots_per_image[0]} robots per image need at least {need:.0f} visible "
-            f"pixels, more than the {width}x{height} frame has (fewer robots or smaller sizes)",
-            where="robots_per_image",
-        )
+def _finish_exports(exporters: list[Exporter]) -> dict[str, RobcomposeError]:
+    """Finish every export (COCO first). An extra export that fails on its own settings at
+    the end (a stage-2 quota the data cannot meet) is left out instead of losing the whole
+    rendered run: its folder is removed, the rest of the dataset is kept, and the failure is
+    returned for the user to retry with ``robcompose export``. COCO failing fails the run."""
+    failures: dict[str, RobcomposeError] = {}
+    for i, exporter in enumerate(exporters):
+        try:
+            exporter.__exit__(None, None, None)
+        except RobcomposeError as exc:
+            if exporter.name == "coco":
+                for rest in exporters[i + 1 :]:
+                    rest.__exit__(type(exc), exc, exc.__traceback__)
+                raise
+            failures[exporter.name] = exc
+            shutil.rmtree(exporter.out_dir, ignore_errors=True)
+    return failures
 
 
 def _write_manifest(
     root: Path, recipe: Recipe, info: DatasetInfo, counts: Counts, plans_part: Path
 ) -> None:
-    """manifest.json with sorted keys; ``plans`` holds one image's plan per line, streamed."""
-    head: dict[str, Any] = {
-        "counts": counts.to_json(),
-        "dataset_info": info.to_json(),
-        "format": MANIFEST_FORMAT,
-    }
-    tail: dict[str, Any] = {
-        "recipe": recipe_record(recipe),
-        "robcompose_version": __version__,
-        "seed": recipe.seed,
-    }
-    with (root / MANIFEST_NAME).open("w", encoding="utf-8") as f:
-        f.write(json.dumps(head, sort_keys=True, indent=1)[:-2] + ',\n "plans": [')
-        _copy_array(plans_part, f)
-        f.write("],\n" + json.dumps(tail, sort_keys=True, indent=1)[2:])
-        f.write("\n")
-
-
-def _copy_array(part: Path, out: IO[str]) -> None:
-    first = True
-    with part.open("r", encoding="utf-8") as f:
-        for line in f:
-            out.write(("\n  " if first else ",\n  ") + line.rstrip("\n"))
-            first = False
-    out.write("\n ")
+    """manifest.json of the run; ``plans`` streamed from the assembly's plans part file."""
+    with plans_part.open("r", encoding="utf-8") as lines:
+        write_manifest(
+            root,
+            dataset_info=info,
+            counts=counts.to_json(),
+            recipe=recipe_record(recipe),
+            seed=recipe.seed,
+            version=__version__,
+            plan_lines=lines,
+        )
 
 
 def read_plan(dataset: str | Path, index: int) -> ImagePlan:
     """The plan of image ``index`` from a dataset's manifest (to reproduce one image)."""
-    from robcompose.export.coco import read_manifest
-
-    manifest = read_manifest(dataset)
-    for plan in manifest.get("plans", []):
-        if int(plan["index"]) == index:
-            return ImagePlan.from_json(plan)
-    raise OutputError(f"no image {index} in the manifest", where=Path(dataset) / MANIFEST_NAME)
+    return ImagePlan.from_json(read_plan_record(dataset, index))

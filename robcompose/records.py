@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 CropMethod = Literal["auto", "manual"]
@@ -147,8 +148,9 @@ class Sample:
     """One composited frame and its labels.
 
     ``index`` is the image's position in the run (0-based; what its generators derive
-    from); ``file_name`` is relative to the dataset's ``images/`` folder
-    (``train/000007.jpg``); ``background`` names the background source and file.
+    from); ``file_name`` is the frame's bare name (``000007.jpg``), the frame lying in
+    ``DATASET/images/<split>/`` (:func:`robcompose.dataset.image_path`); ``background``
+    names the background source and file.
     """
 
     index: int
@@ -165,3 +167,5 @@ class Sample:
             raise ValueError(f"Sample.index must be >= 0, got {self.index}")
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"Sample size must be positive, got {self.width}x{self.height}")
+        if not self.file_name or Path(self.file_name).name != self.file_name:
+            raise ValueError(f"Sample.file_name must be a bare file name, got {self.file_name!r}")

@@ -16,8 +16,10 @@ from test_export_tfrecord import check_example, examples_by_id
 from test_export_yolo import check_yolo_export, check_yolo_obb_export
 
 from robcompose.cli import main
+from robcompose.dataset import annotation_file
+from robcompose.errors import RecipeError
 from robcompose.export import EXPORTERS
-from robcompose.export.coco import annotation_file
+from robcompose.export.existing import export_dataset
 from robcompose.records import Sample
 
 
@@ -44,7 +46,7 @@ def check_tfrecord_export(built: Built, folder: Path) -> None:
         examples = examples_by_id(folder, split)
         assert sorted(examples) == sorted(coco.getImgIds())
         for image_id, ex in examples.items():
-            check_example(built, coco, image_id, ex)
+            check_example(built, coco, split, image_id, ex)
 
 
 def check_stage2(built: Built, folder: Path) -> None:
@@ -121,6 +123,10 @@ def test_unknown_format_lists_the_valid_ones(
     for name in EXPORTERS:
         assert name in err
     assert not (built.root / "voc").exists()
+    # The library names its parameter; only the CLI knows the flag.
+    with pytest.raises(RecipeError) as info:
+        export_dataset(built.root, ["voc"])
+    assert info.value.where == "formats"
 
 
 def test_not_a_dataset_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -160,9 +166,9 @@ def test_failure_leaves_the_dataset_untouched(
     built: Built, capsys: pytest.CaptureFixture[str]
 ) -> None:
     sample: Sample = built.samples[1]
-    (built.root / "images" / sample.file_name).unlink()  # a frame went missing
+    (built.root / "images" / sample.split / sample.file_name).unlink()  # a frame went missing
     assert run("export", built.root, "--format", "yolo", "--format", "tfrecord") == 1
-    assert sample.file_name.split("/")[-1] in capsys.readouterr().err
+    assert sample.file_name in capsys.readouterr().err
     assert not (built.root / "yolo").exists()
     assert not (built.root / "tfrecord").exists()
     assert not list(built.root.glob(".export-*"))

@@ -19,20 +19,19 @@ from pycocotools import mask as mask_utils
 from robcompose.cli import main
 from robcompose.compose import blend
 from robcompose.compose.assets import Assets
-from robcompose.compose.camera import (
-    apply_homography,
-    floor_heading,
-    floor_position,
-    homography_from_points,
-)
+from robcompose.compose.calibration import CollinearMarks, homography_from_points
+from robcompose.compose.camera import apply_homography, floor_heading, floor_position
 from robcompose.compose.decoys import open_decoys
-from robcompose.compose.plan import ImagePlan, Planner
+from robcompose.compose.plan import ImagePlan
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
+from robcompose.dataset import image_path
 from robcompose.errors import RecipeError
 from robcompose.geometry import homography_jacobian
 from robcompose.images import Image, encode_image, write_image
+from robcompose.preflight import check_recipe
 from robcompose.realism import DecoySpec
-from robcompose.recipe import check_recipe_assets, parse_recipe
+from robcompose.recipe import parse_recipe
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 COCO_REAL = REALDATA / "coco2017-ccby"
@@ -292,7 +291,7 @@ def test_decoy_errors_name_the_field(tmp_path: Path) -> None:
     assert err.value.where == "decoys.annotations"
     data = arrow_recipe(tmp_path, decoys={"annotations": "missing.json", "images": "x"})
     with pytest.raises(RecipeError) as err:
-        check_recipe_assets(recipe_from(tmp_path, data))
+        check_recipe(recipe_from(tmp_path, data))
     assert err.value.where == "decoys.annotations"
 
 
@@ -788,7 +787,7 @@ def test_floor_mask_restricts_placement_through_the_window(tmp_path: Path) -> No
         robots_per_image=[2, 3],
     )
     recipe = recipe_from(tmp_path, data)
-    check_recipe_assets(recipe)
+    check_recipe(recipe)
     assets = Assets(recipe)
     planner = Planner(assets)
     for i in range(15):
@@ -817,8 +816,9 @@ def test_homography_from_points_recovers_a_known_camera() -> None:
     got = homography_from_points(image, floor)
     for p in [(10.0, 70.0), (90.0, 5.0)]:
         assert np.allclose(apply_homography(got, *p), apply_homography(h, *p), atol=1e-6)
-    with pytest.raises(ValueError, match="collinear"):
+    with pytest.raises(CollinearMarks, match="collinear") as err:
         homography_from_points([*image[:3], (0.0, 0.0)], [(0, 0), (1, 1), (2, 2), (0, 5)])
+    assert (err.value.side, err.value.marks) == ("floor", (0, 1, 2))
 
 
 def test_homography_scale_matches_measured_square() -> None:
@@ -941,7 +941,7 @@ def test_camera_recipe_errors_name_the_field(tmp_path: Path) -> None:
     collinear = [[[0, 0], [0, 0]], [[1, 1], [1, 1]], [[2, 2], [2, 2]], [[0, 5], [0, 5]]]
     data["backgrounds"][0]["camera"]["points"] = collinear
     with pytest.raises(RecipeError) as err:
-        check_recipe_assets(recipe_from(tmp_path, data))
+        check_recipe(recipe_from(tmp_path, data))
     assert err.value.where == "backgrounds.0.camera.points"
 
 
@@ -1003,7 +1003,7 @@ def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> Non
     frame, sample = render_image(recipe, 5)
     assert samples[5] == sample  # truncated flags etc. survive the COCO round trip
     assert all(inst.truncated is not None for inst in sample.instances)
-    on_disk = (tmp_path / "one" / "images" / sample.file_name).read_bytes()
+    on_disk = (image_path(tmp_path / "one", sample.split, sample.file_name)).read_bytes()
     assert on_disk == encode_image(frame, ".png")  # image 5 alone equals image 5 of the run
 
 
@@ -1239,7 +1239,7 @@ def test_posed_camera_in_a_recipe(tmp_path: Path) -> None:
         robot_types={"arrow": {"size_px": [60, 90], "physical": {"size_cm": [40, 50]}}},
     )
     recipe = recipe_from(tmp_path, data)
-    check_recipe_assets(recipe)
+    check_recipe(recipe)
     plan = Planner(Assets(recipe)).plan(0)
     for r in plan.robots:
         assert r.floor is not None
@@ -1257,7 +1257,7 @@ def test_example_recipe_parses() -> None:
     from robcompose.recipe import load_recipe
 
     path = Path(__file__).resolve().parents[1] / "recipes" / "realism.yaml"
-    recipe = load_recipe(path, check_assets=False)
+    recipe = load_recipe(path)
     assert recipe.blending is not None
     assert recipe.shadows is not None
     assert recipe.allow_truncation
