@@ -23,6 +23,7 @@ from pycocotools.coco import COCO
 
 from robcompose.cli import main
 from robcompose.crops.library import CropLibrary, NewCrop
+from robcompose.dataset import image_path
 from robcompose.errors import InputError
 from robcompose.pipeline import generate
 from robcompose.report import coverage_warnings, scan_library, write_report
@@ -257,11 +258,13 @@ def _real_coco(dataset: Path, tmp: Path, *, blur: float, box_scale: float) -> Pa
     (Gaussian sigma, px), boxes scaled by ``box_scale`` about their corner."""
     data = json.loads((dataset / "annotations" / "instances_train.json").read_text())
     val = json.loads((dataset / "annotations" / "instances_val.json").read_text())
+    split_of = {im["file_name"]: "train" for im in data["images"]}
+    split_of.update({im["file_name"]: "val" for im in val["images"]})
     data["images"] += val["images"]
     data["annotations"] += val["annotations"]
     (tmp / "real").mkdir(exist_ok=True)
     for im in data["images"]:
-        frame = cv2.imread(str(dataset / "images" / im["file_name"]))
+        frame = cv2.imread(str(image_path(dataset, split_of[im["file_name"]], im["file_name"])))
         if blur:
             frame = cv2.GaussianBlur(frame, (0, 0), blur)
         name = Path(im["file_name"]).name

@@ -27,6 +27,8 @@ import pytest
 pytest.importorskip("matplotlib")
 sync_api = pytest.importorskip("playwright.sync_api")
 
+from robcompose.crops.library import CropLibrary  # noqa: E402
+from robcompose.dataset import image_path  # noqa: E402
 from robcompose.demo import builtin_path  # noqa: E402
 from robcompose.pipeline import generate  # noqa: E402
 from robcompose.recipe import load_recipe  # noqa: E402
@@ -51,7 +53,7 @@ pytestmark = [
 ]
 
 
-def _open(report: Path, shot: Path) -> dict[str, Any]:
+def _open(report: Path, shot: Path, sections: dict[str, int]) -> dict[str, Any]:
     """Open ``report/index.html`` in chromium; what it logged and how its images loaded."""
     seen: dict[str, Any] = {"console": [], "page": [], "failed": []}
     with sync_api.sync_playwright() as p:
@@ -78,13 +80,20 @@ def _open(report: Path, shot: Path) -> dict[str, Any]:
                 " i.naturalWidth])"
             )
             page.screenshot(path=str(shot), full_page=True)
+            seen["sections"] = {}
+            for name, index in sections.items():
+                path = shot.with_name(f"{shot.stem}_{name}.png")
+                page.locator("section").nth(index).screenshot(path=str(path))
+                seen["sections"][name] = path
         finally:
             browser.close()
     return seen
 
 
-def _check(report: Path, shot: Path) -> None:
-    seen = _open(report, shot)
+def _check(report: Path, shot: Path, sections: dict[str, int]) -> None:
+    """Open and check the page; in docs mode copy the named sections' screenshots (by
+    section position) to docs/img/<shot stem>_<name>.png at 60 %."""
+    seen = _open(report, shot, sections)
     assert seen["console"] == []
     assert seen["page"] == []
     assert seen["failed"] == []
@@ -95,10 +104,11 @@ def _check(report: Path, shot: Path) -> None:
         assert width > 0, src
     if os.environ.get("ROBCOMPOSE_DOCS_SCREENSHOTS") == "1":
         DOCS_IMG.mkdir(parents=True, exist_ok=True)
-        image = cv2.imread(str(shot))
-        # Docs show the page at 60 % to keep the PNGs small.
-        small = cv2.resize(image, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA)
-        cv2.imwrite(str(DOCS_IMG / shot.name), small)
+        for path in seen["sections"].values():
+            image = cv2.imread(str(path))
+            # Docs show sections at 60 % to keep the PNGs small.
+            small = cv2.resize(image, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA)
+            cv2.imwrite(str(DOCS_IMG / path.name), small, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def test_dataset_report_in_chromium(tmp_path: Path) -> None:
@@ -109,7 +119,7 @@ def test_dataset_report_in_chromium(tmp_path: Path) -> None:
     camera = tmp_path / "camera"
     camera.mkdir()
     for im in coco["images"]:
-        frame = cv2.imread(str(tmp_path / "ds" / "images" / im["file_name"]))
+        frame = cv2.imread(str(image_path(tmp_path / "ds", "train", im["file_name"])))
         im["file_name"] = Path(im["file_name"]).name
         cv2.imwrite(str(camera / im["file_name"]), cv2.GaussianBlur(frame, (0, 0), 2.0))
     for ann in coco["annotations"]:
@@ -117,11 +127,24 @@ def test_dataset_report_in_chromium(tmp_path: Path) -> None:
     (camera / "camera.json").write_text(json.dumps(coco))
     numbers = write_report(tmp_path / "ds", tmp_path / "rep", real_path=camera / "camera.json")
     assert any("wrong scale" in f for f in numbers["real"]["flags"])
-    _check(tmp_path / "rep", tmp_path / "report_dataset.png")
+    # Sections: 0 summary, 1 balance, 2 headings, 3 boxes, 4 dropped, 5 sheet, 6 real.
+    _check(
+        tmp_path / "rep",
+        tmp_path / "report_dataset.png",
+        {"summary": 0, "balance": 1, "headings": 2, "sheet": 5, "real": 6},
+    )
 
 
 def test_library_report_in_chromium(tmp_path: Path) -> None:
     lib = tmp_path / "lib"
     shutil.copytree(builtin_path("demo/crops"), lib)
-    write_report(lib, tmp_path / "rep")
-    _check(tmp_path / "rep", tmp_path / "report_library.png")
+    # A hole in the coverage for the page to show: youbot/Y loses its dim-light crops.
+    library = CropLibrary.open(lib)
+    library.remove([r.id for r in library.select("youbot", "Y") if r.tags.get("light") == "dim"])
+    numbers = write_report(lib, tmp_path / "rep")
+    assert numbers["warnings"] == [
+        "missing tag: youbot/Y has no crop with light=dim; youbot/K has some",
+        "crop counts: youbot/K has 2 crops, youbot/Y only 1 (2.0x)",
+    ]
+    # Sections: 0 warnings, 1 crops, 2 headings, 3 sizes, 4 sheet.
+    _check(tmp_path / "rep", tmp_path / "report_library.png", {"crops": 1, "sheet": 4})

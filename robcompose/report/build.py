@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from robcompose.crops.library import CropLibrary
+from robcompose.dataset import annotation_file, image_path
 from robcompose.errors import InputError, OutputError
-from robcompose.export.coco import annotation_file
 from robcompose.report import figures, html, real, sheets
 from robcompose.report.dataset import DatasetScan, is_dataset, scan_dataset
 from robcompose.report.library import LibraryScan, is_library, scan_library
@@ -320,14 +320,14 @@ def _composite_items(scan: DatasetScan, k: int) -> list[tuple[Path, list[real.La
     """Up to ``k`` composites (evenly spread image ids) with their visible boxes."""
     n = sum(scan.images.values())
     ids = {round(v) + 1 for v in np.linspace(0, n - 1, min(n, k))} if n else set()
-    files: dict[int, str] = {}
+    files: dict[int, tuple[str, str]] = {}
     boxes: dict[int, list[real.Labelled]] = {i: [] for i in ids}
     for split in scan.info.splits:
         path = annotation_file(scan.root, split)
         with open_json(path) as f:
             for im in iter_array(f, "images", where=path):
                 if int(im["id"]) in ids:
-                    files[int(im["id"])] = str(im["file_name"])
+                    files[int(im["id"])] = (split, str(im["file_name"]))
         with open_json(path) as f:
             names = {int(c["id"]): str(c["name"]) for c in iter_array(f, "categories", where=path)}
         with open_json(path) as f:
@@ -336,7 +336,7 @@ def _composite_items(scan: DatasetScan, k: int) -> list[tuple[Path, list[real.La
                     x, y, w, h = (float(v) for v in ann["bbox"])
                     name = names.get(int(ann["category_id"]), "")
                     boxes[int(ann["image_id"])].append((name, (x, y, w, h)))
-    return [(scan.root / "images" / files[i], boxes[i]) for i in sorted(files)]
+    return [(image_path(scan.root, *files[i]), boxes[i]) for i in sorted(files)]
 
 
 def _real_section(

@@ -22,14 +22,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from robcompose.dataset import MANIFEST_FORMAT, MANIFEST_NAME, DatasetInfo, annotation_file
 from robcompose.errors import InputError
-from robcompose.export.base import DatasetInfo
-from robcompose.export.coco import (
-    MANIFEST_FORMAT,
-    MANIFEST_NAME,
-    annotation_file,
-    sample_from_coco,
-)
+from robcompose.export.coco import sample_from_coco
 from robcompose.records import Sample
 from robcompose.report.hist import Histogram
 from robcompose.report.stream import iter_array, iter_records, open_json, read_value

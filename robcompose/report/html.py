@@ -91,7 +91,9 @@ def figure(rel: str, alt: str) -> str:
 def page(title: str, sections: Sequence[tuple[str, str]]) -> str:
     """The whole page: a title, a table of contents and ``(heading, html)`` sections."""
     toc = "".join(f'<li><a href="#s{i}">{esc(h)}</a></li>' for i, (h, _) in enumerate(sections))
-    body = "".join(f'<h2 id="s{i}">{esc(h)}</h2>{s}' for i, (h, s) in enumerate(sections))
+    body = "".join(
+        f'<section id="s{i}"><h2>{esc(h)}</h2>{s}</section>' for i, (h, s) in enumerate(sections)
+    )
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         # An empty icon: the browser asks for no favicon.ico (no failed request offline).

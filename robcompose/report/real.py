@@ -143,6 +143,11 @@ def real_sources(path: Path) -> list[tuple[Path, list[Labelled]]]:
             except (KeyError, TypeError, ValueError) as exc:
                 raise InputError(f"bad annotation record: {exc!r}", where=path) from exc
     roots = [path.parent, path.parent / "images", path.parent.parent / "images"]
+    if path.stem.startswith("instances_"):
+        # A COCO pair in the 2017 layout: annotations/instances_<split>.json with its frames
+        # in images/<split>/ (robcompose's own datasets) or <split>/ (train2017/).
+        split = path.stem[len("instances_") :]
+        roots += [path.parent.parent / "images" / split, path.parent.parent / split]
     out = []
     for iid, name in chosen.items():
         found = next((r / name for r in roots if (r / name).is_file()), None)

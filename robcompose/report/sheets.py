@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from robcompose.crops.library import CropLibrary
+from robcompose.dataset import image_path
 from robcompose.errors import RobcomposeError
 from robcompose.geometry import heading_to_vector
 from robcompose.images import Image, read_image, write_image
@@ -24,12 +25,12 @@ CELL = 112
 def dataset_sheet(
     root: Path, samples: Sequence[Sample], categories: tuple[str, ...], out: Path
 ) -> tuple[Path | None, list[str]]:
-    """Frames of ``samples`` (``root/images/<file_name>``) with boxes, labels and heading
-    arrows drawn (:func:`robcompose.preview.draw_annotations`), tiled 4 wide. Returns the
+    """Frames of ``samples`` (``root/images/<split>/<file_name>``) with boxes, labels and
+    heading arrows drawn (:func:`robcompose.preview.draw_annotations`), tiled 4 wide. Returns the
     PNG (None when no frame could be read) and one warning per unreadable frame."""
     frames, warnings = [], []
     for s in samples:
-        path = root / "images" / s.file_name
+        path = image_path(root, s.split, s.file_name)
         try:
             frame = read_image(path)
         except RobcomposeError as exc:
