@@ -9,8 +9,8 @@ images, then runs in fresh processes, one at a time:
 - ``scan``: ``robcompose.report.dataset.scan_dataset`` (what ``robcompose report`` reads),
 - ``json.load``: ``json.load`` of the training split's COCO file alone,
 
-and prints each one's peak resident memory (ru_maxrss) and time, and the ratios measured in
-this run. Run with::
+and prints each one's peak resident memory (VmHWM on Linux, else ru_maxrss) and time, and the
+ratios measured in this run. Run with::
 
     nice -n 10 .venv/bin/python benchmarks/report_memory.py [--images 10000 100000]
 """
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -81,7 +82,7 @@ def write_dataset(root: Path, n: int, seed: int = 0) -> None:
         image = {
             "background_file": f"bg_{index % 50:03d}.jpg",
             "background_source": "lab",
-            "file_name": f"{split}/{index:06d}.jpg",
+            "file_name": f"{index:06d}.jpg",
             "height": 1200,
             "id": index + 1,
             "width": 1600,
@@ -102,16 +103,16 @@ def write_dataset(root: Path, n: int, seed: int = 0) -> None:
         a.close()
         i.close()
         ann_part, img_part = files[s]
+        # Streamed, so this parent stays small (its peak would not matter on Linux, where
+        # the children read VmHWM, but it keeps the benchmark light).
         with (root / "annotations" / f"instances_{s}.json").open("w") as f:
-            f.write(
-                '{"annotations": [\n'
-                + ann_part.read_text()
-                + '\n], "categories": '
-                + json.dumps(categories)
-                + ', "images": [\n'
-                + img_part.read_text()
-                + '\n], "info": {}, "licenses": []}\n'
-            )
+            f.write('{"annotations": [\n')
+            with ann_part.open() as part:
+                shutil.copyfileobj(part, f)
+            f.write('\n], "categories": ' + json.dumps(categories) + ', "images": [\n')
+            with img_part.open() as part:
+                shutil.copyfileobj(part, f)
+            f.write('\n], "info": {}, "licenses": []}\n')
         ann_part.unlink()
         img_part.unlink()
     head = {
@@ -157,10 +158,15 @@ CODE = {
 
 def peak(what: str, root: Path) -> tuple[float, float]:
     """(peak RSS MiB, seconds) of ``CODE[what]`` in a fresh process."""
+    # VmHWM (Linux): the peak of this process's own memory. ru_maxrss would do elsewhere,
+    # but on Linux it keeps the high-water mark of the forking parent across exec.
     script = (
-        "import resource, sys; sys.path.insert(0, sys.argv[2]); "
-        + CODE[what]
-        + "; print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+        "import resource, sys; sys.path.insert(0, sys.argv[2]); " + CODE[what] + "\ntry:\n"
+        " kib = next(int(l.split()[1]) for l in open('/proc/self/status')"
+        " if l.startswith('VmHWM:'))\n"
+        "except OSError:\n"
+        " kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "print(kib)"
     )
     t0 = time.perf_counter()
     out = subprocess.run(
