@@ -12,11 +12,14 @@ training, evaluation, the workbench) takes paths and the manifest from here::
 
 from __future__ import annotations
 
+import errno
 import json
-from collections.abc import Iterable, Mapping
+import os
+import shutil
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from robcompose.errors import InputError
 
@@ -170,10 +173,43 @@ def write_manifest(
     tail: dict[str, Any] = {"recipe": dict(recipe), "robcompose_version": version, "seed": seed}
     with (root / MANIFEST_NAME).open("w", encoding="utf-8") as f:
         f.write(json.dumps(head, sort_keys=True, indent=1)[:-2] + ',\n "plans": [')
-        first = True
-        for line in plan_lines:
-            f.write(("\n  " if first else ",\n  ") + line.rstrip("\n"))
-            first = False
+        write_array_lines(f, plan_lines, indent="  ")
         f.write("\n ")
         f.write("],\n" + json.dumps(tail, sort_keys=True, indent=1)[2:])
         f.write("\n")
+
+
+def write_array_lines(out: IO[str], lines: Iterable[str], *, indent: str = "") -> bool:
+    """Write JSON values given one per line (JSON-lines, as shards and parts hold them) as
+    the body of a JSON array, one value a line after ``indent``, comma-separated, streaming
+    (a million records never sit in memory). Returns whether any line was written."""
+    first = True
+    for line in lines:
+        out.write(("\n" if first else ",\n") + indent + line.rstrip("\n"))
+        first = False
+    return not first
+
+
+def split_roles(splits: Sequence[str]) -> dict[str, str]:
+    """Which split a trainer trains and validates on: ``train`` is the split named
+    ``train`` (else the first), ``val`` the split named ``val`` (else the next split, else
+    the train split), ``test`` the split named ``test`` when there is one. One rule for
+    YOLO's data.yaml and the TF OD API's pipeline.config."""
+    train = "train" if "train" in splits else splits[0]
+    others = [s for s in splits if s != train]
+    roles = {"train": train, "val": "val" if "val" in others else (others[0] if others else train)}
+    if "test" in splits:
+        roles["test"] = "test"
+    return roles
+
+
+def link_or_copy(src: str | Path, dst: str | Path) -> None:
+    """Hard-link ``src`` to ``dst`` (a frame is never re-encoded or duplicated on disk);
+    copy the bytes where the file system cannot link (another device, no hard links,
+    too many links). Other errors (no space, a missing source) are raised."""
+    try:
+        os.link(src, dst)
+    except OSError as exc:
+        if exc.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP):
+            raise
+        shutil.copyfile(src, dst)

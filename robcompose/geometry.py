@@ -77,11 +77,6 @@ def heading_to_bin(heading_deg: ArrayLike) -> NDArray[np.int64] | int:
     return int(k) if k.ndim == 0 else k
 
 
-def bin_to_heading(bin_index: ArrayLike) -> FloatArray | float:
-    """Centre of a heading bin, degrees."""
-    return normalize_heading(np.asarray(bin_index, dtype=np.float64))
-
-
 def circular_mean_deg(angles_deg: ArrayLike, weights: ArrayLike | None = None) -> float:
     """Weighted circular mean of headings, degrees in [0, 360)."""
     rad = np.deg2rad(np.asarray(angles_deg, dtype=np.float64))

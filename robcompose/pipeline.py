@@ -27,7 +27,6 @@ records the clock.
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import math
 import os
@@ -48,6 +47,7 @@ from robcompose.dataset import (
     DatasetInfo,
     annotation_file,
     is_dataset,
+    link_or_copy,
     read_manifest,
     read_plan_record,
     write_manifest,
@@ -358,15 +358,6 @@ def _remove_stale_parts(partial: Path) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
-def _link_or_copy(src: str | Path, dst: str | Path) -> None:
-    try:
-        os.link(src, dst)
-    except OSError as exc:
-        if exc.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP):
-            raise
-        shutil.copyfile(src, dst)  # a file system without hard links
-
-
 def _link_shard_files(folder: Path, root: Path) -> None:
     """Hard-link every file a shard wrote for the dataset (its frames, the files exports
     made in the worker: YOLO labels and links, stage-2 crops) to the same place under
@@ -379,7 +370,7 @@ def _link_shard_files(folder: Path, root: Path) -> None:
         target = os.path.join(root, os.path.relpath(dirpath, top))
         os.makedirs(target, exist_ok=True)
         for name in sorted(names):
-            _link_or_copy(os.path.join(dirpath, name), os.path.join(target, name))
+            link_or_copy(os.path.join(dirpath, name), os.path.join(target, name))
 
 
 def _iter_shard_samples(

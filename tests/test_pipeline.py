@@ -148,9 +148,16 @@ def test_refuses_non_empty_output_and_overwrites(recipe: Recipe, tmp_path: Path)
     with pytest.raises(OutputError, match="--overwrite"):
         generate(recipe, out, workers=1, count=2, progress=False)
     assert (out / "keep.txt").read_text() == "mine"
-    generate(recipe, out, workers=1, count=2, overwrite=True, progress=False)
-    assert not (out / "keep.txt").exists()
-    assert (out / "manifest.json").is_file()
+    # overwrite replaces only a robcompose dataset, never a folder of the user's own files.
+    with pytest.raises(OutputError, match="not a robcompose dataset"):
+        generate(recipe, out, workers=1, count=2, overwrite=True, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    (out / "keep.txt").unlink()
+    generate(recipe, out, workers=1, count=2, progress=False)
+    first = (out / "manifest.json").read_bytes()
+    generate(recipe, out, workers=1, count=3, overwrite=True, progress=False)
+    assert (out / "manifest.json").read_bytes() != first
+    assert len(json.loads((out / "manifest.json").read_text())["plans"]) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
 
 

@@ -70,8 +70,9 @@ class Exporter(ABC):
         raise NotImplementedError(f"{self.name} has no per-sample parts")
 
     def _accept_in_order(self, sample: Sample) -> None:
-        """Parent-side checks of one sample handed to :meth:`add_part`: indices strictly
-        increasing (records and ids follow image order) and a split of the dataset's."""
+        """Parent-side checks of one sample handed to :meth:`add` / :meth:`add_part`:
+        indices strictly increasing (records and ids follow image order) and a split of the
+        dataset's."""
         if sample.index <= self._last_index:
             raise ValueError(
                 f"samples must arrive in increasing index order, got {sample.index} "

@@ -40,6 +40,7 @@ from robcompose.dataset import (
     annotation_file,
     load_json_object,
     read_dataset_info,
+    write_array_lines,
 )
 from robcompose.errors import InputError
 from robcompose.export.base import Exporter
@@ -69,14 +70,11 @@ class COCOExporter(Exporter):
         self._images: dict[str, IO[str]] = {}
         self._annotations: dict[str, IO[str]] = {}
         self._next_annotation_id = 1
-        self._last_index = -1
 
     def _part(self, split: str, kind: str) -> Path:
         return self.out_dir / f".instances_{split}.{kind}.jsonl.part"
 
     def _open(self, split: str) -> None:
-        if split not in self.info.splits:
-            raise ValueError(f"sample split {split!r} is not one of {self.info.splits}")
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._images[split] = self._part(split, "images").open("w", encoding="utf-8")
         self._annotations[split] = self._part(split, "annotations").open("w", encoding="utf-8")
@@ -84,15 +82,10 @@ class COCOExporter(Exporter):
     def add(self, sample: Sample, part: bytes | None = None) -> None:
         """Append the sample's records: ``part`` when a worker built them
         (:meth:`shard_part`), else built here."""
-        if sample.index <= self._last_index:
-            # Ids are assigned in image order; out-of-order input would break determinism.
-            raise ValueError(
-                f"samples must arrive in increasing index order, got {sample.index} "
-                f"after {self._last_index}"
-            )
+        # Ids are assigned in image order; out-of-order input would break determinism.
+        self._accept_in_order(sample)
         if part is None:
             part = self.shard_part(sample)
-        self._last_index = sample.index
         if sample.split not in self._images:
             self._open(sample.split)
         # split("\n"), not splitlines(): ensure_ascii=False leaves U+2028 and friends raw.
@@ -194,14 +187,10 @@ class COCOExporter(Exporter):
 
 
 def _copy_lines(part: Path, out: IO[str]) -> None:
-    """Copy a JSON-lines file into a JSON array body, comma-separated, one record a line."""
-    first = True
+    """Copy a JSON-lines part file into a JSON array body, one record a line."""
     with part.open("r", encoding="utf-8") as f:
-        for line in f:
-            out.write(("\n" if first else ",\n") + line.rstrip("\n"))
-            first = False
-    if not first:
-        out.write("\n")
+        if write_array_lines(out, f):
+            out.write("\n")
 
 
 def _counts_str(counts: str | bytes | Any) -> str:

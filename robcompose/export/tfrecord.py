@@ -31,6 +31,7 @@ from typing import IO, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, PositiveInt, model_validator
 
+from robcompose.dataset import split_roles
 from robcompose.errors import InputError, OptionalDependencyError, OutputError
 from robcompose.export.base import DatasetInfo, Exporter
 from robcompose.geometry import BoxFormat, convert_boxes, normalize_boxes
@@ -445,13 +446,6 @@ def label_map_text(info: DatasetInfo) -> str:
     return "\n".join(items)
 
 
-def _train_eval_splits(splits: Sequence[str]) -> tuple[str, str]:
-    train = "train" if "train" in splits else splits[0]
-    others = [s for s in splits if s != train]
-    evaluate = "val" if "val" in others else (others[0] if others else train)
-    return train, evaluate
-
-
 def pipeline_config_text(
     info: DatasetInfo,
     options: TFRecordOptions,
@@ -466,7 +460,8 @@ def pipeline_config_text(
     random horizontal and vertical flips and SSD random crop. Paths are relative to the
     dataset folder: run the OD API from there (or edit them).
     """
-    train, evaluate = _train_eval_splits(info.splits)
+    roles = split_roles(info.splits)
+    train, evaluate = roles["train"], roles["val"]
     label_map = f"{FOLDER}/{LABEL_MAP_NAME}"
     if options.fine_tune_checkpoint:
         checkpoint = (

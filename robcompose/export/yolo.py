@@ -32,7 +32,6 @@ split), ``val:`` the split named ``val`` (else the next split, else the train sp
 
 from __future__ import annotations
 
-import os
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,6 +42,7 @@ import yaml
 from pycocotools import mask as mask_utils
 from pydantic import BaseModel, ConfigDict
 
+from robcompose.dataset import link_or_copy, split_roles
 from robcompose.errors import InputError, OutputError
 from robcompose.export.base import Exporter
 from robcompose.geometry import BoxFormat, convert_boxes, mask_to_oriented_box
@@ -60,16 +60,6 @@ class YOLOOptions(BaseModel):
 
     images: Literal["link", "copy"] = "link"
     """``link``: hard links (copies where the file system refuses); ``copy``: always copy."""
-
-
-def split_roles(splits: Sequence[str]) -> dict[str, str]:
-    """data.yaml's ``train`` / ``val`` (/ ``test``) -> dataset split name."""
-    train = "train" if "train" in splits else splits[0]
-    others = [s for s in splits if s != train]
-    roles = {"train": train, "val": "val" if "val" in others else (others[0] if others else train)}
-    if "test" in splits:
-        roles["test"] = "test"
-    return roles
 
 
 def _fmt(values: Sequence[float]) -> str:
@@ -131,12 +121,9 @@ class _UltralyticsExporter(Exporter):
             raise OutputError("two frames of the split have the same file name", where=dst)
         dst.parent.mkdir(parents=True, exist_ok=True)
         if self._opts.images == "link":
-            try:
-                os.link(src, dst)
-                return
-            except OSError:
-                pass  # another file system, or links not allowed: copy the bytes instead
-        shutil.copyfile(src, dst)
+            link_or_copy(src, dst)
+        else:
+            shutil.copyfile(src, dst)
 
     def close(self) -> None:
         for split in self.info.splits:
