@@ -7,12 +7,15 @@ Arrays are ``uint8``; colour images are BGR (OpenCV order) ``(H, W, 3)``, with a
 from __future__ import annotations
 
 import functools
+import io
 import os
 import struct
 import tempfile
+import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -40,120 +43,78 @@ larger one is refused from its header, before any pixel buffer is allocated."""
 
 @dataclass(frozen=True)
 class ImageHeader:
-    """What a PNG or JPEG header says: size in pixels as displayed (after the EXIF
-    orientation), whether it stores alpha (PNG colour types 4 and 6, or a ``tRNS``
-    transparency chunk) and whether it is grey (PNG colour types 0 and 4, one-component
-    JPEG)."""
+    """What an image file's header says: size in pixels as displayed (after the EXIF
+    orientation, which OpenCV applies when decoding in colour or grey), whether it stores
+    alpha (an alpha band or a PNG ``tRNS`` transparency), whether it is grey (one band),
+    its EXIF orientation (1-8, 1 = as stored) and Pillow's format name (``PNG``, ``JPEG``)."""
 
     width: int
     height: int
     alpha: bool
     grey: bool = False
+    orientation: int = 1
+    format: str = ""
+
+
+_ALPHA_MODES = frozenset({"RGBA", "RGBa", "LA", "La", "PA"})
+_GREY_MODES = frozenset({"1", "L", "LA", "La", "I", "I;16", "I;16B", "I;16L", "F"})
+_ORIENTATION_TAG = 0x0112
 
 
 def read_header(data: bytes) -> ImageHeader | None:
-    """Parse the header at the start of a PNG or JPEG file (the first 64 KiB suffice);
-    None for other formats or when the size is not within ``data``."""
-    # Decoding applies the EXIF orientation (read_image): 5-8 turn the frame by 90 degrees.
-    turned = exif_orientation(data) >= 5
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 26:
-        width, height = struct.unpack(">II", data[16:24])
-        colour_type = data[25]
-        idat = data.find(b"IDAT")
-        trns = data.find(b"tRNS", 0, idat if idat >= 0 else len(data))
-        w, h = (height, width) if turned else (width, height)
-        return ImageHeader(w, h, colour_type in (4, 6) or trns >= 0, colour_type in (0, 4))
-    if data[:2] == b"\xff\xd8":
-        size = _jpeg_size(data)
-        if size is None:
-            return None
-        w, h, components = size
-        w, h = (h, w) if turned else (w, h)
-        return ImageHeader(w, h, False, components == 1)
-    return None
+    """The header of the image whose file starts with ``data`` (64 KiB suffice for the
+    formats OpenCV reads), parsed by Pillow without decoding a pixel; None when Pillow
+    cannot identify it from these bytes. Pillow, not hand-written marker parsers: it
+    reads every format's header, EXIF included, as the format's own library does."""
+    from PIL import Image as PILImage
+    from PIL import UnidentifiedImageError
+
+    try:
+        with warnings.catch_warnings():
+            # Our own limit (check_pixel_limit) decides, not Pillow's bomb warning.
+            warnings.simplefilter("ignore", PILImage.DecompressionBombWarning)
+            with PILImage.open(io.BytesIO(data)) as im:
+                width, height = im.size
+                mode, fmt = im.mode, str(im.format or "")
+                alpha = mode in _ALPHA_MODES or "transparency" in im.info
+                orientation = _pil_orientation(im)
+    except PILImage.DecompressionBombError:
+        # Pillow refuses above twice its own limit (~358 MP), far above ours: say so.
+        return ImageHeader(MAX_IMAGE_PIXELS + 1, 1, False)
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, struct.error):
+        return None
+    if orientation >= 5:  # 5-8 turn the frame by 90 degrees for display
+        width, height = height, width
+    return ImageHeader(width, height, alpha, mode in _GREY_MODES, orientation, fmt)
+
+
+def _pil_orientation(im: Any) -> int:
+    """EXIF Orientation of an opened (not loaded) Pillow image; 1 when absent or unreadable."""
+    if im.format == "PNG" and "exif" not in im.info:
+        return 1  # getexif() would decode the pixels to look for an eXIf chunk after them
+    try:
+        value = im.getexif().get(_ORIENTATION_TAG, 1)
+    except (OSError, ValueError, SyntaxError, KeyError, TypeError, struct.error):
+        return 1
+    return value if isinstance(value, int) and 1 <= value <= 8 else 1
 
 
 def exif_orientation(data: bytes) -> int:
-    """The EXIF Orientation (1-8; 1 = as stored) of a JPEG (APP1), PNG (``eXIf`` chunk),
-    TIFF (its first IFD) or WebP (``EXIF`` chunk) from its first bytes; 1 when there is
-    none or it cannot be read. OpenCV applies it when decoding in colour or grey mode."""
-    if data[:2] == b"\xff\xd8":
-        return jpeg_orientation(data)
-    if data[:8] == b"\x89PNG\r\n\x1a\n":
-        i = 8
-        while i + 8 <= len(data):
-            (length,) = struct.unpack(">I", data[i : i + 4])
-            kind = data[i + 4 : i + 8]
-            if kind == b"eXIf":
-                return _tiff_orientation(data[i + 8 : i + 8 + length])
-            if kind in (b"IDAT", b"IEND"):
-                break
-            i += 12 + length
-        return 1
-    if data[:4] in (b"II*\x00", b"MM\x00*"):
-        return _tiff_orientation(data)
-    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
-        i = 12
-        while i + 8 <= len(data):
-            kind, length = data[i : i + 4], struct.unpack("<I", data[i + 4 : i + 8])[0]
-            if kind == b"EXIF":
-                payload = data[i + 8 : i + 8 + length]
-                return _tiff_orientation(payload.removeprefix(b"Exif\x00\x00"))
-            i += 8 + length + (length & 1)
-        return 1
-    return 1
+    """The EXIF Orientation (1-8; 1 = as stored) of the image file starting with ``data``
+    (JPEG APP1, PNG eXIf, TIFF, WebP); 1 when there is none or it cannot be read."""
+    header = read_header(data)
+    return 1 if header is None else header.orientation
 
 
-def jpeg_orientation(data: bytes) -> int:
-    """The EXIF Orientation (1-8; 1 = as stored) of a JPEG from its first bytes; 1 when
-    there is none or it cannot be read."""
-    i = 2
-    while i + 4 <= len(data) and data[i] == 0xFF:
-        marker, length = data[i + 1], struct.unpack(">H", data[i + 2 : i + 4])[0]
-        if marker == 0xE1 and data[i + 4 : i + 10] == b"Exif\x00\x00":
-            return _tiff_orientation(data[i + 10 : i + 2 + length])
-        if marker in (0xDA, 0xD9):  # image data starts: no EXIF before it
-            break
-        i += 2 + length
-    return 1
-
-
-def _tiff_orientation(tiff: bytes) -> int:
-    order = {b"II": "<", b"MM": ">"}.get(tiff[:2])
-    if order is None or len(tiff) < 8:
-        return 1
-    ifd = struct.unpack(order + "I", tiff[4:8])[0]
-    if ifd + 2 > len(tiff):
-        return 1
-    (count,) = struct.unpack(order + "H", tiff[ifd : ifd + 2])
-    for k in range(count):
-        entry = tiff[ifd + 2 + 12 * k : ifd + 14 + 12 * k]
-        if len(entry) < 12:
-            break
-        tag, kind = struct.unpack(order + "HH", entry[:4])
-        if tag == 0x0112 and kind == 3:  # Orientation, SHORT
-            value = struct.unpack(order + "H", entry[8:10])[0]
-            return value if 1 <= value <= 8 else 1
-    return 1
-
-
-def _jpeg_size(data: bytes) -> tuple[int, int, int] | None:
-    """Width, height and number of colour components from a JPEG's first SOF marker (None
-    if not within ``data``)."""
-    i = 2
-    while i + 9 < len(data):
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        length = struct.unpack(">H", data[i + 2 : i + 4])[0]
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-            return w, h, data[i + 9] if i + 9 < len(data) else 3
-        i += 2 + length
-    return None
+def is_truncated(head: bytes, tail: bytes) -> bool:
+    """Whether a PNG or JPEG file (told by its first bytes ``head``, whatever its name) is
+    cut short: its end marker (PNG ``IEND``, JPEG EOI) is not within its last 64 bytes
+    ``tail``. OpenCV decodes such files with a warning only. Other formats: False."""
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        return b"IEND" not in tail[-64:]
+    if head[:2] == b"\xff\xd8":
+        return b"\xff\xd9" not in tail[-64:]
+    return False
 
 
 def check_pixel_limit(header: ImageHeader | None, where: str | Path) -> None:
@@ -196,9 +157,10 @@ def read_image(
     header = read_header(data[: 1 << 16].tobytes())
     check_pixel_limit(header, p)
     if recording:
-        head = data[: 1 << 16].tobytes()
         check_recording(
-            p, orientation=exif_orientation(head), grey=header is not None and header.grey
+            p,
+            orientation=1 if header is None else header.orientation,
+            grey=header is not None and header.grey,
         )
     if opaque and header is not None and header.alpha:
         _check_opaque(p, data)
@@ -208,7 +170,7 @@ def read_image(
         raise InputError(f"cannot decode image: {exc.err or exc}", where=p) from exc
     if image is None:
         raise InputError("cannot decode image (corrupt, truncated or not an image)", where=p)
-    if _is_truncated(p, data):
+    if is_truncated(data[:8].tobytes(), data[-64:].tobytes()):
         raise InputError("image file is truncated", where=p)
     if recording:
         check_recording(p, stored=image)
@@ -266,17 +228,6 @@ def _check_opaque(path: Path, data: NDArray[np.uint8]) -> None:
                 "expected: save it without alpha",
                 where=path,
             )
-
-
-def _is_truncated(path: Path, data: NDArray[np.uint8]) -> bool:
-    """OpenCV decodes truncated JPEG/PNG files with a warning only; check their end markers."""
-    suffix = path.suffix.lower()
-    if suffix in (".jpg", ".jpeg"):
-        tail = data[-64:].tobytes()
-        return b"\xff\xd9" not in tail
-    if suffix == ".png":
-        return b"IEND" not in data[-32:].tobytes()
-    return False
 
 
 def encode_image(image: Image, suffix: str, *, jpeg_quality: int = 95) -> bytes:

@@ -17,7 +17,7 @@ from composekit import base_recipe, recipe_from
 
 from robcompose.cli import main
 from robcompose.compose.assets import decode_for_size, probe_image_size
-from robcompose.images import exif_orientation, jpeg_orientation, read_image
+from robcompose.images import exif_orientation, read_image
 from robcompose.pipeline import generate
 
 
@@ -121,10 +121,44 @@ def test_exif_rotated_jpeg_is_decoded_upright(
     stored = cv2.rotate(upright, turn)
     path = tmp_path / "rotated.jpg"
     path.write_bytes(exif_rotated_jpeg(stored, orientation))
-    assert jpeg_orientation(path.read_bytes()) == orientation
+    assert exif_orientation(path.read_bytes()) == orientation
     assert probe_image_size(path) == (200, 150)
     for image in (read_image(path), decode_for_size(path, *target)):
         small = cv2.resize(image, (40, 30), interpolation=cv2.INTER_AREA).astype(float)
         ref = cv2.resize(upright, (40, 30), interpolation=cv2.INTER_AREA).astype(float)
         assert image.shape[1] > image.shape[0]
         assert np.abs(small - ref).mean() < 6.0
+
+
+def test_image_kind_is_told_by_content_not_name(tmp_path: Path) -> None:
+    """A whole PNG saved as ``photo.jpg`` is a good background (pre-flight and generate
+    agree); the same PNG cut short is refused before anything is written, whatever its name."""
+    png = png_bytes(_gradient(320, 240))
+    (tmp_path / "bg").mkdir()
+    (tmp_path / "bg" / "photo.jpg").write_bytes(png)
+    assert read_image(tmp_path / "bg" / "photo.jpg").shape == (240, 320, 3)
+    data = base_recipe(tmp_path, count=2, backgrounds=[{"name": "b", "path": "bg"}])
+    out = tmp_path / "ds"
+    generate(recipe_from(tmp_path, data), out, workers=1, progress=False)
+    assert len(list(out.glob("images/*/*"))) == 2
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "photo.jpg").write_bytes(png[: len(png) - 40])
+    data = base_recipe(tmp_path, count=2, backgrounds=[{"name": "b", "path": "cut"}])
+    with pytest.raises(Exception, match="truncated") as info:
+        generate(recipe_from(tmp_path, data), tmp_path / "ds2", workers=1, progress=False)
+    assert "photo.jpg" in str(info.value)
+    assert not (tmp_path / "ds2").exists()
+    assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
+
+
+def test_jpeg_fill_bytes_before_exif(tmp_path: Path) -> None:
+    """JPEG markers may be preceded by 0xFF fill bytes (ITU T.81 B.1.1.2): the header probe
+    still finds the EXIF orientation, so the probed size is the size decoding gives."""
+    upright = _gradient(200, 150)
+    data = exif_rotated_jpeg(cv2.rotate(upright, cv2.ROTATE_90_COUNTERCLOCKWISE), 6)
+    path = tmp_path / "filled.jpg"
+    path.write_bytes(data[:2] + b"\xff\xff\xff" + data[2:])
+    assert exif_orientation(path.read_bytes()) == 6
+    image = read_image(path)
+    assert image.shape == (150, 200, 3)
+    assert probe_image_size(path) == (200, 150)

@@ -26,6 +26,7 @@ from robcompose.images import (
     IMAGE_SUFFIXES,
     Image,
     check_pixel_limit,
+    is_truncated,
     read_header,
     read_image,
 )
@@ -137,10 +138,11 @@ def list_recipe_backgrounds(recipe: Recipe) -> dict[str, BackgroundFiles]:
 
 
 def probe_image_size(path: Path) -> tuple[int, int]:
-    """``(width, height)`` of a background image from its header, checking a JPEG/PNG is
-    complete, within :data:`~robcompose.images.MAX_IMAGE_PIXELS` and opaque (a PNG with
-    alpha is decoded to check it has no transparent pixel). Other formats are decoded in
-    full. Raises InputError naming the file."""
+    """``(width, height)`` of a background image from its header (Pillow), checking a
+    JPEG/PNG is complete (by content, whatever its name), within
+    :data:`~robcompose.images.MAX_IMAGE_PIXELS` and opaque (a PNG with alpha is decoded to
+    check it has no transparent pixel). Other formats are decoded in full. Raises
+    InputError naming the file."""
     try:
         with path.open("rb") as f:
             head = f.read(1 << 16)
@@ -152,12 +154,16 @@ def probe_image_size(path: Path) -> tuple[int, int]:
         raise InputError(f"cannot read image: {exc.strerror}", where=path) from exc
     header = read_header(head)
     check_pixel_limit(header, path)
-    end = b"IEND" if head[:1] == b"\x89" else b"\xff\xd9"
-    if header is not None and end not in tail:
+    if is_truncated(head, tail):
         raise InputError("image file is truncated", where=path)
     if header is not None and header.alpha:
         read_image(path, opaque=True)  # only transparent pixels are refused: decode to see
-    if header is None or header.width <= 0 or header.height <= 0:
+    if (
+        header is None
+        or header.format not in ("PNG", "JPEG")
+        or min(header.width, header.height) <= 0
+    ):
+        # No end marker to check (BMP, TIFF, WebP) or no header: decode to know it is whole.
         image = read_image(path, opaque=True)
         return image.shape[1], image.shape[0]
     return header.width, header.height
