@@ -22,6 +22,7 @@ from robcompose.compose.assets import Assets
 from robcompose.compose.calibration import CollinearMarks, homography_from_points
 from robcompose.compose.camera import apply_homography, floor_heading, floor_position
 from robcompose.compose.decoys import open_decoys
+from robcompose.compose.placement import FrameContexts
 from robcompose.compose.plan import ImagePlan
 from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
@@ -797,6 +798,33 @@ def test_floor_mask_restricts_placement_through_the_window(tmp_path: Path) -> No
         )
         for r in plan.robots:
             assert floor[int(r.center_y), int(r.center_x), 0] == 255
+
+
+def test_floor_mask_is_scaled_pixel_centre_aligned(tmp_path: Path) -> None:
+    """A 3x3 floor mask (only the centre cell allowed) over a 400x400 frame: frame pixel X
+    lies in mask cell floor((X + 0.5) * 3 / 400), measured at its centre, so the allowed
+    columns and rows are 133..266 (INTER_NEAREST's corner sampling gave 134..266)."""
+    folder = tmp_path / "bg_grey"
+    folder.mkdir()
+    write_image(folder / "g.png", np.full((400, 400, 3), 90, np.uint8))
+    mask = np.zeros((3, 3), np.uint8)
+    mask[1, 1] = 255
+    write_image(tmp_path / "cells.png", mask)
+    data = arrow_recipe(
+        tmp_path,
+        image_size=[400, 400],
+        backgrounds=[{"name": "grey", "path": "bg_grey", "floor_mask": "cells.png"}],
+    )
+    recipe = recipe_from(tmp_path, data)
+    context = FrameContexts(Assets(recipe)).get("grey", "g.png", 0.5, 0.5)
+    assert context is not None
+    assert context.allowed is not None
+    rows, cols = np.divmod(context.allowed, 400)
+    centre = np.arange(400) + 0.5
+    expected = np.flatnonzero(np.floor(centre * 3 / 400) == 1)
+    assert sorted(set(cols.tolist())) == expected.tolist() == list(range(133, 267))
+    assert sorted(set(rows.tolist())) == expected.tolist()
+    assert len(context.allowed) == len(expected) ** 2
 
 
 # --------------------------------------------------------------------------------------------

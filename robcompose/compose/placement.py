@@ -66,7 +66,8 @@ class FrameContexts:
             if mask is None:
                 mask = read_image(spec.floor_mask, mode="gray")
                 self._masks[source] = mask
-            scaled = cv2.resize(mask, (cw, ch), interpolation=cv2.INTER_NEAREST)
+            # Pixel-centre aligned (INTER_NEAREST samples off by half a source pixel).
+            scaled = cv2.resize(mask, (cw, ch), interpolation=cv2.INTER_NEAREST_EXACT)
             allowed = np.flatnonzero(scaled[oy : oy + out_h, ox : ox + out_w].ravel())
         camera = None
         if spec.camera is not None:
