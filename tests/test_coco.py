@@ -127,7 +127,10 @@ def test_fields_and_ids(tmp_path: Path) -> None:
         {"size": ann["segmentation"]["size"], "counts": ann["segmentation"]["counts"].encode()}
     )
     assert ann["area"] == int(m.sum())
-    assert ann["bbox"] == list(mask_to_box(m) or ())
+    # The tight box measured on the pixels (not with the mask_to_box the exporter used).
+    ys, xs = np.nonzero(m)
+    tight = [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1)]
+    assert ann["bbox"] == [*tight, float(ys.max() - ys.min() + 1)]
 
 
 def test_byte_identical(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from composekit import base_recipe, make_library, recipe_from
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pycocotools import mask as mask_utils
 
 from robcompose.compose.assets import Assets
 from robcompose.compose.plan import ImagePlan
@@ -17,6 +19,7 @@ from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
 from robcompose.compose.schedules import Schedule, cycle_pick
 from robcompose.geometry import rotated_bounds
+from robcompose.records import Instance
 
 
 @pytest.mark.parametrize("weights", [[1, 1, 1], [0.9, 0.1], [3, 1, 2, 0.5], [1]])
@@ -149,6 +152,40 @@ def test_placement_rule_holds_in_rendered_labels(tmp_path: Path) -> None:
             assert inst.amodal_bbox[0] + inst.amodal_bbox[2] <= 120
     assert dropped > 0  # the frame is too crowded for four: some were left out
     assert seen > 30
+
+
+def _mask(inst: Instance) -> np.ndarray:
+    return mask_utils.decode(inst.segmentation).astype(bool)
+
+
+def test_max_occlusion_holds_in_rendered_pixels(tmp_path: Path) -> None:
+    """max_occlusion measured on the frames: each robot rendered alone gives its whole
+    mask; in the full frame no more than max_occlusion of those pixels are hidden (robots
+    above it), and some robots really are partly hidden. min_visible_fraction is set below
+    1 - max_occlusion so that max_occlusion is the rule that binds."""
+    data = base_recipe(
+        tmp_path,
+        image_size=[120, 90],
+        robots_per_image=[4, 4],
+        robot_types={"arrow": {"size_px": [45, 55]}, "disc": {"size_px": [30, 40]}},
+        max_occlusion=0.2,
+        min_visible_fraction=0.3,
+        placement_attempts=30,
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    hidden_fractions = []
+    for i in range(25):
+        plan = planner.plan(i)
+        _, sample = render(plan, assets)
+        for robot, inst in zip(plan.robots, sample.instances, strict=True):
+            _, alone = render(replace(plan, robots=(robot,), decoys=()), assets)
+            whole = _mask(alone.instances[0])
+            visible = _mask(inst)
+            assert not (visible & ~whole).any()
+            hidden_fractions.append(1.0 - visible.sum() / whole.sum())
+    assert max(hidden_fractions) <= 0.2 + 1e-9
+    assert sum(f > 0.02 for f in hidden_fractions) >= 5  # occlusion does happen
 
 
 @settings(

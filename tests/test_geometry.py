@@ -60,9 +60,11 @@ def test_heading_bins_are_centred() -> None:
     assert g.heading_to_bin(0.49) == 0
     assert g.heading_to_bin(0.5) == 1
     assert g.heading_to_bin(359.4) == 359
-    assert g.circular_mean_deg([359, 1]) == pytest.approx(0, abs=1e-9) or g.circular_mean_deg(
-        [359, 1]
-    ) == pytest.approx(360, abs=1e-9)
+    # In [0, 360) as documented: 360 itself is not an answer (it is 0).
+    mean = g.circular_mean_deg([359, 1])
+    assert 0.0 <= mean < 360.0
+    assert mean == pytest.approx(0, abs=1e-9)
+    assert g.circular_mean_deg([350, 20]) == pytest.approx(5, abs=1e-9)
 
 
 @given(st.floats(0, 360), st.floats(0.5, 2.0))
