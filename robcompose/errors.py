@@ -26,7 +26,12 @@ class RobcomposeError(Exception):
 
 
 class RecipeError(RobcomposeError):
-    """The recipe is invalid: ``where`` is the field path."""
+    """The recipe is invalid: ``where`` is the field path. ``in_recipe`` marks an error of
+    the recipe file's own fields (set by :func:`robcompose.recipe.parse_recipe`): its
+    ``where`` is a key of the YAML even where a command has a flag of the same name
+    (``seed``, ``count``), so the CLI never renames it to the flag."""
+
+    in_recipe = False
 
 
 class InputError(RobcomposeError):

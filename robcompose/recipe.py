@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from robcompose.errors import RecipeError, RobcomposeError
+from robcompose.errors import RecipeError
 from robcompose.realism import BlendSpec, CameraSpec, DecoySpec, PhysicalSize, ShadowSpec
 from robcompose.schema import CountRange, Fraction, Name, PositiveRange
 from robcompose.schema import RecipeModel as _Model
@@ -218,8 +218,11 @@ def parse_recipe(data: Any, *, source: str | Path | None = None) -> Recipe:
     try:
         return Recipe.model_validate(dict(data))
     except ValidationError as exc:
-        raise _recipe_error(exc, source) from exc
-    except RobcomposeError:
+        error = _recipe_error(exc, source)
+        error.in_recipe = True
+        raise error from exc
+    except RecipeError as exc:  # the cross-field checks name recipe fields too
+        exc.in_recipe = True
         raise
 
 

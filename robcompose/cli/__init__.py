@@ -23,7 +23,7 @@ from robcompose.cli.crop import crop
 from robcompose.cli.export import export_command
 from robcompose.cli.generate import generate_command, preview_command, recipe_group
 from robcompose.cli.train import evaluate_command, localize_command, train_group
-from robcompose.errors import RobcomposeError
+from robcompose.errors import RecipeError, RobcomposeError
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -82,7 +82,9 @@ def _name_flags_in_errors(command: click.Command) -> None:
         try:
             return callback(*args, **kwargs)
         except RobcomposeError as exc:
-            if exc.where in flags:
+            # A recipe file's field (``seed:`` in the YAML) is not the flag ``--seed``.
+            in_recipe = isinstance(exc, RecipeError) and exc.in_recipe
+            if exc.where in flags and not in_recipe:
                 exc.where = flags[exc.where]
                 exc.args = (str(exc),)
             raise
