@@ -240,7 +240,7 @@ def test_a_stage2_network_of_another_type_is_refused(tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "s1.pt", build_stage1(s1), s1)
     s2 = Stage2Config("copter", ("a", "b"), alpha=0.25, input_size=32)
     save_checkpoint(tmp_path / "s2.pt", build_stage2(s2), s2)
-    with pytest.raises(InputError, match=r"--stage2: .*s2.pt is the stage-2 network of type "):
+    with pytest.raises(InputError, match=r"stage2_runs: .*s2.pt is the stage-2 network of type "):
         Localizer.from_runs(tmp_path / "s1.pt", {"sphero": tmp_path / "s2.pt"})
     localizer = Localizer.from_runs(tmp_path / "s1.pt", {"copter": tmp_path / "s2.pt"})
     assert list(localizer.stage2) == ["copter"]
