@@ -11,7 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-CropMethod = Literal["auto", "manual"]
+CropMethod = Literal["auto", "manual", "imported"]
+CROP_METHODS = ("auto", "manual", "imported")
 Box = tuple[float, float, float, float]
 
 
@@ -34,7 +35,9 @@ class CropRecord:
     ``source_box`` is the crop's box in the *source frame* before alignment and
     ``source_heading_deg`` the heading the robot had there, so the unrotated crop can be
     reproduced. ``file`` is relative to the library folder; ``width``/``height`` are the
-    aligned PNG's size in pixels.
+    aligned PNG's size in pixels. ``provenance`` says where an ``imported`` crop came from
+    (``format``, ``file``, ``row`` or ``annotation_id``); empty for the croppers' own crops
+    and then not written.
     """
 
     id: str
@@ -49,23 +52,27 @@ class CropRecord:
     source_heading_deg: float
     mask_threshold: float | None = None
     tags: Mapping[str, str] = field(default_factory=dict)
+    provenance: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("id", "robot_type", "identity", "file"):
             if not getattr(self, name):
                 raise ValueError(f"CropRecord.{name} must be non-empty")
-        if self.method not in ("auto", "manual"):
-            raise ValueError(f"CropRecord.method must be 'auto' or 'manual', got {self.method!r}")
+        if self.method not in CROP_METHODS:
+            raise ValueError(
+                f"CropRecord.method must be one of {', '.join(CROP_METHODS)}, got {self.method!r}"
+            )
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"CropRecord size must be positive, got {self.width}x{self.height}")
         _check_box("CropRecord.source_box", self.source_box)
         _check_heading("CropRecord.source_heading_deg", self.source_heading_deg)
         object.__setattr__(self, "source_box", tuple(float(v) for v in self.source_box))
         object.__setattr__(self, "tags", dict(sorted(self.tags.items())))
+        object.__setattr__(self, "provenance", dict(sorted(self.provenance.items())))
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (keys as on disk in the library index)."""
-        return {
+        data: dict[str, Any] = {
             "id": self.id,
             "robot_type": self.robot_type,
             "identity": self.identity,
@@ -79,6 +86,9 @@ class CropRecord:
             "mask_threshold": self.mask_threshold,
             "tags": dict(self.tags),
         }
+        if self.provenance:
+            data["provenance"] = dict(self.provenance)
+        return data
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> CropRecord:
@@ -98,6 +108,7 @@ class CropRecord:
                 None if data.get("mask_threshold") is None else float(data["mask_threshold"])
             ),
             tags={str(k): str(v) for k, v in dict(data.get("tags", {})).items()},
+            provenance={str(k): str(v) for k, v in dict(data.get("provenance", {})).items()},
         )
 
 

@@ -15,6 +15,12 @@ Kinds (sizes in pixels):
   has a floor-coloured disc in its middle (must not become a hole).
 - ``large``: a ~200 x 120 px dark base with a yellow marker at the front and a floor-coloured
   panel in its middle (must not become a hole).
+Extra kinds (not in ``KINDS``, which older tests loop over):
+- ``xframe``: a ~130 px X-frame copter: thin arms, four rotor discs (front ones red) with
+  deep concave notches between them that must stay floor, a hub with a floor-coloured hole.
+- ``led``: a ~25 px LED-only robot for a near-black floor (:func:`make_dark_floor`): a red
+  main LED, a white front LED and a saturated blue back LED, three separate blobs; the body
+  is not drawn (invisible on the dark floor).
 The marker colour of each kind is ``MARKER_BGR[kind]``; its centroid lies on the robot's +x
 axis, so a test can measure a heading from pixels alone.
 """
@@ -30,8 +36,17 @@ from numpy.typing import NDArray
 
 SS = 4  # supersampling factor of the robot renderer (coverage accuracy 1/16 px^2)
 FLOOR_BGR = (150.0, 170.0, 188.0)
-MARKER_BGR = {"small": (40, 235, 60), "medium": (30, 30, 225), "large": (40, 215, 235)}
+MARKER_BGR = {
+    "small": (40, 235, 60),
+    "medium": (30, 30, 225),
+    "large": (40, 215, 235),
+    "xframe": (35, 35, 230),
+    "led": (245, 245, 245),
+}
 KINDS = ("small", "medium", "large")
+EXTRA_KINDS = ("xframe", "led")
+SIZE_PX = {"small": 25, "medium": 100, "large": 233, "xframe": 130, "led": 25}
+"""Longest side of each kind's silhouette (px), what a user would give as the type's size."""
 
 # A drawing primitive in the robot frame: ("circle", (cx, cy, r), bgr) or
 # ("poly", [(x, y), ...], bgr). Robot frame: origin at the robot's centre, x to the front,
@@ -58,13 +73,30 @@ def robot_parts(kind: str) -> list[Part]:
         parts.append(("circle", (0.0, 0.0, 17.0), (45, 45, 50)))
         parts.append(("circle", (0.0, 0.0, 8.0), floor))  # floor-coloured: must stay robot
         return parts
+    if kind == "xframe":
+        parts = []
+        for angle in (45.0, 135.0):
+            parts.append(("poly", _bar(angle, 48.0, 3.0), (50, 48, 52)))
+        for angle in (45.0, -45.0, 135.0, -135.0):
+            x, y = 45.0 * math.cos(math.radians(angle)), -45.0 * math.sin(math.radians(angle))
+            front = abs(angle) < 90
+            parts.append(("circle", (x, y, 19.0), MARKER_BGR["xframe"] if front else (80, 75, 70)))
+        parts.append(("poly", [(-9, -9), (9, -9), (9, 9), (-9, 9)], (40, 40, 44)))
+        parts.append(("circle", (0.0, 0.0, 4.0), floor))  # a hole: must stay robot
+        return parts
+    if kind == "led":
+        return [
+            ("circle", (1.0, 0.0, 5.0), (70, 60, 250)),
+            ("circle", (10.0, 0.0, 2.5), MARKER_BGR["led"]),
+            ("circle", (-10.0, 0.0, 2.5), (255, 90, 20)),  # saturated blue back LED
+        ]
     if kind == "large":
         return [
             ("poly", [(-100, -60), (100, -60), (100, 60), (-100, 60)], (55, 75, 55)),
             ("poly", [(-40, -25), (30, -25), (30, 25), (-40, 25)], floor),  # floor-coloured
             ("poly", [(62, -20), (92, 0), (62, 20)], MARKER_BGR["large"]),
         ]
-    raise ValueError(f"unknown robot kind {kind!r}; expected one of {KINDS}")
+    raise ValueError(f"unknown robot kind {kind!r}; expected one of {KINDS + EXTRA_KINDS}")
 
 
 def _bar(angle_deg: float, half_length: float, half_width: float) -> list[tuple[float, float]]:
@@ -137,6 +169,15 @@ def make_floor(size: tuple[int, int], rng: np.random.Generator) -> NDArray[np.fl
     return tint * (1.0 + tex[..., None])
 
 
+def make_dark_floor(size: tuple[int, int], rng: np.random.Generator) -> NDArray[np.float32]:
+    """A near-black arena floor ``(H, W, 3)`` float32 (about 9 DN, faint texture): on it only
+    a robot's LEDs are visible."""
+    w, h = size
+    small = rng.normal(0.0, 1.0, (h // 40 + 2, w // 40 + 2)).astype(np.float32)
+    tex = 1.5 * cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)[:h, :w]
+    return np.array([9.0, 9.5, 10.0], np.float32) + tex[..., None]
+
+
 @dataclass(frozen=True)
 class RobotSpec:
     """One robot in a frame: kind, heading (degrees), centre (pixel-corner coordinates)."""
@@ -155,6 +196,8 @@ class SceneFrame:
     silhouette: NDArray[np.bool_]
     shadow: NDArray[np.bool_]
     gain: float
+    silhouettes: tuple[NDArray[np.bool_], ...] = ()
+    """One silhouette per robot, in the order given (the part no later robot covers)."""
 
 
 @dataclass
@@ -176,8 +219,11 @@ class Scene:
     def __post_init__(self) -> None:
         self.floor = make_floor(self.size, np.random.default_rng(self.seed))
 
-    def render(self, robots: list[RobotSpec], rng: np.random.Generator) -> SceneFrame:
-        """One noisy, flickering frame with ``robots`` (possibly none) and their shadows."""
+    def render(
+        self, robots: list[RobotSpec], rng: np.random.Generator, gain: float | None = None
+    ) -> SceneFrame:
+        """One noisy, flickering frame with ``robots`` (possibly none) and their shadows;
+        ``gain`` fixes the exposure (drift) instead of drawing it from the flicker range."""
         w, h = self.size
         image = self.floor.copy()
         silhouette = np.zeros((h, w), bool)
@@ -197,12 +243,17 @@ class Scene:
             image = col * cov[..., None] + image * (1.0 - cov[..., None])
             silhouette |= cov >= 0.5
             touched |= cov > 0
-        gain = float(rng.uniform(1.0 - self.flicker, 1.0 + self.flicker))
+        drawn = float(rng.uniform(1.0 - self.flicker, 1.0 + self.flicker))
+        gain = drawn if gain is None else gain
         image = image * gain + rng.normal(0.0, self.noise_sigma, image.shape)
         out = np.clip(np.round(image), 0, 255).astype(np.uint8)
         # Shadow truth: shadowed pixels that no robot covers at all, nor its neighbour.
         near_robot = cv2.dilate(touched, np.ones((3, 3), np.uint8)) > 0
-        return SceneFrame(out, silhouette, (shadow > 0.2) & ~near_robot, gain)
+        each = [cov >= 0.5 for cov, _ in layers]
+        for i in range(len(each)):  # a later robot covers an earlier one
+            for later in each[i + 1 :]:
+                each[i] = each[i] & ~later
+        return SceneFrame(out, silhouette, (shadow > 0.2) & ~near_robot, gain, tuple(each))
 
     def empty(self, count: int, rng: np.random.Generator) -> list[NDArray[np.uint8]]:
         """``count`` frames of the empty scene (noise and flicker differ per frame)."""

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
@@ -38,7 +38,9 @@ from robcompose.geometry import mask_to_box
 from robcompose.images import Image
 
 F32 = NDArray[np.float32]
-Status = Literal["ok", "no_robot", "several_blobs", "at_border", "moved"]
+Status = Literal[
+    "ok", "no_robot", "several_blobs", "wrong_count", "at_border", "moved", "unlabelled"
+]
 IntBox = tuple[int, int, int, int]
 
 # Rounding to 8 bits alone leaves 1/sqrt(12) DN of noise: the smallest sigma that is real.
@@ -50,9 +52,14 @@ _NOISE_POOL_PX = 15
 _COARSE_WIDTH = 400
 
 
+DEFAULT_MIN_AREA_PX = 20
+"""Smallest blob (px) without a robot size: with the noise measured on the frames, an empty
+frame gives no blob this large after the 3x3 opening (``benchmarks/crop_auto.py``)."""
+
+
 @dataclass(frozen=True)
 class AutoCropParams:
-    """Settings of ``crop auto``; the defaults suit a 1600x1200 ceiling camera.
+    """Settings of ``crop auto``; the defaults work from what the frames show.
 
     - ``noise_k``: a pixel changed if its colour moved more than ``noise_k`` measured noise
       sigmas from the background (chi-square, 3 dof: 4 -> about 1 false pixel in 900).
@@ -62,8 +69,19 @@ class AutoCropParams:
     - ``shadow_max_chroma``: largest chroma change of a shadow relative to its brightness
       (radians, roughly): shadows on a real floor turn slightly bluer.
     - ``morph_radius_px``: closing radius that bridges gaps in the mask (pixels).
-    - ``min_area_px`` / ``max_area_px``: a blob of robot size has this many pixels;
-      ``max_area_px=None`` means a quarter of the frame.
+    - ``robots``: robots per frame: 1 (a frame with more is ``several_blobs``), N (exactly
+      N; another count is ``wrong_count``) or None (any number, "auto").
+    - ``robot_size_px``: the type's expected size, longest side in pixels (None: unknown).
+      With it, blobs that fit together within 1.25 sizes are one robot (a robot seen as a
+      few LEDs), and the area limits default to 0.02 .. 2 sizes squared.
+    - ``min_area_px`` / ``max_area_px``: a robot has this many pixels; None: from
+      ``robot_size_px``, else ``DEFAULT_MIN_AREA_PX`` .. a quarter of the frame.
+    - ``roi``: ``(x, y, w, h)`` region of the frame searched (None: the whole frame);
+      ``ignore``: ``(H, W)`` bool mask of pixels never searched (cloth, cables). A robot that
+      touches either's edge is ``at_border`` like one cut by the frame edge.
+    - ``frame_noise``: also measure the noise on each frame (robustly, on the pixels that did
+      not change) and use it where it exceeds the background's: one median background has
+      much less noise than a live frame.
     - ``use_roi``: find regions of change on a downscaled copy first (much faster; off
       means every pixel is tested at full resolution).
     """
@@ -72,8 +90,13 @@ class AutoCropParams:
     shadow_min_ratio: float = 0.5
     shadow_max_chroma: float = 0.1
     morph_radius_px: int = 2
-    min_area_px: int = 150
+    min_area_px: int | None = None
     max_area_px: int | None = None
+    robots: int | None = 1
+    robot_size_px: float | None = None
+    roi: IntBox | None = None
+    ignore: NDArray[np.bool_] | None = field(default=None, compare=False, repr=False)
+    frame_noise: bool = True
     use_roi: bool = True
 
     def __post_init__(self) -> None:
@@ -85,12 +108,61 @@ class AutoCropParams:
             raise ValueError(f"shadow_max_chroma must be >= 0, got {self.shadow_max_chroma}")
         if self.morph_radius_px < 0:
             raise ValueError(f"morph_radius_px must be >= 0, got {self.morph_radius_px}")
-        if self.min_area_px < 1:
+        if self.min_area_px is not None and self.min_area_px < 1:
             raise ValueError(f"min_area_px must be >= 1, got {self.min_area_px}")
-        if self.max_area_px is not None and self.max_area_px < self.min_area_px:
+        if self.robots is not None and self.robots < 1:
+            raise ValueError(f"robots must be >= 1 or None (any number), got {self.robots}")
+        if self.robot_size_px is not None and not (
+            math.isfinite(self.robot_size_px) and self.robot_size_px >= 3
+        ):
+            raise ValueError(f"robot_size_px must be >= 3 px, got {self.robot_size_px}")
+        if self.roi is not None and (len(self.roi) != 4 or self.roi[2] < 1 or self.roi[3] < 1):
+            raise ValueError(f"roi must be x, y, w, h with w, h >= 1, got {self.roi}")
+        if self.max_area_px is not None and self.max_area_px < self.min_area():
             raise ValueError(
-                f"max_area_px ({self.max_area_px}) must be >= min_area_px ({self.min_area_px})"
+                f"max_area_px ({self.max_area_px}) must be >= min_area_px ({self.min_area()})"
             )
+
+    def min_area(self) -> int:
+        """The smallest robot in pixels (given, from ``robot_size_px``, or the default)."""
+        if self.min_area_px is not None:
+            return self.min_area_px
+        if self.robot_size_px is not None:
+            return max(4, round(0.02 * self.robot_size_px**2))
+        return DEFAULT_MIN_AREA_PX
+
+    def max_area(self, frame_shape: tuple[int, int]) -> int:
+        """The largest robot in pixels for frames of ``(H, W)``."""
+        if self.max_area_px is not None:
+            return self.max_area_px
+        if self.robot_size_px is not None:
+            return max(self.min_area(), round(2.0 * self.robot_size_px**2))
+        return max(self.min_area(), frame_shape[0] * frame_shape[1] // 4)
+
+    def excluded(self, frame_shape: tuple[int, int]) -> NDArray[np.bool_] | None:
+        """``(H, W)`` bool: pixels outside ``roi`` or inside ``ignore`` (None: none)."""
+        if self.roi is None and self.ignore is None:
+            return None
+        h, w = frame_shape
+        out = np.zeros((h, w), bool)
+        if self.roi is not None:
+            x, y, rw, rh = self.roi
+            if x < 0 or y < 0 or x + rw > w or y + rh > h:
+                raise InputError(
+                    f"region {x},{y},{rw},{rh} is not inside the {w}x{h} frame", where="--roi"
+                )
+            out[:] = True
+            out[y : y + rh, x : x + rw] = False
+        if self.ignore is not None:
+            if self.ignore.shape != (h, w):
+                raise InputError(
+                    f"mask is {self.ignore.shape[1]}x{self.ignore.shape[0]}, the frames {w}x{h}",
+                    where="--ignore",
+                )
+            out |= self.ignore
+        if out.all():
+            raise InputError("--roi and --ignore leave no pixel to search", where="--ignore")
+        return out
 
 
 @dataclass(frozen=True)
@@ -212,23 +284,93 @@ def _single_frame_noise(frame: F32) -> float:
     return float(math.sqrt(math.pi / 2.0) / 6.0 * response[1:-1, 1:-1].mean())
 
 
-def _gain(frame: F32, mean: F32) -> F32:
-    """Per-channel gain ``(3,)`` of ``frame`` against the background (exposure flicker and
-    white-balance drift): the median ratio of each channel over a regular subsample (robust
-    while robots and shadows cover less than half the frame)."""
+# Reference brightness (DN) from which a pixel's ratio frame / background is a good gain
+# measurement; darker floors use a least-squares ratio of sums instead.
+_GAIN_MIN_DN = 12.0
+
+
+def robust_gain(
+    frame: NDArray[np.floating], reference: NDArray[np.floating], valid: NDArray[np.bool_] | None
+) -> F32:
+    """Per-channel gain ``(C,)`` of ``frame`` against ``reference`` (both ``(H, W, C)`` or
+    ``(H, W)`` float, the same size): exposure flicker, auto-gain and white-balance drift.
+
+    On a regular subsample (about 40 000 pixels, only ``valid`` ones when given): the median
+    ratio over the pixels of at least ``_GAIN_MIN_DN``; on a darker floor (fewer than 5 %
+    such pixels) the least-squares gain ``sum(f r) / sum(r r)`` over the pixels whose change
+    lies in the middle 90 % (robots, LEDs and shadows are the tails). Robust while robots
+    cover less than half the frame; never 0 on a black floor (a gain that cannot be measured
+    is 1).
+    """
     step = max(1, int(math.sqrt(frame.shape[0] * frame.shape[1] / 40000)))
-    f, m = frame[::step, ::step].reshape(-1, 3), mean[::step, ::step].reshape(-1, 3)
-    return np.median(f / np.maximum(m, 1.0), axis=0).astype(np.float32)
+    channels = 1 if frame.ndim == 2 else frame.shape[2]
+    f = frame[::step, ::step].reshape(-1, channels).astype(np.float64)
+    r = reference[::step, ::step].reshape(-1, channels).astype(np.float64)
+    if valid is not None:
+        keep = valid[::step, ::step].reshape(-1)
+        f, r = f[keep], r[keep]
+    gains = np.ones(channels, np.float32)
+    for c in range(channels):
+        fc, rc = f[:, c], r[:, c]
+        if fc.size == 0:
+            continue
+        bright = rc >= _GAIN_MIN_DN
+        if bright.sum() >= max(200, 0.05 * rc.size):
+            gains[c] = float(np.median(fc[bright] / rc[bright]))
+            continue
+        d = fc - rc
+        lo, hi = np.quantile(d, [0.05, 0.95])
+        mid = (d >= lo) & (d <= hi)
+        denominator = float((rc[mid] * rc[mid]).sum())
+        if denominator > 1.0 * mid.sum():  # a mean reference level of at least 1 DN
+            gains[c] = float((fc[mid] * rc[mid]).sum() / denominator)
+    return np.clip(gains, 0.1, 10.0).astype(np.float32)
+
+
+def _gain(frame: F32, mean: F32) -> F32:
+    """Per-channel gain ``(3,)`` of ``frame`` against the background (:func:`robust_gain`)."""
+    return robust_gain(frame, mean, None)
+
+
+# The 25th percentile of a chi-square variable with 3 degrees of freedom, divided by 3: what
+# the per-channel mean squared residual of an unchanged pixel reaches one time in four.
+_CHI2_3_Q25_PER_DOF = 1.2125 / 3.0
+
+
+def _noise_scale(
+    frame: NDArray[np.floating],
+    level: _Level,
+    gain: F32,
+    valid: NDArray[np.bool_] | None,
+) -> float:
+    """How much noisier ``frame`` is than the model expects (>= 1): from the 25th percentile
+    of ``|F - g B|^2 / (3 sigma^2)`` over a subsample of pixels (robots and shadows, the
+    changed pixels, sit in the upper tail while they cover less than 3/4 of the frame)."""
+    step = max(1, int(math.sqrt(frame.shape[0] * frame.shape[1] / 40000)))
+    f = frame[::step, ::step].astype(np.float32)
+    b = level.mean[::step, ::step] * gain
+    s2 = np.square(level.sigma[::step, ::step])
+    r2 = np.square(f - b).mean(axis=2) / np.maximum(s2, 1e-6)
+    if valid is not None:
+        r2 = r2[valid[::step, ::step]]
+    if r2.size == 0:
+        return 1.0
+    return max(1.0, math.sqrt(float(np.quantile(r2, 0.25)) / _CHI2_3_Q25_PER_DOF))
 
 
 def _robot_like(
-    frame: F32, level: _Level, window: tuple[slice, slice], gain: F32, params: AutoCropParams
+    frame: F32,
+    level: _Level,
+    window: tuple[slice, slice],
+    gain: F32,
+    params: AutoCropParams,
+    noise_scale: float = 1.0,
 ) -> NDArray[np.bool_]:
     """The change test inside ``window`` of ``level``: True where the frame differs from the
     gain-corrected background by more than ``noise_k`` sigmas and is not a shadow."""
     mean = level.mean[window] * gain
     n2 = np.maximum((mean * mean).sum(axis=2), 1.0)
-    sigma2 = np.square(level.sigma[window])
+    sigma2 = np.square(level.sigma[window] * np.float32(noise_scale))
     dot = (frame * mean).sum(axis=2)
     a = dot / n2
     chroma2 = np.maximum((frame * frame).sum(axis=2) - dot * a, 0.0)
@@ -242,14 +384,16 @@ def _robot_like(
 
 @dataclass(frozen=True)
 class FrameSegmentation:
-    """Result of one frame: ``status``, a one-line ``message``, and the robot matte.
+    """One robot of a frame (or why there is none): ``status``, a one-line ``message``, the
+    robot matte.
 
     ``box`` is ``(x, y, w, h)`` of the patch in the frame (None when nothing was found);
     ``alpha`` the soft matte inside it, float32 in [0, 1] ``(h, w)``; ``colour`` the robot
     colour there, BGR float32 ``(h, w, 3)`` with the floor unmixed from edge pixels. For
-    ``several_blobs`` the patch holds all blobs of robot size (for inspection).
-    ``mask`` is the full-size binary mask (``alpha >= 0.5``); ``gain`` the per-channel (B, G,
-    R) gain of the frame against the background.
+    ``several_blobs`` / ``wrong_count`` the patch holds all blobs of robot size (for
+    inspection). ``mask`` is the full-size binary mask (``alpha >= 0.5``); ``gain`` the
+    per-channel (B, G, R) gain of the frame against the background; ``noise_scale`` how
+    much noisier the frame was than the background model (1 = as measured).
     """
 
     status: Status
@@ -259,6 +403,7 @@ class FrameSegmentation:
     alpha: F32 | None = None
     colour: F32 | None = None
     gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    noise_scale: float = 1.0
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -268,6 +413,18 @@ class FrameSegmentation:
             x, y, w, h = self.box
             out[y : y + h, x : x + w] = self.alpha >= 0.5
         return out
+
+    @property
+    def centre(self) -> tuple[float, float] | None:
+        """Centre ``(x, y)`` of the robot's mask (alpha-weighted, pixel-corner frame)."""
+        if self.box is None or self.alpha is None or float(self.alpha.sum()) <= 0:
+            return None
+        ys, xs = np.mgrid[0 : self.alpha.shape[0], 0 : self.alpha.shape[1]] + 0.5
+        total = float(self.alpha.sum())
+        return (
+            self.box[0] + float((self.alpha * xs).sum()) / total,
+            self.box[1] + float((self.alpha * ys).sum()) / total,
+        )
 
     def crop_bgra(self) -> Image | None:
         """The robot as a BGRA ``uint8`` crop of the patch (``ok`` frames), colour zero where
@@ -280,6 +437,33 @@ class FrameSegmentation:
         return np.asarray(np.dstack([bgr, a8]), dtype=np.uint8)
 
 
+@dataclass(frozen=True)
+class SceneSegmentation:
+    """Every robot of one frame: the frame's ``status`` (``ok`` when the robots could be
+    cut; ``no_robot``, ``several_blobs``, ``wrong_count`` otherwise), a one-line ``message``
+    and ``robots``, one :class:`FrameSegmentation` per robot (``ok`` or ``at_border``),
+    ordered top to bottom, then left to right. ``blobs`` is the frame's failure patch (all
+    blobs of robot size) when the status is not ``ok``."""
+
+    status: Status
+    message: str
+    frame_shape: tuple[int, int]
+    robots: tuple[FrameSegmentation, ...] = ()
+    blobs: FrameSegmentation | None = None
+    gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    noise_scale: float = 1.0
+
+    @property
+    def mask(self) -> NDArray[np.bool_]:
+        """Full-size ``(H, W)`` bool: every robot's mask (the blobs of a failed frame)."""
+        out = np.zeros(self.frame_shape, bool)
+        for r in self.robots:
+            out |= r.mask
+        if self.blobs is not None:
+            out |= self.blobs.mask
+        return out
+
+
 def _kernel(radius: int) -> NDArray[np.uint8]:
     return np.asarray(
         cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1)), np.uint8
@@ -287,7 +471,12 @@ def _kernel(radius: int) -> NDArray[np.uint8]:
 
 
 def _regions_of_interest(
-    small: F32, model: BackgroundModel, gain: F32, params: AutoCropParams
+    small: F32,
+    model: BackgroundModel,
+    gain: F32,
+    params: AutoCropParams,
+    noise_scale: float,
+    excluded: NDArray[np.bool_] | None,
 ) -> list[IntBox]:
     """Boxes (full-resolution pixels) around the changes seen on ``small``, the frame
     downscaled to the coarse level; boxes may overlap (their pixels are then tested twice)."""
@@ -295,11 +484,14 @@ def _regions_of_interest(
     f = model.coarse_factor
     ch, cw = small.shape[:2]
     full_window = (slice(0, ch), slice(0, cw))
-    changed = _robot_like(small, model.coarse, full_window, gain, params).astype(np.uint8)
+    changed = _robot_like(small, model.coarse, full_window, gain, params, noise_scale)
+    if excluded is not None:
+        coarse_excluded = cv2.resize(excluded.astype(np.uint8), (cw, ch), cv2.INTER_AREA)
+        changed &= coarse_excluded == 0
     # A robot of min_area_px covers 3x3 coarse pixels or more: a 2x2 opening keeps it and
     # drops the lone noise pixels. Growing the rest by the margin joins nearby changes into
     # one region each.
-    opened = cv2.morphologyEx(changed, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    opened = cv2.morphologyEx(changed.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
     margin = math.ceil((params.morph_radius_px + 4) / f) + 2  # coarse pixels
     grown = cv2.dilate(opened, np.ones((2 * margin + 1, 2 * margin + 1), np.uint8))
     _, _, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
@@ -311,34 +503,76 @@ def _regions_of_interest(
     return boxes
 
 
+# More blobs than this in one frame is noise, not robots: the frame is reported as such.
+_MAX_BLOBS = 200
+
+
 def segment_frame(
     model: BackgroundModel, frame: Image, params: AutoCropParams | None = None
 ) -> FrameSegmentation:
-    """Find the one robot in ``frame`` (BGR ``uint8``, the model's size).
+    """Find the one robot in ``frame`` (BGR ``uint8``, the model's size); ``params.robots``
+    is taken as 1.
 
     Raises :class:`InputError` if the frame's size differs from the background's; every other
     outcome is a status: ``ok`` (one blob of robot size), ``no_robot``, ``several_blobs``,
     ``at_border`` (the robot touches the frame edge, so its crop would be cut).
+    """
+    p = replace(params or AutoCropParams(), robots=1)
+    scene = segment_robots(model, frame, p)
+    if scene.status == "ok":
+        return scene.robots[0]
+    if scene.blobs is not None:
+        return scene.blobs
+    return FrameSegmentation(
+        scene.status,
+        scene.message,
+        scene.frame_shape,
+        gain=scene.gain,
+        noise_scale=scene.noise_scale,
+    )
+
+
+def segment_robots(
+    model: BackgroundModel, frame: Image, params: AutoCropParams | None = None
+) -> SceneSegmentation:
+    """Find every robot in ``frame`` (BGR ``uint8``, the model's size).
+
+    Blobs of change (robot pixels that are not shadow) are grouped into robots (by
+    ``robot_size_px`` when given), kept if of robot size, and each is filled and matted on
+    its own (the other robots' pixels are neither its floor nor its edge). The frame's
+    status says whether the count fits ``params.robots``; each robot's whether it touches the
+    frame edge or an excluded region. Raises :class:`InputError` if the frame's size differs
+    from the background's.
     """
     p = params or AutoCropParams()
     h, w = model.shape[:2]
     if frame.shape != model.shape:
         raise InputError(f"frame is {frame.shape[1]}x{frame.shape[0]}, the background is {w}x{h}")
     shape = (h, w)
+    excluded = p.excluded(shape)
+    valid = None if excluded is None else ~excluded
+    min_area, max_area = p.min_area(), p.max_area(shape)
     coarse_ok = p.use_roi and model.coarse_factor > 1
     # A robot must span a few coarse pixels to be seen by the ROI pass.
-    coarse_ok = coarse_ok and p.min_area_px >= (3 * model.coarse_factor) ** 2
+    coarse_ok = coarse_ok and min_area >= (3 * model.coarse_factor) ** 2
+    full_frame = frame.astype(np.float32)
+    gain = robust_gain(full_frame, model.full.mean, valid)
+    scale = _noise_scale(full_frame, model.full, gain, valid) if p.frame_noise else 1.0
+    gains = _as_tuple(gain)
+
+    def failed(
+        status: Status, message: str, blobs: FrameSegmentation | None = None
+    ) -> SceneSegmentation:
+        return SceneSegmentation(status, message, shape, (), blobs, gains, scale)
+
     if coarse_ok:
         ch, cw = model.coarse.mean.shape[:2]
         small = cv2.resize(frame, (cw, ch), interpolation=cv2.INTER_AREA).astype(np.float32)
-        gain = _gain(small, model.coarse.mean)
-        boxes = _regions_of_interest(small, model, gain, p)
+        boxes = _regions_of_interest(small, model, gain, p, scale, excluded)
     else:
-        gain = _gain(frame.astype(np.float32), model.full.mean)
         boxes = [(0, 0, w, h)]
-    gains = _as_tuple(gain)
     if not boxes:
-        return FrameSegmentation("no_robot", "no change from the background", shape, gain=gains)
+        return failed("no_robot", "no change from the background")
 
     # Work inside the union of the boxes; test only the boxes themselves.
     ux0, uy0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
@@ -347,40 +581,137 @@ def segment_frame(
     raw = np.zeros((uy1 - uy0, ux1 - ux0), np.uint8)
     for bx, by, bw, bh in boxes:
         window = (slice(by, by + bh), slice(bx, bx + bw))
-        part = frame[window].astype(np.float32)
         raw[by - uy0 : by - uy0 + bh, bx - ux0 : bx - ux0 + bw] = _robot_like(
-            part, model.full, window, gain, p
+            full_frame[window], model.full, window, gain, p, scale
         )
+    if excluded is not None:
+        raw[excluded[uy0:uy1, ux0:ux1]] = 0
     clean = cv2.morphologyEx(raw, cv2.MORPH_OPEN, _kernel(1))
     if p.morph_radius_px > 0:
         clean = cv2.morphologyEx(clean, cv2.MORPH_CLOSE, _kernel(p.morph_radius_px))
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(clean, connectivity=8)
-    max_area = p.max_area_px if p.max_area_px is not None else (h * w) // 4
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(clean, connectivity=8)
     areas = stats[1:, cv2.CC_STAT_AREA]
-    robots = [i + 1 for i, a in enumerate(areas) if p.min_area_px <= a <= max_area]
+    noise_hint = (
+        f"noise measured {model.noise_sigma * scale:.2f} DN looks too low for these frames; "
+        "give more empty frames or raise --noise-k (e.g. 16)"
+    )
+    if count - 1 > _MAX_BLOBS:
+        return failed("several_blobs", f"{count - 1} blobs of change: {noise_hint}")
+    groups = _group_blobs(labels, stats, p.robot_size_px, max_area)
+    sizes = [int(sum(areas[i - 1] for i in g)) for g in groups]
+    robots = [g for g, a in zip(groups, sizes, strict=True) if min_area <= a <= max_area]
     if not robots:
-        message = "no change from the background"
-        if areas.size:
-            message = (
-                f"no blob of robot size ({p.min_area_px}..{max_area} px); "
-                f"largest {int(areas.max())} px"
-            )
-        return FrameSegmentation("no_robot", message, shape, gain=gains)
-    if len(robots) > 1:
-        blobs = np.isin(labels, robots)
-        bx, by, bw, bh = _int_box(blobs)
-        alpha = blobs[by : by + bh, bx : bx + bw].astype(np.float32)
-        sizes = ", ".join(str(int(areas[i - 1])) for i in robots)
-        return FrameSegmentation(
-            "several_blobs",
-            f"{len(robots)} blobs of robot size ({sizes} px)",
+        if not sizes:
+            return failed("no_robot", "no change from the background")
+        largest = max(sizes)
+        hint = (
+            "a smaller robot? lower --min-area or give --size"
+            if largest < min_area
+            else "a larger robot or a lighting change? raise --max-area or give --size"
+        )
+        return failed(
+            "no_robot",
+            f"no blob of robot size ({min_area}..{max_area} px); largest {largest} px: {hint}",
+        )
+    robot_sizes = [a for a in sizes if min_area <= a <= max_area]
+    listed = ", ".join(str(a) for a in robot_sizes[:8]) + (" ..." if len(robot_sizes) > 8 else "")
+    if p.robots is not None and len(robots) != p.robots:
+        blobs_mask = np.isin(labels, [i for g in robots for i in g])
+        bx, by, bw, bh = _int_box(blobs_mask)
+        patch = FrameSegmentation(
+            "several_blobs" if p.robots == 1 else "wrong_count",
+            "",
             shape,
             (bx + ux0, by + uy0, bw, bh),
-            alpha,
+            blobs_mask[by : by + bh, bx : bx + bw].astype(np.float32),
             None,
             gains,
+            scale,
         )
-    return _matte(frame, model, labels == robots[0], (ux0, uy0), gain, p)
+        if p.robots == 1:
+            hint = "several robots? use --robots N or --robots auto; a distractor? --ignore/--roi"
+            if len(robots) > 20:
+                hint = noise_hint
+            message = f"{len(robots)} blobs of robot size ({listed} px): {hint}"
+            return failed("several_blobs", message, replace(patch, message=message))
+        message = f"{len(robots)} robots of robot size ({listed} px), expected {p.robots}"
+        if len(robots) > 3 * p.robots + 5:
+            message += f": {noise_hint}"
+        return failed("wrong_count", message, replace(patch, status="wrong_count", message=message))
+    every = clean > 0
+    found = []
+    for group in robots:
+        blob = np.isin(labels, group)
+        found.append(
+            _matte(frame, model, blob, every & ~blob, (ux0, uy0), gain, p, scale, excluded)
+        )
+    found.sort(
+        key=lambda r: (r.box[1] + r.box[3] / 2, r.box[0] + r.box[2] / 2) if r.box else (0, 0)
+    )
+    message = f"{len(found)} robot{'s' if len(found) != 1 else ''} ({listed} px)"
+    return SceneSegmentation("ok", message, shape, tuple(found), None, gains, scale)
+
+
+def _group_blobs(
+    labels: NDArray[np.int32],
+    stats: NDArray[np.int32],
+    size_px: float | None,
+    max_area: int,
+) -> list[list[int]]:
+    """Labels of the blobs grouped into robots: each blob alone, or with ``size_px``, blobs
+    merged greedily (closest pairs first) while the group still fits in ``1.25 size_px``
+    (the largest distance between its pixels): a robot seen as a few separate LEDs.
+
+    Hand-written: OpenCV and scikit-image have no clustering under a diameter limit, and the
+    few blobs of a frame make the O(n^2) greedy pass cheap."""
+    n = stats.shape[0] - 1
+    groups = [[i] for i in range(1, n + 1)]
+    if size_px is None or n < 2:
+        return groups
+    limit = 1.25 * size_px
+    # Hull points of each blob: the largest distance within a union is between hull points.
+    hulls: dict[int, NDArray[np.float64]] = {}
+    for i in range(1, n + 1):
+        x, y, bw, bh, area = stats[i].tolist()
+        if area > max_area or max(bw, bh) > limit:
+            continue
+        ys, xs = np.nonzero(labels[y : y + bh, x : x + bw] == i)
+        pts = np.stack([xs + x, ys + y], axis=1).astype(np.float32)
+        hull = cv2.convexHull(pts).reshape(-1, 2)
+        hulls[i] = hull.astype(np.float64)
+    members = {i: [i] for i in hulls}
+    points = dict(hulls)
+
+    def diameter(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+        both = np.concatenate([a, b])
+        d = both[:, None, :] - both[None, :, :]
+        return float(np.sqrt((d * d).sum(axis=2).max()))
+
+    while True:
+        best: tuple[float, int, int] | None = None
+        keys = sorted(points)
+        for ai, a in enumerate(keys):
+            for b in keys[ai + 1 :]:
+                gap = float(
+                    np.sqrt(
+                        ((points[a][:, None, :] - points[b][None, :, :]) ** 2).sum(axis=2).min()
+                    )
+                )
+                if gap > limit or (best is not None and gap >= best[0]):
+                    continue
+                if diameter(points[a], points[b]) <= limit:
+                    best = (gap, a, b)
+        if best is None:
+            break
+        _, a, b = best
+        merged = np.concatenate([points[a], points[b]]).astype(np.float32)
+        points[a] = cv2.convexHull(merged).reshape(-1, 2).astype(np.float64)
+        members[a] += members.pop(b)
+        del points[b]
+    grouped = {i for g in members.values() for i in g}
+    return sorted(
+        [sorted(g) for g in members.values()] + [g for g in groups if g[0] not in grouped]
+    )
 
 
 def _int_box(mask: NDArray[np.bool_]) -> IntBox:
@@ -392,13 +723,14 @@ def _int_box(mask: NDArray[np.bool_]) -> IntBox:
     return x, y, w, h
 
 
-def _fill_largest(mask: NDArray[np.uint8]) -> NDArray[np.uint8]:
-    """The largest outer contour of ``mask``, filled (holes of floor colour become robot)."""
+def fill_holes(mask: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """``mask`` with every hole filled: each outer contour drawn filled, so enclosed parts of
+    the floor's colour become robot while concavities of the outline (the notches of an
+    X-frame) stay open."""
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     out = np.zeros_like(mask)
     if contours:
-        biggest = max(contours, key=cv2.contourArea)
-        cv2.drawContours(out, [biggest], -1, 1, thickness=cv2.FILLED)
+        cv2.drawContours(out, contours, -1, 1, thickness=cv2.FILLED)
     return out
 
 
@@ -406,34 +738,45 @@ def _matte(
     frame: Image,
     model: BackgroundModel,
     blob: NDArray[np.bool_],
+    others: NDArray[np.bool_],
     offset: tuple[int, int],
     gain: F32,
     p: AutoCropParams,
+    noise_scale: float,
+    excluded: NDArray[np.bool_] | None,
 ) -> FrameSegmentation:
-    """Fill the blob's outer contour and matte its edge: each edge pixel's coverage ``c`` is
-    the projection of its change ``F - B`` on the local robot-minus-floor colour ``R - B``
-    (``R`` averaged over pixels at least 2 px inside); the mask is ``c >= 0.5``."""
+    """Fill the blob's holes and matte its edge: each edge pixel's coverage ``c`` is the
+    projection of its change ``F - B`` on the local robot-minus-floor colour ``R - B``
+    (``R`` averaged over pixels at least 2 px inside); the mask is ``c >= 0.5``. ``others``
+    (the other robots' pixels, in ``blob``'s coordinates) are neither floor nor edge."""
     h, w = model.shape[:2]
     bx, by, bw, bh = _int_box(blob)
     m = 8  # margin: the matted edge reaches 2 px beyond the blob, the floor ring 3..8 px
     x0, y0 = max(0, bx + offset[0] - m), max(0, by + offset[1] - m)
     x1, y1 = min(w, bx + offset[0] + bw + m), min(h, by + offset[1] + bh + m)
     window = (slice(y0, y1), slice(x0, x1))
-    # The blob (in the coordinates of ``offset``) copied into the window.
-    local = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    ox, oy = offset
-    sx0, sy0 = max(x0, ox), max(y0, oy)
-    sx1, sy1 = min(x1, ox + blob.shape[1]), min(y1, oy + blob.shape[0])
-    local[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = blob[sy0 - oy : sy1 - oy, sx0 - ox : sx1 - ox]
-    filled = _fill_largest(local)
+
+    def local_copy(part: NDArray[np.bool_]) -> NDArray[np.uint8]:
+        """``part`` (in the coordinates of ``offset``) copied into the window."""
+        out = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        ox, oy = offset
+        sx0, sy0 = max(x0, ox), max(y0, oy)
+        sx1, sy1 = min(x1, ox + part.shape[1]), min(y1, oy + part.shape[0])
+        out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = part[
+            sy0 - oy : sy1 - oy, sx0 - ox : sx1 - ox
+        ]
+        return out
+
+    filled = fill_holes(local_copy(blob))
+    k3 = _kernel(1)
+    other = (cv2.dilate(local_copy(others), k3, iterations=2) > 0) & (filled == 0)
 
     F = frame[window].astype(np.float32)
     B = model.full.mean[window] * gain
-    sigma = model.full.sigma[window]
-    k3 = _kernel(1)
+    sigma = model.full.sigma[window] * np.float32(noise_scale)
     # The floor beside the robot may lie in its shadow: scale the background by the
     # brightness ratio measured on the floor ring 3+ px outside the blob.
-    outer = (cv2.dilate(filled, k3, iterations=3) == 0).astype(np.float32)
+    outer = ((cv2.dilate(filled, k3, iterations=3) == 0) & ~other).astype(np.float32)
     ratio = (F * B).sum(axis=2) / np.maximum((B * B).sum(axis=2), 1.0)
     ring = cv2.blur(outer, (9, 9))
     local_ratio = np.where(
@@ -441,7 +784,7 @@ def _matte(
     ).astype(np.float32)
     B = B * local_ratio[..., None]
     inner = cv2.erode(filled, k3, iterations=2).astype(np.float32)
-    band = (cv2.dilate(filled, k3, iterations=2) > 0) & (inner == 0)
+    band = (cv2.dilate(filled, k3, iterations=2) > 0) & (inner == 0) & ~other
     weight = cv2.blur(inner, (7, 7))
     robot_colour = cv2.blur(F * inner[..., None], (7, 7)) / np.maximum(weight, 1e-6)[..., None]
     contrast = robot_colour - B
@@ -454,8 +797,9 @@ def _matte(
     alpha = filled.astype(np.float32)
     alpha[usable] = np.clip(coverage[usable], 0.0, 1.0)
     alpha[band & ~significant] = 0.0  # no measurable change: floor
+    alpha[other] = 0.0
     # Re-fill: the matte only moves the edge; floor-coloured insides stay robot.
-    solid = _fill_largest((alpha >= 0.5).astype(np.uint8)).astype(bool)
+    solid = fill_holes((alpha >= 0.5).astype(np.uint8)).astype(bool) & ~other
     alpha[solid & (alpha < 0.5)] = 1.0
     near = cv2.dilate(solid.astype(np.uint8), k3) > 0
     alpha[~near] = 0.0  # soft edge: at most one pixel outside the mask
@@ -467,10 +811,12 @@ def _matte(
     unmixed = np.clip(B[soft] + change[soft] / np.maximum(c, 0.5), 0.0, 255.0)
     colour[soft] = np.where(c >= 0.5, unmixed, robot_colour[soft])
 
+    gains = _as_tuple(gain)
     tight = mask_to_box(alpha > 0)
     if tight is None:
-        gains = _as_tuple(gain)
-        return FrameSegmentation("no_robot", "the blob vanished at matting", (h, w), gain=gains)
+        return FrameSegmentation(
+            "no_robot", "the blob vanished at matting", (h, w), gain=gains, noise_scale=noise_scale
+        )
     tx, ty, tw, th = (int(v) for v in tight)
     box = (x0 + tx, y0 + ty, tw, th)
     alpha = alpha[ty : ty + th, tx : tx + tw]
@@ -478,8 +824,20 @@ def _matte(
     status: Status = "ok"
     message = f"robot of {int(solid.sum())} px at box {list(box)}"
     if box[0] == 0 or box[1] == 0 or box[0] + box[2] == w or box[1] + box[3] == h:
-        status, message = "at_border", f"robot touches the frame edge (box {list(box)})"
-    return FrameSegmentation(status, message, (h, w), box, alpha, colour, _as_tuple(gain))
+        status = "at_border"
+        message = f"robot touches the frame edge (box {list(box)}): its crop would be cut"
+    elif excluded is not None:
+        bx0, by0 = max(0, box[0] - 1), max(0, box[1] - 1)
+        gx1, gy1 = min(w, box[0] + tw + 1), min(h, box[1] + th + 1)
+        padded = np.zeros((gy1 - by0, gx1 - bx0), np.uint8)
+        padded[box[1] - by0 : box[1] - by0 + th, box[0] - bx0 : box[0] - bx0 + tw] = alpha > 0
+        padded = cv2.dilate(padded, k3)
+        if (padded.astype(bool) & excluded[by0:gy1, bx0:gx1]).any():
+            status = "at_border"
+            message = (
+                f"robot touches the --roi/--ignore region (box {list(box)}): its crop would be cut"
+            )
+    return FrameSegmentation(status, message, (h, w), box, alpha, colour, gains, noise_scale)
 
 
 def _as_tuple(gain: F32) -> tuple[float, float, float]:

@@ -5,6 +5,8 @@ Layout::
     LIBRARY/
       index.jsonl            one CropRecord per line, sorted by id
       crops/<id>.png         BGRA crops, aligned (front along +x), cut to the robot's box
+      ids.json               the next free number of every id stem (written once a crop is
+                             removed, so a removed crop's id is never given to another crop)
 
 The croppers only append: :meth:`CropLibrary.add` never touches an existing crop. Changing
 or removing crops (``crop align``, ``--replace``) are separate, explicit calls.
@@ -28,7 +30,9 @@ from robcompose.records import Box, CropMethod, CropRecord
 
 INDEX_NAME = "index.jsonl"
 CROPS_DIR = "crops"
+IDS_NAME = "ids.json"
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+_ID = re.compile(r"(.+_)(\d+)")
 
 
 @dataclass(frozen=True)
@@ -44,14 +48,19 @@ class NewCrop:
     source_heading_deg: float
     mask_threshold: float | None = None
     tags: Mapping[str, str] = field(default_factory=dict)
+    provenance: Mapping[str, str] = field(default_factory=dict)
 
 
 class CropLibrary:
     """A crop library folder. Construct with :meth:`open` or :func:`load_library`."""
 
-    def __init__(self, root: Path, records: Sequence[CropRecord]) -> None:
+    def __init__(
+        self, root: Path, records: Sequence[CropRecord], next_ids: Mapping[str, int] | None = None
+    ) -> None:
         self.root = root
         self._records = {r.id: r for r in records}
+        # Next free number per id stem, at least one past every id ever given (ids.json).
+        self._next: dict[str, int] = dict(next_ids or {})
 
     # -- opening ---------------------------------------------------------------------------
 
@@ -74,7 +83,7 @@ class CropLibrary:
                     f"folder exists but is not a crop library (no {INDEX_NAME})", where=path
                 )
             raise LibraryError(f"not a crop library (no {INDEX_NAME})", where=path)
-        return cls(path, list(_read_index(index)))
+        return cls(path, list(_read_index(index)), _read_ids(path / IDS_NAME))
 
     # -- reading ---------------------------------------------------------------------------
 
@@ -159,6 +168,7 @@ class CropLibrary:
                 source_heading_deg=crop.source_heading_deg,
                 mask_threshold=crop.mask_threshold,
                 tags=crop.tags,
+                provenance=crop.provenance,
             )
             encoded.append((record, encode_image(rgba, ".png")))
         for record, data in encoded:
@@ -168,6 +178,9 @@ class CropLibrary:
             write_bytes_atomic(target, data)
             new_records.append(record)
         self._records.update({r.id: r for r in new_records})
+        self._remember_ids(r.id for r in new_records)
+        if (self.root / IDS_NAME).exists():
+            self._write_ids()
         self._write_index()
         return new_records
 
@@ -188,6 +201,9 @@ class CropLibrary:
         """Delete crops and their records (only on an explicit user request)."""
         ids = list(crop_ids)
         records = [self.get(i) for i in ids]
+        # The ids stay taken: the next-number file is written before any record goes.
+        self._remember_ids(self._records)
+        self._write_ids()
         for i in ids:
             del self._records[i]
         self._write_index()
@@ -200,7 +216,19 @@ class CropLibrary:
             (int(t[len(stem) :]) for t in taken if t.startswith(stem) and t[len(stem) :].isdigit()),
             default=-1,
         )
-        return f"{stem}{n:05d}"
+        return f"{stem}{max(n, self._next.get(stem, 0)):05d}"
+
+    def _remember_ids(self, ids: Iterable[str]) -> None:
+        """Raise the next free number of each id's stem past that id."""
+        for crop_id in ids:
+            match = _ID.fullmatch(crop_id)
+            if match:
+                stem, number = match.group(1), int(match.group(2))
+                self._next[stem] = max(self._next.get(stem, 0), number + 1)
+
+    def _write_ids(self) -> None:
+        data = json.dumps({"next": dict(sorted(self._next.items()))}, indent=1, sort_keys=True)
+        write_bytes_atomic(self.root / IDS_NAME, (data + "\n").encode("utf-8"))
 
     def _write_index(self) -> None:
         lines = [json.dumps(r.to_json(), sort_keys=True) for r in self.records]
@@ -220,6 +248,17 @@ def _read_index(index: Path) -> Iterable[CropRecord]:
             raise LibraryError(f"duplicate crop id {record.id!r}", where=f"{index}:{lineno}")
         seen.add(record.id)
         yield record
+
+
+def _read_ids(path: Path) -> dict[str, int]:
+    """The next free number per id stem from ``ids.json`` (empty when absent)."""
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return {str(k): int(v) for k, v in dict(data["next"]).items()}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise LibraryError(f"bad id counters: {exc}", where=path) from exc
 
 
 def load_library(path: str | Path) -> CropLibrary:

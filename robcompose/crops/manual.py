@@ -1,9 +1,11 @@
-"""``crop manual``: one hand-painted mask applied to every frame of a still sequence.
+"""``crop manual``: hand-painted masks applied to every frame of a still sequence.
 
-The mask is a PNG the size of the frames: nonzero pixels are robot, or, for an RGBA PNG, its
-alpha channel. Because one mask serves all frames, each frame is checked against the first for
-movement: in a band around the mask's edge (``band_px`` inside and outside) the share of
-pixels whose grey level changed by more than ``noise_k`` noise sigmas must stay below
+A mask is a PNG the size of the frames: nonzero pixels are robot, or, for an RGBA PNG, its
+alpha channel. Several robots of a frame: several masks, or one label image (one value per
+robot, :func:`load_label_masks`); each robot is cropped and checked on its own. Because
+one mask serves all frames, each frame is checked against the first for movement: in a
+band around the mask's edge (``band_px`` inside and outside) the share of pixels whose grey
+level changed by more than ``noise_k`` noise sigmas must stay below
 ``moved_fraction``; otherwise the frame is skipped with status ``moved``. Only the edge band
 is checked, so LEDs changing their identification pattern inside the robot are fine. The noise
 sigma and the exposure gain are measured per frame on the pixels away from the mask.
@@ -12,14 +14,14 @@ sigma and the exposure gain are measured per frame on the pixels away from the m
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robcompose.crops.background import FrameSegmentation
+from robcompose.crops.background import FrameSegmentation, robust_gain
 from robcompose.crops.run import CropRun, FrameResult, as_frames, cropped_result
 from robcompose.crops.sequence import Frame, check_heading
 from robcompose.errors import InputError
@@ -63,6 +65,31 @@ def load_mask(path: str | Path) -> NDArray[np.bool_]:
     return check_mask(mask, where=p)
 
 
+def load_label_masks(path: str | Path) -> list[NDArray[np.bool_]]:
+    """Read a label image: ``(H, W)`` grey PNG (or colour with three equal channels), 0 =
+    floor, each other value one robot. Returns one mask per value, ascending. A value with
+    fewer than 4 pixels (anti-aliased edges: not a label image) is an error."""
+    p = Path(path)
+    image = read_image(p, mode="unchanged")
+    if image.ndim == 3:
+        if image.shape[2] == 4 or not (
+            np.array_equal(image[..., 0], image[..., 1])
+            and np.array_equal(image[..., 1], image[..., 2])
+        ):
+            raise InputError("a label image must be grey: one grey value per robot", where=p)
+        image = image[..., 0]
+    values, counts = np.unique(image[image > 0], return_counts=True)
+    if values.size == 0:
+        raise InputError("label image is empty: paint each robot with its own value", where=p)
+    if values.size > 255 or counts.min() < 4:
+        raise InputError(
+            f"label value {int(values[counts.argmin()])} has {int(counts.min())} pixels: "
+            "not a label image (an anti-aliased mask? give it as --mask)",
+            where=p,
+        )
+    return [check_mask(image == v, where=f"{p} (label {int(v)})") for v in values]
+
+
 def check_mask(mask: NDArray[np.bool_], *, where: str | Path = "mask") -> NDArray[np.bool_]:
     """Reject masks that cannot be a robot: no pixel set, or every pixel set."""
     if not mask.any():
@@ -77,77 +104,129 @@ def _grey(image: Image) -> NDArray[np.float32]:
 
 
 def manual_crop(
-    mask: NDArray[np.bool_] | str | Path,
+    mask: NDArray[np.bool_] | str | Path | Sequence[NDArray[np.bool_]],
     frames: Iterable[Frame] | Sequence[str | Path],
     *,
     robot_type: str,
-    identity: str,
-    heading_deg: float,
+    identity: str | Sequence[str],
+    heading_deg: float | Sequence[float],
     params: ManualCropParams | None = None,
     tags: Mapping[str, str] | None = None,
-    mask_name: str = "mask",
+    mask_name: str | Sequence[str] = "mask",
 ) -> CropRun:
-    """Apply ``mask`` (``(H, W)`` bool, or a mask PNG path, the frames' size) to every frame
-    of a still sequence (``frames``: :class:`Frame` objects or image / video paths).
+    """Apply ``mask`` (``(H, W)`` bool, a mask PNG path, or a list of masks: one per robot;
+    the frames' size) to every frame of a still sequence (``frames``: :class:`Frame`
+    objects or image / video paths). ``identity`` and ``heading_deg`` are one for all robots
+    or one per mask, in order.
 
-    The first frame is the reference of the movement check. A frame of another size raises
-    :class:`InputError` naming the frame. Crops are aligned with ``heading_deg``.
+    The first frame is the reference of each robot's movement check. A frame of another size
+    raises :class:`InputError` naming the frame. Crops are aligned with their heading.
     """
     p = params or ManualCropParams()
     if isinstance(mask, (str, Path)):
         mask_name = str(mask)
         mask = load_mask(mask)
-    check_mask(mask, where=mask_name)
-    heading = check_heading(heading_deg)
-    h, w = mask.shape
-    box = mask_to_box(mask)
-    assert box is not None  # check_mask guarantees a pixel
-    bx, by, bw, bh = (int(v) for v in box)
-    m8 = mask.astype(np.uint8)
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.band_px + 1, 2 * p.band_px + 1))
-    band = (cv2.dilate(m8, k) > 0) & ~(cv2.erode(m8, k) > 0)
-    away = ~(cv2.dilate(m8, k, iterations=3) > 0)
-    if away.sum() < 100:  # too little floor to measure noise: use the whole frame
-        away = ~band
-    alpha = mask[by : by + bh, bx : bx + bw].astype(np.float32)
+    masks = [mask] if isinstance(mask, np.ndarray) else list(mask)
+    names = [mask_name] * len(masks) if isinstance(mask_name, str) else list(mask_name)
+    if not masks:
+        raise InputError("no mask given", where="--mask")
+    identities = _per_mask(identity, len(masks), "--identity")
+    headings = [check_heading(h) for h in _per_mask(heading_deg, len(masks), "--heading")]
+    robots = [_MaskRobot.of(m, n, p) for m, n in zip(masks, names, strict=True)]
+    for a in range(len(robots)):
+        for b in range(a + 1, len(robots)):
+            if (robots[a].mask & robots[b].mask).any():
+                raise InputError(f"overlaps the mask {robots[a].name}", where=robots[b].name)
+    h, w = masks[0].shape
+    for r in robots[1:]:
+        if r.mask.shape != (h, w):
+            raise InputError(
+                f"mask is {r.mask.shape[1]}x{r.mask.shape[0]}, not {w}x{h}", where=r.name
+            )
 
-    reference: NDArray[np.float32] | None = None
+    references: list[NDArray[np.float32] | None] = [None] * len(robots)
     results: list[FrameResult] = []
     for frame in as_frames(frames):
         if frame.image.shape[:2] != (h, w):
             raise InputError(
                 f"frame is {frame.image.shape[1]}x{frame.image.shape[0]}, the mask "
-                f"{mask_name} is {w}x{h}",
+                f"{names[0]} is {w}x{h}",
                 where=frame.source,
             )
         grey = _grey(frame.image)
-        if reference is None:
-            reference = grey
-        moved = _moved_fraction(grey, reference, band, away, p.noise_k)
-        if moved > p.moved_fraction:
-            seg = FrameSegmentation(
-                "moved",
-                f"{moved:.0%} of the mask's edge changed since the first frame "
-                f"(limit {p.moved_fraction:.0%}): the robot moved",
-                (h, w),
-                (bx, by, bw, bh),
-                alpha,
+        for i, robot in enumerate(robots):
+            if references[i] is None:
+                references[i] = grey
+            reference = references[i]
+            assert reference is not None
+            moved = _moved_fraction(grey, reference, robot.band, robot.away, p.noise_k)
+            bx, by, bw, bh = robot.box
+            if moved > p.moved_fraction:
+                seg = FrameSegmentation(
+                    "moved",
+                    f"{moved:.0%} of the mask's edge changed since the first frame "
+                    f"(limit {p.moved_fraction:.0%}): the robot moved",
+                    (h, w),
+                    robot.box,
+                    robot.alpha,
+                )
+                results.append(FrameResult(frame.name, frame.source, seg, robot=i))
+                continue
+            colour = frame.image[by : by + bh, bx : bx + bw].astype(np.float32)
+            seg = FrameSegmentation("ok", "mask applied", (h, w), robot.box, robot.alpha, colour)
+            result = cropped_result(
+                frame,
+                seg,
+                headings[i],
+                robot_type=robot_type,
+                identity=identities[i],
+                method="manual",
+                tags=tags or {},
             )
-            results.append(FrameResult(frame.name, frame.source, seg))
-            continue
-        colour = frame.image[by : by + bh, bx : bx + bw].astype(np.float32)
-        seg = FrameSegmentation("ok", "mask applied", (h, w), (bx, by, bw, bh), alpha, colour)
-        result = cropped_result(
-            frame,
-            seg,
-            heading,
-            robot_type=robot_type,
-            identity=identity,
-            method="manual",
-            tags=tags or {},
+            results.append(replace(result, robot=i))
+    return CropRun("manual", robot_type, identities[0], tuple(results))
+
+
+def _per_mask(value: object, n: int, option: str) -> list:  # type: ignore[type-arg]
+    """One value per mask from one value or a sequence of ``n``."""
+    if isinstance(value, (str, int, float)):
+        return [value] * n
+    values = list(value)  # type: ignore[call-overload]
+    if len(values) == 1:
+        return values * n
+    if len(values) != n:
+        raise InputError(
+            f"{len(values)} values for {n} masks: give one, or one per mask", where=option
         )
-        results.append(result)
-    return CropRun("manual", robot_type, identity, tuple(results))
+    return values
+
+
+@dataclass(frozen=True)
+class _MaskRobot:
+    """One mask's robot: its mask, box, alpha patch, the edge band of the movement check and
+    the floor pixels away from it (noise and gain)."""
+
+    name: str
+    mask: NDArray[np.bool_]
+    box: tuple[int, int, int, int]
+    alpha: NDArray[np.float32]
+    band: NDArray[np.bool_]
+    away: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, mask: NDArray[np.bool_], name: str, p: ManualCropParams) -> _MaskRobot:
+        check_mask(mask, where=name)
+        box = mask_to_box(mask)
+        assert box is not None  # check_mask guarantees a pixel
+        bx, by, bw, bh = (int(v) for v in box)
+        m8 = mask.astype(np.uint8)
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.band_px + 1, 2 * p.band_px + 1))
+        band = (cv2.dilate(m8, k) > 0) & ~(cv2.erode(m8, k) > 0)
+        away = ~(cv2.dilate(m8, k, iterations=3) > 0)
+        if away.sum() < 100:  # too little floor to measure noise: use the whole frame
+            away = ~band
+        alpha = mask[by : by + bh, bx : bx + bw].astype(np.float32)
+        return cls(name, mask, (bx, by, bw, bh), alpha, band, away)
 
 
 def _moved_fraction(
@@ -159,9 +238,9 @@ def _moved_fraction(
 ) -> float:
     """Share of ``band`` pixels that changed by more than ``k`` noise sigmas, after removing
     the exposure gain; gain and noise are measured on the ``away`` pixels."""
-    ref_away = reference[away]
-    gain = float(np.median(grey[away] / np.maximum(ref_away, 1.0)))
-    diff = grey / max(gain, 1e-6) - reference
+    # robust_gain: never 0 on a near-black floor (a median ratio of pixels at 0-2 DN is).
+    gain = float(robust_gain(grey, reference, away)[0])
+    diff = grey / gain - reference
     d_away = diff[away]
     # Difference of two noisy frames: robust spread, at least the 8-bit rounding of both.
     sigma = max(_MAD_TO_SIGMA * float(np.median(np.abs(d_away - np.median(d_away)))), 0.41)

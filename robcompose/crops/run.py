@@ -9,8 +9,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
-from functools import partial
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +21,12 @@ from robcompose.crops.background import (
     AutoCropParams,
     BackgroundModel,
     FrameSegmentation,
+    SceneSegmentation,
     Status,
-    segment_frame,
+    segment_robots,
 )
 from robcompose.crops.library import CropLibrary, NewCrop
-from robcompose.crops.sequence import Frame, check_heading, open_frames
+from robcompose.crops.sequence import Frame, RobotLabel, check_heading, open_frames
 from robcompose.errors import InputError, OutputError
 from robcompose.images import Image, encode_image, write_bytes_atomic
 from robcompose.records import CropMethod, CropRecord
@@ -37,15 +37,19 @@ MASK_THRESHOLD = 0.5
 
 @dataclass(frozen=True)
 class FrameResult:
-    """What one frame gave: ``status`` (``ok`` or why it was skipped), a one-line
-    ``message``, the segmentation (its ``mask`` is the full-size bool mask), the heading the
-    robot had (``None`` when skipped) and the aligned crop to add (``None`` when skipped)."""
+    """What one robot of a frame gave (or the whole frame, when it gave none): ``status``
+    (``ok`` or why it was skipped), a one-line ``message``, the segmentation (its ``mask`` is
+    the full-size bool mask), the heading the robot had (``None`` when skipped) and the
+    aligned crop to add (``None`` when skipped). ``robot`` is the robot's index in its frame
+    (0 for a frame without robots), ``track`` its track number with ``--track``."""
 
     name: str
     source: str
     segmentation: FrameSegmentation
     heading_deg: float | None = None
     crop: NewCrop | None = None
+    robot: int = 0
+    track: int | None = None
 
     @property
     def status(self) -> Status:
@@ -75,10 +79,11 @@ class CropRun:
         return [r.crop for r in self.results if r.crop is not None]
 
     def summary(self) -> dict[str, Any]:
-        """``{"frames": n, "crops": n, "skipped": {status: n}}``."""
+        """``{"frames": n, "crops": n, "skipped": {status: n}}`` (skipped robots, or frames
+        without any)."""
         skipped = Counter(r.status for r in self.results if r.crop is None)
         return {
-            "frames": len(self.results),
+            "frames": len({r.name for r in self.results}),
             "crops": len(self.crops),
             "skipped": dict(sorted(skipped.items())),
         }
@@ -91,38 +96,25 @@ class CropRun:
 class HeadingPlan:
     """Where headings come from: one ``heading_deg`` for every frame (a still robot), the
     same as the heading of the first cropped frame with ``track`` (later frames registered
-    against it), or a ``per_frame`` mapping frame name -> heading (a CSV)."""
+    against it), or a ``per_frame`` mapping frame name -> heading (a CSV). With
+    ``from_labels`` the robots' rows of a labels CSV give them (``heading_deg`` then only
+    serves robots whose row leaves it empty; with ``track``, later frames are registered
+    against a track's labelled crop)."""
 
     heading_deg: float | None = None
     track: bool = False
     per_frame: Mapping[str, float] = field(default_factory=dict)
+    from_labels: bool = False
 
     def __post_init__(self) -> None:
+        if self.from_labels:
+            if self.per_frame:
+                raise InputError("give either --labels or --headings", where="--headings")
+            return
         if (self.heading_deg is None) == (not self.per_frame):
             raise InputError("give either one heading or per-frame headings", where="--heading")
         if self.track and self.heading_deg is None:
             raise InputError("tracking needs the first frame's heading", where="--track")
-
-
-class _Headings:
-    """Stateful heading source over one run (tracking keeps the first crop)."""
-
-    def __init__(self, plan: HeadingPlan) -> None:
-        self.plan = plan
-        self.reference: Image | None = None
-
-    def heading(self, frame: Frame, crop: Image) -> float:
-        if self.plan.per_frame:
-            if frame.name not in self.plan.per_frame:
-                raise InputError("no heading given for this frame", where=frame.source)
-            return self.plan.per_frame[frame.name]
-        first = check_heading(float(self.plan.heading_deg))  # type: ignore[arg-type]
-        if not self.plan.track:
-            return first
-        if self.reference is None:
-            self.reference = crop
-            return first
-        return check_heading(first + rotation_between(self.reference, crop))
 
 
 def cropped_result(
@@ -172,38 +164,178 @@ def auto_crop(
     headings: HeadingPlan,
     params: AutoCropParams | None = None,
     tags: Mapping[str, str] | None = None,
+    labels: Mapping[str, Sequence[RobotLabel]] | None = None,
 ) -> CropRun:
     """Background-subtraction crops of every frame (``crop auto``).
 
     ``frames``: :class:`Frame` objects or image / video paths. Frames must have the
-    background's size (:class:`InputError` naming the frame otherwise).
-    Frames without exactly one robot are kept as skipped results with their status. With a
-    still robot (one heading, no tracking) a warning names frames whose robot moved by more
-    than a quarter of its size from the first cropped frame.
+    background's size (:class:`InputError` naming the frame otherwise). ``params.robots``
+    says how many robots a frame holds (1, N or None for any); each becomes its own crop.
+    ``labels`` (:func:`read_labels_csv`): per frame name, robots' positions with their type,
+    identity and heading, matched to the nearest robot. Frames and robots that give no crop
+    are kept as skipped results with their status. With one still robot (one heading, no
+    tracking) a warning names frames whose robot moved by more than a quarter of its size
+    from the first cropped frame.
     """
     p = params or AutoCropParams()
-    source = _Headings(headings)
+    tracker = _Tracker(headings, single=p.robots == 1)
     results: list[FrameResult] = []
     for frame in as_frames(frames):
         try:
-            seg = segment_frame(model, frame.image, p)
+            scene = segment_robots(model, frame.image, p)
         except InputError as exc:
             raise InputError(exc.message, where=frame.source) from exc
-        if seg.status != "ok":
-            results.append(FrameResult(frame.name, frame.source, seg))
+        if scene.status != "ok":
+            results.append(FrameResult(frame.name, frame.source, _frame_failure(scene)))
             continue
-        result = cropped_result(
-            frame,
-            seg,
-            partial(source.heading, frame),
-            robot_type=robot_type,
-            identity=identity,
-            method="auto",
-            tags=tags or {},
-        )
-        results.append(result)
-    warnings = _still_warnings(results) if not headings.track and not headings.per_frame else []
+        rows = list(labels.get(frame.name, ())) if labels is not None else []
+        matched = _match_labels(scene.robots, rows)
+        assigned = tracker.assign(scene.robots, matched)
+        for i, seg in enumerate(scene.robots):
+            if seg.status != "ok":
+                results.append(FrameResult(frame.name, frame.source, seg, robot=i))
+                continue
+            label = matched[i]
+            kind = (label.robot_type if label else None) or robot_type
+            who = (label.identity if label else None) or identity
+            unaligned = seg.crop_bgra()
+            assert unaligned is not None  # an ok robot has its crop
+            heading, track, why = tracker.heading(frame, i, unaligned, label, assigned[i])
+            if heading is None:
+                unlabelled = replace(seg, status="unlabelled", message=why)
+                results.append(FrameResult(frame.name, frame.source, unlabelled, robot=i))
+                continue
+            result = cropped_result(
+                frame, seg, heading, robot_type=kind, identity=who, method="auto", tags=tags or {}
+            )
+            results.append(replace(result, robot=i, track=track))
+    still = p.robots == 1 and not headings.track and not headings.per_frame
+    warnings = _still_warnings(results) if still and labels is None else []
+    if labels is not None:
+        names = {r.name for r in results}
+        unused = sorted(n for n in labels if n not in names)
+        if unused:
+            warnings.append(f"labels name frames that are not in the run: {', '.join(unused[:3])}")
     return CropRun("auto", robot_type, identity, tuple(results), tuple(warnings))
+
+
+def _frame_failure(scene: SceneSegmentation) -> FrameSegmentation:
+    """A frame without robots as one segmentation (its blobs, for inspection)."""
+    if scene.blobs is not None:
+        return scene.blobs
+    return FrameSegmentation(
+        scene.status, scene.message, scene.frame_shape, gain=scene.gain,
+        noise_scale=scene.noise_scale,
+    )  # fmt: skip
+
+
+def _match_labels(
+    robots: Sequence[FrameSegmentation], rows: Sequence[RobotLabel]
+) -> list[RobotLabel | None]:
+    """Each robot's label row: the nearest row whose point lies within the robot's box
+    (grown by half its size), nearest pairs first; a row labels one robot at most."""
+    out: list[RobotLabel | None] = [None] * len(robots)
+    pairs = []
+    for i, seg in enumerate(robots):
+        centre = seg.centre
+        if centre is None or seg.box is None:
+            continue
+        reach = max(seg.box[2], seg.box[3])
+        for j, row in enumerate(rows):
+            d = float(np.hypot(row.x - centre[0], row.y - centre[1]))
+            if d <= reach:
+                pairs.append((d, i, j))
+    used: set[int] = set()
+    for _, i, j in sorted(pairs):
+        if out[i] is None and j not in used:
+            out[i] = rows[j]
+            used.add(j)
+    return out
+
+
+@dataclass
+class _Track:
+    centre: tuple[float, float]
+    reference: Image | None
+    heading_deg: float | None
+    reach: float
+
+
+class _Tracker:
+    """Heading sources over one run: fixed, per frame, from labels, and tracks (each robot
+    followed by nearest centre; its heading registered against the track's first crop)."""
+
+    def __init__(self, plan: HeadingPlan, *, single: bool) -> None:
+        self.plan = plan
+        self.single = single
+        self.tracks: list[_Track] = []
+
+    def assign(
+        self, robots: Sequence[FrameSegmentation], labels: Sequence[RobotLabel | None]
+    ) -> list[int | None]:
+        """Track index of each robot (``--track`` only; a labelled robot starts a new
+        track, an unmatched one too on the run's first frame with robots)."""
+        out: list[int | None] = [None] * len(robots)
+        if not self.plan.track:
+            return out
+        first = not self.tracks
+        pairs = []
+        for i, seg in enumerate(robots):
+            if seg.centre is None or labels[i] is not None:
+                continue
+            for t, track in enumerate(self.tracks):
+                d = float(
+                    np.hypot(seg.centre[0] - track.centre[0], seg.centre[1] - track.centre[1])
+                )
+                if self.single or d <= track.reach:
+                    pairs.append((d, i, t))
+        used: set[int] = set()
+        for _, i, t in sorted(pairs):
+            if out[i] is None and t not in used:
+                out[i] = t
+                used.add(t)
+        for i, seg in enumerate(robots):
+            starts = labels[i] is not None or (first and self.plan.heading_deg is not None)
+            if out[i] is None and seg.centre is not None and seg.box is not None and starts:
+                self.tracks.append(_Track(seg.centre, None, None, max(seg.box[2:])))
+                out[i] = len(self.tracks) - 1
+        for i, seg in enumerate(robots):
+            t = out[i]
+            if t is not None and seg.centre is not None:
+                self.tracks[t].centre = seg.centre
+        return out
+
+    def heading(
+        self,
+        frame: Frame,
+        index: int,
+        crop: Image,
+        label: RobotLabel | None,
+        track: int | None,
+    ) -> tuple[float | None, int | None, str]:
+        """The robot's heading, its track, and why there is none (for ``unlabelled``)."""
+        plan = self.plan
+        if plan.per_frame:
+            if frame.name not in plan.per_frame:
+                raise InputError("no heading given for this frame", where=frame.source)
+            return plan.per_frame[frame.name], None, ""
+        given = label.heading_deg if label is not None else None
+        if not plan.track:
+            heading = given if given is not None else plan.heading_deg
+            if heading is None:
+                return None, None, "no label row (with a heading) near this robot in --labels"
+            return check_heading(heading), None, ""
+        if track is None:
+            return None, None, "a robot no track knows: give it a row in --labels"
+        t = self.tracks[track]
+        if t.reference is None:
+            start = given if given is not None else plan.heading_deg
+            if start is None:
+                return None, track, "this track's first crop has no heading in --labels"
+            t.reference, t.heading_deg = crop, check_heading(start)
+            return t.heading_deg, track, ""
+        assert t.heading_deg is not None
+        return check_heading(t.heading_deg + rotation_between(t.reference, crop)), track, ""
 
 
 def _still_warnings(results: list[FrameResult]) -> list[str]:
@@ -227,46 +359,73 @@ def _still_warnings(results: list[FrameResult]) -> list[str]:
     ]
 
 
+def _box_iou(a: Sequence[float], b: Sequence[float]) -> float:
+    """Intersection over union of two ``(x, y, w, h)`` boxes."""
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = a[2] * a[3] + b[2] * b[3] - inter
+    return inter / union if union > 0 else 0.0
+
+
+SAME_CROP_IOU = 0.5
+"""Box IoU from which a library crop of the same source frame is the same robot as a new
+crop (what ``--replace`` replaces and the "already cropped" note counts)."""
+
+
+def overlapping(library: CropLibrary, run: CropRun) -> list[CropRecord]:
+    """Library crops that the run's crops would replace: the same source frame and a source
+    box overlapping a new crop's by ``SAME_CROP_IOU`` or more (the same robot, cropped
+    again), whatever their type and identity; other robots of those frames are not."""
+    by_frame: dict[str, list[Sequence[float]]] = {}
+    for crop in run.crops:
+        by_frame.setdefault(crop.source_frame, []).append(crop.source_box)
+    return [
+        rec
+        for rec in library.records
+        if any(
+            _box_iou(rec.source_box, b) >= SAME_CROP_IOU for b in by_frame.get(rec.source_frame, ())
+        )
+    ]
+
+
 def save_crops(library: CropLibrary, run: CropRun, *, replace: bool = False) -> list[CropRecord]:
-    """Add the run's crops to ``library`` (append-only). With ``replace``, crops already in the
-    library from the same source frames, robot type and identity are removed first (the
-    explicit overwrite of a re-cropped sequence). Returns the new records."""
+    """Add the run's crops to ``library`` (append-only). With ``replace``, the library crops
+    the new ones replace (:func:`overlapping`: same source frame, same robot) are removed
+    first; other crops of those frames stay. Removed ids are never given again. Returns the
+    new records."""
     if replace:
-        sources = {r.source for r in run.results}
-        old = [
-            rec.id
-            for rec in library.select(run.robot_type, run.identity)
-            if rec.source_frame in sources
-        ]
+        old = [rec.id for rec in overlapping(library, run)]
         if old:
             library.remove(old)
     return library.add(run.crops) if run.crops else []
 
 
 def already_cropped(library: CropLibrary, run: CropRun) -> int:
-    """How many library crops of this type and identity come from the run's source frames."""
-    sources = {r.source for r in run.results}
-    return sum(
-        1 for rec in library.select(run.robot_type, run.identity) if rec.source_frame in sources
-    )
+    """How many library crops the run's crops would replace (:func:`overlapping`)."""
+    return len(overlapping(library, run))
 
 
 def save_masks(directory: str | Path, run: CropRun) -> list[Path]:
-    """Write every frame's full-size binary mask (0 / 255 PNG) as ``directory/<frame name>``
-    (a ``.png`` suffix replaces another one). Skipped frames get the mask that was found.
-    Nothing is written if a mask would overwrite its own frame (``--save-masks`` pointing at
-    the frames' folder)."""
+    """Write every frame's full-size binary mask (0 / 255 PNG; all its robots) as
+    ``directory/<frame name>`` (a ``.png`` suffix replaces another one). Skipped frames get
+    the mask that was found. Nothing is written if a mask would overwrite its own frame
+    (``--save-masks`` pointing at the frames' folder)."""
     out = Path(directory)
     if out.exists() and not out.is_dir():
         raise OutputError("not a folder", where=out)
-    paths = []
-    encoded = []
+    masks: dict[str, tuple[str, NDArray[np.bool_]]] = {}
     for r in run.results:
-        target = out / (Path(r.name).stem + ".png")
-        if target.exists() and target.resolve() == Path(r.source).resolve():
+        if r.name in masks:
+            masks[r.name] = (r.source, masks[r.name][1] | r.mask)
+        else:
+            masks[r.name] = (r.source, r.mask)
+    encoded = []
+    for name, (source, mask) in masks.items():
+        target = out / (Path(name).stem + ".png")
+        if target.exists() and target.resolve() == Path(source).resolve():
             raise OutputError("the mask would overwrite its own frame", where=target)
-        encoded.append((target, encode_image(r.mask.astype(np.uint8) * 255, ".png")))
-        paths.append(target)
+        encoded.append((target, encode_image(mask.astype(np.uint8) * 255, ".png")))
     for target, data in encoded:
         write_bytes_atomic(target, data)
-    return paths
+    return [t for t, _ in encoded]

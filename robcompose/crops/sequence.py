@@ -216,3 +216,90 @@ def check_heading(value: float, *, option: str = "--heading") -> float:
     if not math.isfinite(value):
         raise InputError(f"heading must be a finite number, got {value}", where=option)
     return float(normalize_heading(value))
+
+
+@dataclass(frozen=True)
+class RobotLabel:
+    """One robot of a frame from a labels CSV: its position ``(x, y)`` (frame pixels, the
+    robot's centre or any point on it) and what is known of it (None: the run's option)."""
+
+    x: float
+    y: float
+    robot_type: str | None = None
+    identity: str | None = None
+    heading_deg: float | None = None
+    where: str = ""
+
+
+LABEL_COLUMNS = ("frame", "x", "y", "type", "identity", "heading_deg")
+
+
+def read_labels_csv(path: str | Path, names: Sequence[str]) -> dict[str, list[RobotLabel]]:
+    """Robots per frame from a CSV with the header ``frame,x,y`` and any of ``type``,
+    ``identity``, ``heading_deg`` (in this order; an empty cell leaves the run's option).
+
+    ``frame`` is a frame's file name, stem or 0-based index (as in :func:`read_headings_csv`);
+    ``x, y`` a point of the robot in frame pixels (each robot of a frame takes the nearest
+    row). Frames without rows are allowed (with ``--track`` only the first needs rows).
+    Returns ``{frame name: [RobotLabel, ...]}``; a bad row is an :class:`InputError` naming
+    ``file:line``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("file not found", where=p)
+    lookup: dict[str, str] = {}
+    for i, name in enumerate(names):
+        for key in (name, Path(name).stem, str(i)):
+            lookup.setdefault(key, name)
+    out: dict[str, list[RobotLabel]] = {}
+    with p.open(newline="", encoding="utf-8") as handle:
+        reader = csv.reader(handle)
+        header = [h.strip() for h in next(reader, [])]
+        optional = [c for c in header[3:]]
+        if (
+            header[:3] != ["frame", "x", "y"]
+            or not optional
+            or any(c not in LABEL_COLUMNS[3:] for c in optional)
+            or optional != sorted(optional, key=LABEL_COLUMNS.index)
+            or len(set(optional)) != len(optional)
+        ):
+            raise InputError(
+                "the first line must be 'frame,x,y' and then any of 'type,identity,heading_deg'",
+                where=f"{p}:1",
+            )
+        for lineno, row in enumerate(reader, start=2):
+            if not row or not "".join(row).strip():
+                continue
+            where = f"{p}:{lineno}"
+            if len(row) != len(header):
+                raise InputError(f"expected {len(header)} columns, got {len(row)}", where=where)
+            cells = dict(zip(header, (c.strip() for c in row), strict=True))
+            if cells["frame"] not in lookup:
+                raise InputError(f"no frame named {cells['frame']!r} in the sequence", where=where)
+            x, y = (_number(cells[k], k, where) for k in ("x", "y"))
+            heading = cells.get("heading_deg", "")
+            out.setdefault(lookup[cells["frame"]], []).append(
+                RobotLabel(
+                    x,
+                    y,
+                    cells.get("type") or None,
+                    cells.get("identity") or None,
+                    check_heading(_number(heading, "heading_deg", where), option=where)
+                    if heading
+                    else None,
+                    where,
+                )
+            )
+    if not out:
+        raise InputError("no label rows", where=p)
+    return out
+
+
+def _number(text: str, column: str, where: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError(f"{column} {text!r} is not a number", where=where) from None
+    if not math.isfinite(value):
+        raise InputError(f"{column} {text!r} is not finite", where=where)
+    return value
