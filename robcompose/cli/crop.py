@@ -1,12 +1,14 @@
-"""``robcompose crop auto|manual|align|list``: setup recordings -> crop library."""
+"""``robcompose crop auto|manual|import|align|list``: setup recordings -> crop library."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
+
+from robcompose.errors import InputError
 
 if TYPE_CHECKING:
     from robcompose.crops import CropLibrary, CropRun
@@ -54,13 +56,21 @@ def _crop_common(func: Callable[..., None]) -> Callable[..., None]:
             help="Frames with the robot: image files (a glob is fine) or ONE video.",
         ),
         click.option("--type", "robot_type", required=True, help="Robot type, e.g. sphero."),
-        click.option("--identity", required=True, help="Identity within the type, e.g. red."),
+        click.option(
+            "--identity",
+            "identities",
+            multiple=True,
+            required=True,
+            help="Identity within the type, e.g. red (manual: once, or once per mask).",
+        ),
         click.option(
             "--heading",
+            "headings",
             type=float,
+            multiple=True,
             metavar="DEG",
-            default=None,
-            help="Robot heading in the frames (deg, CCW on screen, 0 = +x).",
+            help="Robot heading in the frames (deg, CCW on screen, 0 = +x); manual: once, "
+            "or once per mask.",
         ),
         click.option(
             "--out",
@@ -93,7 +103,7 @@ def _crop_common(func: Callable[..., None]) -> Callable[..., None]:
         click.option(
             "--replace",
             is_flag=True,
-            help="Remove this type/identity's crops of the same frames first.",
+            help="Replace the library's crops of the same robots (same frame, overlapping box).",
         ),
     ]
     for option in reversed(options):
@@ -133,8 +143,8 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
         click.echo(f"warning: {warning}", err=True)
     if earlier:
         click.echo(
-            f"note: the library already had {earlier} crops of these frames; they were kept "
-            "(use --replace to overwrite them)",
+            f"note: the library already had {earlier} crops of these robots in these frames; "
+            "they were kept (use --replace to replace them)",
             err=True,
         )
 
@@ -190,20 +200,59 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
     "--min-area",
     type=click.IntRange(min=1),
     default=None,
-    help="Smallest robot, px [default 150].",
+    help="Smallest robot, px [default 0.02 x size^2 with --size, else 20].",
 )
 @click.option(
     "--max-area",
     type=click.IntRange(min=1),
     default=None,
-    help="Largest robot (px; default a quarter of the frame).",
+    help="Largest robot (px; default 2 x size^2 with --size, else a quarter of the frame).",
+)
+@click.option(
+    "--robots",
+    "robots",
+    default="1",
+    show_default=True,
+    metavar="N|auto",
+    help="Robots per frame: N exactly (another count is reported), or auto (any number).",
+)
+@click.option(
+    "--size",
+    "size_px",
+    type=float,
+    default=None,
+    metavar="PX",
+    help="The type's size, longest side in px: LED blobs within it are one robot.",
+)
+@click.option(
+    "--labels",
+    "labels_csv",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="CSV 'frame,x,y' + any of 'type,identity,heading_deg': each robot takes the "
+    "nearest row of its frame.",
+)
+@click.option(
+    "--ignore",
+    "ignore_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="MASK",
+    help="Mask PNG of the frames' size: nonzero pixels are never searched.",
+)
+@click.option(
+    "--roi",
+    "roi_text",
+    default=None,
+    metavar="X,Y,W,H",
+    help="Search only this region of the frames (px).",
 )
 def crop_auto_command(
     backgrounds: tuple[Path, ...],
     frames: tuple[Path, ...],
     robot_type: str,
-    identity: str,
-    heading: float | None,
+    identities: tuple[str, ...],
+    headings: tuple[float, ...],
     out: Path,
     masks_dir: Path | None,
     tags: tuple[str, ...],
@@ -217,6 +266,11 @@ def crop_auto_command(
     morph_radius: int | None,
     min_area: int | None,
     max_area: int | None,
+    robots: str,
+    size_px: float | None,
+    labels_csv: Path | None,
+    ignore_path: Path | None,
+    roi_text: str | None,
 ) -> None:
     """Crop a robot from frames by background subtraction against the empty scene."""
     from robcompose.crops import (
@@ -228,11 +282,20 @@ def crop_auto_command(
         open_frames,
         parse_tags,
         read_headings_csv,
+        read_labels_csv,
     )
+    from robcompose.crops.manual import load_mask
     from robcompose.crops.sequence import check_heading
     from robcompose.errors import InputError
 
     tag_map = parse_tags(tags)
+    identity = _one(identities, "--identity")
+    heading = _one(headings, "--heading") if headings else None
+    robot_count = _robots(robots)
+    if size_px is not None and not (size_px >= 3 and size_px < 1e6):
+        raise InputError(f"must be a size of 3 px or more, got {size_px:g}", where="--size")
+    roi = _roi(roi_text)
+    ignore = load_mask(ignore_path) if ignore_path is not None else None
     d = AutoCropParams()  # options left out keep its defaults
     try:
         params = AutoCropParams(
@@ -242,21 +305,38 @@ def crop_auto_command(
             if shadow_max_chroma is None
             else shadow_max_chroma,
             morph_radius_px=d.morph_radius_px if morph_radius is None else morph_radius,
-            min_area_px=d.min_area_px if min_area is None else min_area,
+            min_area_px=min_area,
             max_area_px=max_area,
+            robots=robot_count,
+            robot_size_px=size_px,
+            roi=roi,
+            ignore=ignore,
         )
     except ValueError as exc:  # the one cross-option rule: max area >= min area
         raise InputError(str(exc), where="--max-area") from exc
     library = _open_output(out, masks_dir)
     sequence = open_frames(frames, every=every)
-    if (heading is None) == (headings_csv is None):
-        raise InputError("give exactly one of --heading DEG and --headings CSV", where="--heading")
+    labels = read_labels_csv(labels_csv, sequence.names) if labels_csv is not None else None
+    if headings_csv is not None and (heading is not None or labels is not None):
+        raise InputError("give one of --heading, --headings and --labels", where="--headings")
+    if heading is None and headings_csv is None and labels is None:
+        raise InputError(
+            "give --heading DEG, --headings CSV or --labels CSV with headings", where="--heading"
+        )
     if headings_csv is not None:
         if track:
-            raise InputError("--track needs --heading, not --headings", where="--track")
+            raise InputError("--track needs --heading or --labels, not --headings", where="--track")
+        if robot_count != 1:
+            raise InputError(
+                "--headings is per frame: use --labels with --robots", where="--headings"
+            )
         plan = HeadingPlan(per_frame=read_headings_csv(headings_csv, sequence.names))
     else:
-        plan = HeadingPlan(heading_deg=check_heading(float(heading)), track=track)  # type: ignore[arg-type]
+        plan = HeadingPlan(
+            heading_deg=None if heading is None else check_heading(heading),
+            track=track,
+            from_labels=labels is not None,
+        )
     model = BackgroundModel.fit(load_backgrounds(backgrounds))
     click.echo(
         f"background: {len(backgrounds)} frames, measured noise {model.noise_sigma:.2f} DN "
@@ -270,18 +350,60 @@ def crop_auto_command(
         headings=plan,
         params=params,
         tags=tag_map,
+        labels=labels,
     )
     _finish(run, library, replace, masks_dir)
+
+
+def _one(values: tuple[Any, ...], option: str) -> Any:
+    if len(values) != 1:
+        raise InputError(f"give it once here, not {len(values)} times", where=option)
+    return values[0]
+
+
+def _robots(text: str) -> int | None:
+    """``--robots``: a count >= 1 or ``auto`` (None)."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        count = int(text)
+    except ValueError:
+        raise InputError(
+            f"must be a number of robots or 'auto', got {text!r}", where="--robots"
+        ) from None
+    if count < 1:
+        raise InputError(f"must be 1 or more, or 'auto', got {count}", where="--robots")
+    return count
+
+
+def _roi(text: str | None) -> tuple[int, int, int, int] | None:
+    """``--roi X,Y,W,H`` in pixels."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        x, y, w, h = (int(v) for v in parts)
+    except ValueError:
+        raise InputError(f"expected X,Y,W,H in whole pixels, got {text!r}", where="--roi") from None
+    if x < 0 or y < 0 or w < 1 or h < 1:
+        raise InputError(f"expected X, Y >= 0 and W, H >= 1, got {text!r}", where="--roi")
+    return x, y, w, h
 
 
 @crop.command("manual", cls=_GreedyCommand)
 @click.option(
     "--mask",
-    "mask_path",
+    "mask_paths",
     required=True,
+    multiple=True,
     type=click.Path(path_type=Path),
     metavar="MASK",
-    help="Mask PNG of the frames' size: nonzero (or alpha) = robot.",
+    help="Mask PNG of the frames' size: nonzero (or alpha) = robot; repeat for several robots.",
+)
+@click.option(
+    "--mask-labels",
+    is_flag=True,
+    help="Each --mask is a label image: 0 = floor, each other grey value one robot.",
 )
 @_crop_common
 @click.option(
@@ -292,11 +414,12 @@ def crop_auto_command(
     help="Share of changed mask-edge pixels that means 'moved'.",
 )
 def crop_manual_command(
-    mask_path: Path,
+    mask_paths: tuple[Path, ...],
+    mask_labels: bool,
     frames: tuple[Path, ...],
     robot_type: str,
-    identity: str,
-    heading: float | None,
+    identities: tuple[str, ...],
+    headings: tuple[float, ...],
     out: Path,
     masks_dir: Path | None,
     tags: tuple[str, ...],
@@ -304,51 +427,172 @@ def crop_manual_command(
     replace: bool,
     moved_fraction: float,
 ) -> None:
-    """Crop a still robot from frames with one hand-painted mask."""
-    from robcompose.crops import ManualCropParams, load_mask, manual_crop, open_frames, parse_tags
+    """Crop still robots from frames with hand-painted masks (one per robot)."""
+    from robcompose.crops import (
+        ManualCropParams,
+        load_label_masks,
+        load_mask,
+        manual_crop,
+        open_frames,
+        parse_tags,
+    )
     from robcompose.crops.sequence import check_heading
-    from robcompose.errors import InputError
 
     tag_map = parse_tags(tags)
-    if heading is None:
+    if not headings:
         raise InputError("the robot's heading in the frames is required", where="--heading")
-    head = check_heading(heading)
+    heads = [check_heading(h) for h in headings]
+    masks, names = [], []
+    for path in mask_paths:
+        found = load_label_masks(path) if mask_labels else [load_mask(path)]
+        masks += found
+        names += [str(path)] * len(found)
+    for values, option in ((heads, "--heading"), (identities, "--identity")):
+        if len(values) not in (1, len(masks)):
+            raise InputError(
+                f"given {len(values)} times for {len(masks)} masks: give it once, or once per "
+                "mask (label images: in ascending label order)",
+                where=option,
+            )
     library = _open_output(out, masks_dir)
     sequence = open_frames(frames, every=every)
-    mask = load_mask(mask_path)
     run = manual_crop(
-        mask,
+        masks,
         sequence,
         robot_type=robot_type,
-        identity=identity,
-        heading_deg=head,
+        identity=list(identities),
+        heading_deg=heads,
         params=ManualCropParams(moved_fraction=moved_fraction),
         tags=tag_map,
-        mask_name=str(mask_path),
+        mask_name=names,
     )
     _finish(run, library, replace, masks_dir)
 
 
 @crop.command("align")
 @click.argument("library_path", metavar="LIBRARY", type=click.Path(path_type=Path))
-@click.option("--crop", "crop_id", required=True, help="Id of the crop to correct.")
+@click.option("--crop", "crop_ids", multiple=True, help="Id of the crop to correct (repeatable).")
 @click.option(
     "--heading",
     type=float,
-    required=True,
+    default=None,
     help="The robot's true heading in its source frame (deg).",
 )
-def crop_align_command(library_path: Path, crop_id: str, heading: float) -> None:
-    """Correct a crop's source heading and re-rotate it so its front is along +x."""
-    from robcompose.crops import load_library, realign_crop
+@click.option(
+    "--from-reference",
+    is_flag=True,
+    help="Find the heading by registration against the other aligned crops of the type.",
+)
+@click.option(
+    "--type",
+    "robot_type",
+    default=None,
+    help="With --from-reference and no --crop: every crop of this type.",
+)
+@click.option("--identity", default=None, help="With --type: only this identity.")
+def crop_align_command(
+    library_path: Path,
+    crop_ids: tuple[str, ...],
+    heading: float | None,
+    from_reference: bool,
+    robot_type: str | None,
+    identity: str | None,
+) -> None:
+    """Correct crop headings (given, or by registration) and re-rotate them to +x."""
+    from robcompose.crops import align_from_reference, load_library, realign_crop
 
     library = load_library(library_path)
-    old = library.get(crop_id).source_heading_deg
-    record = realign_crop(library, crop_id, heading)
-    click.echo(
-        f"{record.id}: source heading {old:g} -> {record.source_heading_deg:g} deg; "
-        f"crop now {record.width}x{record.height}"
+    if not from_reference:
+        if heading is None:
+            raise InputError("give --heading DEG, or --from-reference", where="--heading")
+        crop_id = _one(crop_ids, "--crop")
+        old = library.get(crop_id).source_heading_deg
+        record = realign_crop(library, crop_id, heading)
+        click.echo(
+            f"{record.id}: source heading {old:g} -> {record.source_heading_deg:g} deg; "
+            f"crop now {record.width}x{record.height}"
+        )
+        return
+    if heading is not None:
+        raise InputError("give either --heading or --from-reference", where="--heading")
+    if crop_ids and robot_type is not None:
+        raise InputError("give either --crop IDs or --type", where="--type")
+    if crop_ids:
+        targets = [library.get(c).id for c in crop_ids]
+    elif robot_type is not None:
+        targets = [r.id for r in library.select(robot_type, identity)]
+        if not targets:
+            raise InputError(f"no crop of type {robot_type!r} in {library_path}", where="--type")
+    else:
+        raise InputError("give --crop ID (repeatable) or --type T", where="--crop")
+    # The crops being corrected are no reference for each other when named by --crop.
+    others = tuple(targets) if crop_ids else ()
+    refused = 0
+    for crop_id in targets:
+        old = library.get(crop_id).source_heading_deg
+        suggestion, aligned = align_from_reference(library, crop_id, exclude=others)
+        if aligned is None:
+            refused += 1
+            choices = ", ".join(f"{c:g}" for c in suggestion.candidates)
+            click.echo(f"{crop_id}: not changed: {suggestion.reason} (candidates {choices} deg)")
+            continue
+        click.echo(
+            f"{crop_id}: source heading {old:g} -> {aligned.source_heading_deg:.1f} deg "
+            f"(confidence {suggestion.confidence:.2f}; {suggestion.reason})"
+        )
+    click.echo(f"aligned {len(targets) - refused} of {len(targets)} crops; refused {refused}")
+
+
+@crop.command("import")
+@click.argument("source", metavar="SOURCE", type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Crop library folder.")
+@click.option(
+    "--csv",
+    "csv_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="CSV 'file' + any of 'type,identity,heading_deg' (COCO: file = annotation id).",
+)
+@click.option("--images", type=click.Path(path_type=Path), default=None, help="COCO: image folder.")
+@click.option("--type", "robot_type", default=None, help="Type of crops the CSV/COCO leaves open.")
+@click.option("--identity", default=None, help="Identity of crops the CSV/COCO leaves open.")
+@click.option("--heading", type=float, default=None, help="Heading of crops left open (deg).")
+@click.option("--tag", "tags", multiple=True, metavar="KEY=VALUE", help="Free tag (repeatable).")
+def crop_import_command(
+    source: Path,
+    out: Path,
+    csv_path: Path | None,
+    images: Path | None,
+    robot_type: str | None,
+    identity: str | None,
+    heading: float | None,
+    tags: tuple[str, ...],
+) -> None:
+    """Import crops made elsewhere: RGBA cut-outs, image+mask pairs, or a COCO file."""
+    from robcompose.crops import (
+        CropLibrary,
+        ImportLabel,
+        import_coco,
+        import_folder,
+        parse_tags,
+        read_import_csv,
     )
+    from robcompose.crops.sequence import check_heading
+
+    tag_map = parse_tags(tags)
+    defaults = ImportLabel(
+        robot_type, identity, None if heading is None else check_heading(heading)
+    )
+    labels = read_import_csv(csv_path) if csv_path is not None else None
+    library = CropLibrary.open(out, create=True)
+    if source.suffix.lower() == ".json":
+        crops = import_coco(source, images=images, labels=labels, defaults=defaults, tags=tag_map)
+    else:
+        if images is not None:
+            raise InputError("only for a COCO .json source", where="--images")
+        crops = import_folder(source, labels=labels, defaults=defaults, tags=tag_map)
+    records = library.add(crops)
+    click.echo(f"imported {len(records)} crops into {library.root} (method imported)")
 
 
 @crop.command("list")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -251,3 +252,156 @@ def track_headings(crops: Sequence[Image], first_heading_deg: float) -> list[flo
 def _check_bgra(bgra: Image) -> None:
     if bgra.ndim != 3 or bgra.shape[2] != 4 or bgra.dtype != np.uint8:
         raise ValueError(f"expected a BGRA uint8 crop (H, W, 4), got {bgra.dtype} {bgra.shape}")
+
+
+# --------------------------------------------------------------------------------------------
+# Headings by registration against crops whose heading is known
+# --------------------------------------------------------------------------------------------
+
+# Two angles closer than this are one peak of the rotation score, not two candidates.
+_PEAK_SEPARATION_DEG = 30.0
+# Refuse when the second peak's score is within this of the best (1 = identical crops).
+MIN_PEAK_MARGIN = 0.04
+# At most this many reference crops are compared (the first ones by id, evenly spread).
+MAX_REFERENCES = 6
+
+
+@dataclass(frozen=True)
+class HeadingSuggestion:
+    """A heading for an (unaligned) crop: ``heading_deg`` (None when refused), its
+    ``confidence`` in [0, 1] (the margin of the best rotation score over the second-best
+    peak, relative to what is left to 1), the ``candidates`` offered to the user, what it
+    was registered against (``references``, crop ids) and ``reason`` in words."""
+
+    heading_deg: float | None
+    confidence: float
+    candidates: tuple[float, ...]
+    references: tuple[str, ...]
+    reason: str
+
+
+def _rotation_curve(reference: Image, moving: Image, angles: NDArray[np.float64]) -> F32:
+    """NCC of ``moving`` rotated back by each angle against ``reference`` (premultiplied
+    BGRA, centred on alpha centroids, on ~48 px copies): the coarse pass of
+    :func:`rotation_between`."""
+    size = max(*reference.shape[:2], *moving.shape[:2])
+    scale = min(1.0, 48.0 / size)
+    canvas = math.ceil(math.hypot(size, size) * scale) + 4
+    ref_pm, mov_pm = _premultiplied(reference), _premultiplied(moving)
+    ref_c, mov_c = _alpha_centroid(ref_pm[..., 3]), _alpha_centroid(mov_pm[..., 3])
+    ref = _centred(ref_pm, ref_c, 0.0, canvas, scale)
+    return np.array(
+        [_score(ref, _centred(mov_pm, mov_c, -a, canvas, scale)) for a in angles], np.float32
+    )
+
+
+def heading_by_registration(
+    crop: Image, references: Sequence[Image], reference_ids: Sequence[str] = ()
+) -> HeadingSuggestion:
+    """The heading of the robot in ``crop`` (BGRA, unaligned, the same camera) from aligned
+    crops of the same type (heading 0 each): brute-force rotation NCC against every
+    reference, the score curves averaged; the best angle refined against the best-matching
+    reference (:func:`rotation_between`). Refused (``heading_deg`` None, both peaks offered
+    as candidates) when the second-best peak scores within ``MIN_PEAK_MARGIN`` of the best:
+    a robot with rotational symmetry, or references that do not match."""
+    _check_bgra(crop)
+    if not references:
+        raise ValueError("no reference crops")
+    angles = np.arange(0.0, 360.0, 3.0)
+    curves = np.stack([_rotation_curve(r, crop, angles) for r in references])
+    mean = curves.mean(axis=0)
+    best_i = int(np.argmax(mean))
+    far = np.abs(((angles - angles[best_i]) + 180.0) % 360.0 - 180.0) >= _PEAK_SEPARATION_DEG
+    second_i = int(np.argmax(np.where(far, mean, -np.inf)))
+    best, second = float(mean[best_i]), float(mean[second_i])
+    confidence = max(0.0, min(1.0, (best - second) / max(1.0 - second, 1e-6)))
+    ids = tuple(reference_ids)
+    if best - second < MIN_PEAK_MARGIN:
+        return HeadingSuggestion(
+            None,
+            confidence,
+            (float(angles[best_i]), float(angles[second_i])),
+            ids,
+            f"two rotations match almost equally ({angles[best_i]:g} and {angles[second_i]:g} "
+            f"deg, scores {best:.3f} and {second:.3f}): a symmetric robot; set it by hand",
+        )
+    nearest = int(np.argmax(curves[:, best_i]))
+    refined = rotation_between(references[nearest], crop)
+    # The refinement searches around its own coarse best; keep it only if it agrees.
+    d = abs((refined - angles[best_i] + 180.0) % 360.0 - 180.0)
+    heading = refined if d <= 6.0 else float(angles[best_i])
+    return HeadingSuggestion(
+        float(normalize_heading(heading)),
+        confidence,
+        (float(normalize_heading(heading)),),
+        ids,
+        f"registered against {len(references)} aligned crop(s): score {best:.3f}, "
+        f"next peak {second:.3f} at {angles[second_i]:g} deg",
+    )
+
+
+def reference_crops(
+    library: CropLibrary,
+    robot_type: str,
+    identity: str | None = None,
+    *,
+    exclude: Sequence[str] = (),
+) -> list[CropRecord]:
+    """Aligned crops to register against: the type's crops of ``identity`` when it has any,
+    else all of the type's, without ``exclude``; at most ``MAX_REFERENCES``, spread evenly
+    over the ids."""
+    same = [r for r in library.select(robot_type, identity) if r.id not in exclude]
+    if not same:
+        same = [r for r in library.select(robot_type) if r.id not in exclude]
+    if len(same) > MAX_REFERENCES:
+        step = (len(same) - 1) / (MAX_REFERENCES - 1)
+        same = [same[round(i * step)] for i in range(MAX_REFERENCES)]
+    return same
+
+
+def suggest_from_reference(
+    library: CropLibrary,
+    crop: Image,
+    robot_type: str,
+    identity: str | None = None,
+    *,
+    exclude: Sequence[str] = (),
+) -> HeadingSuggestion:
+    """The heading suggestion the workbench's Suggest and ``crop align --from-reference``
+    give for an unaligned ``crop``: by registration against the library's aligned crops of
+    the type (and identity), or, for a type with none yet, the principal-axis guess as two
+    candidates ``h`` and ``h + 180`` (no heading chosen: the axis has no sign)."""
+    refs = reference_crops(library, robot_type, identity, exclude=exclude)
+    if not refs:
+        h = suggest_heading(crop)
+        return HeadingSuggestion(
+            None,
+            0.0,
+            (h, float(normalize_heading(h + 180.0))),
+            (),
+            f"no aligned crop of type {robot_type!r} yet: the principal axis gives two "
+            "candidates; pick the front",
+        )
+    return heading_by_registration(crop, [library.load_rgba(r) for r in refs], [r.id for r in refs])
+
+
+def align_from_reference(
+    library: CropLibrary, crop_id: str, *, exclude: Sequence[str] = ()
+) -> tuple[HeadingSuggestion, CropRecord | None]:
+    """Correct a library crop's heading by registration (``crop align --from-reference``):
+    the stored crop (aligned with its recorded heading) is registered against the other
+    aligned crops of its type; the residual turn found is added to its source heading and
+    the crop re-aligned (:func:`realign_crop`). Returns the suggestion and the new record
+    (None, and the crop untouched, when refused)."""
+    record = library.get(crop_id)
+    suggestion = suggest_from_reference(
+        library,
+        library.load_rgba(record),
+        record.robot_type,
+        record.identity,
+        exclude=(crop_id, *exclude),
+    )
+    if suggestion.heading_deg is None:
+        return suggestion, None
+    new = float(normalize_heading(record.source_heading_deg + suggestion.heading_deg))
+    return suggestion, realign_crop(library, crop_id, new)

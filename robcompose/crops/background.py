@@ -486,8 +486,10 @@ def _regions_of_interest(
     full_window = (slice(0, ch), slice(0, cw))
     changed = _robot_like(small, model.coarse, full_window, gain, params, noise_scale)
     if excluded is not None:
-        coarse_excluded = cv2.resize(excluded.astype(np.uint8), (cw, ch), cv2.INTER_AREA)
-        changed &= coarse_excluded == 0
+        coarse_excluded = cv2.resize(
+            excluded.astype(np.uint8), (cw, ch), interpolation=cv2.INTER_AREA
+        )
+        changed &= np.asarray(coarse_excluded) == 0
     # A robot of min_area_px covers 3x3 coarse pixels or more: a 2x2 opening keeps it and
     # drops the lone noise pixels. Growing the rest by the margin joins nearby changes into
     # one region each.
@@ -597,7 +599,7 @@ def segment_robots(
     )
     if count - 1 > _MAX_BLOBS:
         return failed("several_blobs", f"{count - 1} blobs of change: {noise_hint}")
-    groups = _group_blobs(labels, stats, p.robot_size_px, max_area)
+    groups = _group_blobs(np.asarray(labels), np.asarray(stats), p.robot_size_px, max_area)
     sizes = [int(sum(areas[i - 1] for i in g)) for g in groups]
     robots = [g for g, a in zip(groups, sizes, strict=True) if min_area <= a <= max_area]
     if not robots:
@@ -831,7 +833,7 @@ def _matte(
         gx1, gy1 = min(w, box[0] + tw + 1), min(h, box[1] + th + 1)
         padded = np.zeros((gy1 - by0, gx1 - bx0), np.uint8)
         padded[box[1] - by0 : box[1] - by0 + th, box[0] - bx0 : box[0] - bx0 + tw] = alpha > 0
-        padded = cv2.dilate(padded, k3)
+        padded = np.asarray(cv2.dilate(padded, k3), np.uint8)
         if (padded.astype(bool) & excluded[by0:gy1, bx0:gx1]).any():
             status = "at_border"
             message = (

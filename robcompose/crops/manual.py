@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -187,7 +188,7 @@ def manual_crop(
     return CropRun("manual", robot_type, identities[0], tuple(results))
 
 
-def _per_mask(value: object, n: int, option: str) -> list:  # type: ignore[type-arg]
+def _per_mask(value: object, n: int, option: str) -> list[Any]:
     """One value per mask from one value or a sequence of ``n``."""
     if isinstance(value, (str, int, float)):
         return [value] * n

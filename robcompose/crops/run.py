@@ -300,9 +300,9 @@ class _Tracker:
                 self.tracks.append(_Track(seg.centre, None, None, max(seg.box[2:])))
                 out[i] = len(self.tracks) - 1
         for i, seg in enumerate(robots):
-            t = out[i]
-            if t is not None and seg.centre is not None:
-                self.tracks[t].centre = seg.centre
+            assigned = out[i]
+            if assigned is not None and seg.centre is not None:
+                self.tracks[assigned].centre = seg.centre
         return out
 
     def heading(

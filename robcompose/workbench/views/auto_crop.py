@@ -148,7 +148,7 @@ def build(project: Project, panel: FramesPanel) -> None:
             gr.Slider(
                 lo,
                 hi,
-                value=getattr(defaults, name),
+                value=defaults.min_area() if name == "min_area_px" else getattr(defaults, name),
                 step=step,
                 label=label,
                 elem_id=f"auto-{name.replace('_', '-')}",
