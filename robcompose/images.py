@@ -6,6 +6,7 @@ Arrays are ``uint8``; colour images are BGR (OpenCV order) ``(H, W, 3)``, with a
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import struct
@@ -203,7 +204,8 @@ def read_image(
     if opaque and header is not None and header.alpha:
         _check_opaque(p, data)
     try:
-        image = cv2.imdecode(data, flags) if data.size else None
+        with quiet_native_stderr():
+            image = cv2.imdecode(data, flags) if data.size else None
     except cv2.error as exc:  # OpenCV's own size limits and decoder failures
         raise InputError(f"cannot decode image: {exc.err or exc}", where=p) from exc
     if image is None:
@@ -219,6 +221,30 @@ def read_image(
     elif image.dtype != np.uint8:
         raise InputError(f"unsupported pixel type {image.dtype}", where=p)
     return np.ascontiguousarray(image, dtype=np.uint8)
+
+
+@contextlib.contextmanager
+def quiet_native_stderr() -> Iterator[None]:
+    """Silence file descriptor 2 while native decoders run: libpng and libjpeg print their
+    own messages (``libpng error: IDAT: CRC error``) straight to it, bypassing Python and
+    OpenCV's log level; robcompose reports the failure itself, as one line naming the file.
+    Hand-written because neither OpenCV nor Python offers a switch for a C library's stderr.
+    Output other threads write to fd 2 in that instant is lost too (decodes take
+    milliseconds)."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no fd 2 (a daemon without stderr): nothing to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 2)
+    finally:
+        os.close(saved)
 
 
 def check_recording(
@@ -257,7 +283,8 @@ def check_recording(
 
 
 def _check_opaque(path: Path, data: NDArray[np.uint8]) -> None:
-    stored = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    with quiet_native_stderr():
+        stored = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if stored is not None and stored.ndim == 3 and stored.shape[2] == 4:
         top = 65535 if stored.dtype == np.uint16 else 255
         if int(stored[..., 3].min()) < top:

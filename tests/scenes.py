@@ -19,8 +19,8 @@ Extra kinds (not in ``KINDS``, which older tests loop over):
 - ``xframe``: a ~130 px X-frame copter: thin arms, four rotor discs (front ones red) with
   deep concave notches between them that must stay floor, a hub with a floor-coloured hole.
 - ``led``: a ~25 px LED-only robot for a near-black floor (:func:`make_dark_floor`): a red
-  main LED, a white front LED and a saturated blue back LED, three separate blobs; the body
-  is not drawn (invisible on the dark floor).
+  main LED, a white front LED and a saturated blue back LED, three blobs 4.5-5 px apart
+  (more than a closing bridges); the body is not drawn (invisible on the dark floor).
 The marker colour of each kind is ``MARKER_BGR[kind]``; its centroid lies on the robot's +x
 axis, so a test can measure a heading from pixels alone.
 """
@@ -80,15 +80,15 @@ def robot_parts(kind: str) -> list[Part]:
         for angle in (45.0, -45.0, 135.0, -135.0):
             x, y = 45.0 * math.cos(math.radians(angle)), -45.0 * math.sin(math.radians(angle))
             front = abs(angle) < 90
-            parts.append(("circle", (x, y, 19.0), MARKER_BGR["xframe"] if front else (80, 75, 70)))
+            parts.append(("circle", (x, y, 19.0), MARKER_BGR["xframe"] if front else (62, 58, 56)))
         parts.append(("poly", [(-9, -9), (9, -9), (9, 9), (-9, 9)], (40, 40, 44)))
         parts.append(("circle", (0.0, 0.0, 4.0), floor))  # a hole: must stay robot
         return parts
     if kind == "led":
         return [
-            ("circle", (1.0, 0.0, 5.0), (70, 60, 250)),
-            ("circle", (10.0, 0.0, 2.5), MARKER_BGR["led"]),
-            ("circle", (-10.0, 0.0, 2.5), (255, 90, 20)),  # saturated blue back LED
+            ("circle", (0.0, 0.0, 3.5), (70, 60, 250)),
+            ("circle", (10.5, 0.0, 2.0), MARKER_BGR["led"]),
+            ("circle", (-10.5, 0.0, 2.5), (255, 90, 20)),  # saturated blue back LED
         ]
     if kind == "large":
         return [

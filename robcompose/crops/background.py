@@ -600,6 +600,7 @@ def segment_robots(
     if count - 1 > _MAX_BLOBS:
         return failed("several_blobs", f"{count - 1} blobs of change: {noise_hint}")
     groups = _group_blobs(np.asarray(labels), np.asarray(stats), p.robot_size_px, max_area)
+    groups = _merge_enclosed(groups, np.asarray(labels), clean)
     sizes = [int(sum(areas[i - 1] for i in g)) for g in groups]
     robots = [g for g, a in zip(groups, sizes, strict=True) if min_area <= a <= max_area]
     if not robots:
@@ -665,7 +666,7 @@ def _group_blobs(
     (the largest distance between its pixels): a robot seen as a few separate LEDs.
 
     Hand-written: OpenCV and scikit-image have no clustering under a diameter limit, and the
-    few blobs of a frame make the O(n^2) greedy pass cheap."""
+    few blobs of a frame make one pass over the close pairs cheap."""
     n = stats.shape[0] - 1
     groups = [[i] for i in range(1, n + 1)]
     if size_px is None or n < 2:
@@ -681,39 +682,63 @@ def _group_blobs(
         pts = np.stack([xs + x, ys + y], axis=1).astype(np.float32)
         hull = cv2.convexHull(pts).reshape(-1, 2)
         hulls[i] = hull.astype(np.float64)
-    members = {i: [i] for i in hulls}
+    # Candidate pairs (boxes closer than the limit), closest first; each merge is checked
+    # against the groups as they are by then (union-find over the blobs).
+    boxes = {i: stats[i, :4].astype(np.float64) for i in hulls}
+    pairs = []
+    keys = sorted(hulls)
+    for ai, a in enumerate(keys):
+        ax, ay, aw, ah = boxes[a]
+        for b in keys[ai + 1 :]:
+            bx, by, bw, bh = boxes[b]
+            gx = max(0.0, max(ax, bx) - min(ax + aw, bx + bw))
+            gy = max(0.0, max(ay, by) - min(ay + ah, by + bh))
+            if math.hypot(gx, gy) <= limit:
+                gap = float(np.sqrt(((hulls[a][:, None] - hulls[b][None]) ** 2).sum(axis=2).min()))
+                if gap <= limit:
+                    pairs.append((gap, a, b))
+    root = {i: i for i in hulls}
     points = dict(hulls)
 
-    def diameter(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-        both = np.concatenate([a, b])
-        d = both[:, None, :] - both[None, :, :]
-        return float(np.sqrt((d * d).sum(axis=2).max()))
+    def find(i: int) -> int:
+        while root[i] != i:
+            i = root[i]
+        return i
 
-    while True:
-        best: tuple[float, int, int] | None = None
-        keys = sorted(points)
-        for ai, a in enumerate(keys):
-            for b in keys[ai + 1 :]:
-                gap = float(
-                    np.sqrt(
-                        ((points[a][:, None, :] - points[b][None, :, :]) ** 2).sum(axis=2).min()
-                    )
-                )
-                if gap > limit or (best is not None and gap >= best[0]):
-                    continue
-                if diameter(points[a], points[b]) <= limit:
-                    best = (gap, a, b)
-        if best is None:
-            break
-        _, a, b = best
-        merged = np.concatenate([points[a], points[b]]).astype(np.float32)
-        points[a] = cv2.convexHull(merged).reshape(-1, 2).astype(np.float64)
-        members[a] += members.pop(b)
-        del points[b]
+    for _, a, b in sorted(pairs):
+        ra, rb = find(a), find(b)
+        if ra == rb:
+            continue
+        both = np.concatenate([points[ra], points[rb]])
+        d = both[:, None, :] - both[None, :, :]
+        if float(np.sqrt((d * d).sum(axis=2).max())) <= limit:
+            merged = cv2.convexHull(both.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+            root[rb] = ra
+            points[ra] = merged
+            del points[rb]
+    members: dict[int, list[int]] = {}
+    for i in hulls:
+        members.setdefault(find(i), []).append(i)
     grouped = {i for g in members.values() for i in g}
     return sorted(
         [sorted(g) for g in members.values()] + [g for g in groups if g[0] not in grouped]
     )
+
+
+def _merge_enclosed(
+    groups: list[list[int]], labels: NDArray[np.int32], clean: NDArray[np.uint8]
+) -> list[list[int]]:
+    """Groups merged when they lie inside one filled outline: a blob inside another's hole
+    (the edge of a floor-coloured panel) is part of that robot, not a robot of its own."""
+    if len(groups) < 2:
+        return groups
+    _, outline = cv2.connectedComponents(fill_holes(clean), connectivity=8)
+    outline = np.asarray(outline)
+    merged: dict[int, list[int]] = {}
+    for group in groups:
+        ys, xs = np.nonzero(labels == group[0])
+        merged.setdefault(int(outline[ys[0], xs[0]]), []).extend(group)
+    return sorted(sorted(g) for g in merged.values())
 
 
 def _int_box(mask: NDArray[np.bool_]) -> IntBox:
@@ -789,6 +814,12 @@ def _matte(
     band = (cv2.dilate(filled, k3, iterations=2) > 0) & (inner == 0) & ~other
     weight = cv2.blur(inner, (7, 7))
     robot_colour = cv2.blur(F * inner[..., None], (7, 7)) / np.maximum(weight, 1e-6)[..., None]
+    # Parts too thin for a 2 px erosion (an LED of 4 px, a thin arm): 1 px inside.
+    inner1 = cv2.erode(filled, k3, iterations=1).astype(np.float32)
+    weight1 = cv2.blur(inner1, (5, 5))
+    thin = (weight <= 0.02) & (weight1 > 0.02)
+    robot_colour[thin] = cv2.blur(F * inner1[..., None], (5, 5))[thin] / weight1[thin][..., None]
+    weight = np.where(thin, weight1, weight)
     contrast = robot_colour - B
     contrast2 = (contrast * contrast).sum(axis=2)
     change = F - B

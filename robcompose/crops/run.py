@@ -196,6 +196,8 @@ def auto_crop(
                 results.append(FrameResult(frame.name, frame.source, seg, robot=i))
                 continue
             label = matched[i]
+            if label is None and assigned[i] is not None:  # a tracked robot keeps its label
+                label = tracker.tracks[assigned[i]].label
             kind = (label.robot_type if label else None) or robot_type
             who = (label.identity if label else None) or identity
             unaligned = seg.crop_bgra()
@@ -259,6 +261,7 @@ class _Track:
     reference: Image | None
     heading_deg: float | None
     reach: float
+    label: RobotLabel | None = None
 
 
 class _Tracker:
@@ -297,7 +300,7 @@ class _Tracker:
         for i, seg in enumerate(robots):
             starts = labels[i] is not None or (first and self.plan.heading_deg is not None)
             if out[i] is None and seg.centre is not None and seg.box is not None and starts:
-                self.tracks.append(_Track(seg.centre, None, None, max(seg.box[2:])))
+                self.tracks.append(_Track(seg.centre, None, None, max(seg.box[2:]), labels[i]))
                 out[i] = len(self.tracks) - 1
         for i, seg in enumerate(robots):
             assigned = out[i]
