@@ -260,8 +260,8 @@ def _check_bgra(bgra: Image) -> None:
 
 # Two angles closer than this are one peak of the rotation score, not two candidates.
 _PEAK_SEPARATION_DEG = 30.0
-# Refuse when the second peak's score is within this of the best (1 = identical crops).
-MIN_PEAK_MARGIN = 0.04
+# Refuse when another peak explains the markings (colour NCC) within this of the best.
+MIN_PEAK_MARGIN = 0.15
 # At most this many reference crops are compared (the first ones by id, evenly spread).
 MAX_REFERENCES = 6
 
@@ -280,19 +280,36 @@ class HeadingSuggestion:
     reason: str
 
 
-def _rotation_curve(reference: Image, moving: Image, angles: NDArray[np.float64]) -> F32:
-    """NCC of ``moving`` rotated back by each angle against ``reference`` (premultiplied
-    BGRA, centred on alpha centroids, on ~48 px copies): the coarse pass of
-    :func:`rotation_between`."""
+def _colour_score(ref: F32, moving: F32) -> float:
+    """NCC of the colour of two premultiplied canvases over the pixels opaque in both: the
+    robot's markings alone, without its outline (0 when either is uniform there)."""
+    both = (ref[..., 3] > 0.9 * 255.0) & (moving[..., 3] > 0.9 * 255.0)
+    if both.sum() < 9:
+        return 0.0
+    a, b = ref[..., :3][both].ravel(), moving[..., :3][both].ravel()
+    a, b = a - a.mean(), b - b.mean()
+    norm = math.sqrt(float(a @ a) * float(b @ b))
+    return float(a @ b / norm) if norm > 1e-3 * a.size else 0.0
+
+
+def _rotation_curves(
+    reference: Image, moving: Image, angles: NDArray[np.float64]
+) -> tuple[F32, F32]:
+    """Per angle: NCC of ``moving`` rotated back by it against ``reference`` (premultiplied
+    BGRA, centred on alpha centroids, on ~48 px copies: the coarse pass of
+    :func:`rotation_between`), and the colour-only NCC over their common opaque pixels."""
     size = max(*reference.shape[:2], *moving.shape[:2])
     scale = min(1.0, 48.0 / size)
     canvas = math.ceil(math.hypot(size, size) * scale) + 4
     ref_pm, mov_pm = _premultiplied(reference), _premultiplied(moving)
     ref_c, mov_c = _alpha_centroid(ref_pm[..., 3]), _alpha_centroid(mov_pm[..., 3])
     ref = _centred(ref_pm, ref_c, 0.0, canvas, scale)
-    return np.array(
-        [_score(ref, _centred(mov_pm, mov_c, -a, canvas, scale)) for a in angles], np.float32
-    )
+    full, colour = [], []
+    for a in angles:
+        turned = _centred(mov_pm, mov_c, -a, canvas, scale)
+        full.append(_score(ref, turned))
+        colour.append(_colour_score(ref, turned))
+    return np.array(full, np.float32), np.array(colour, np.float32)
 
 
 def heading_by_registration(
@@ -301,42 +318,55 @@ def heading_by_registration(
     """The heading of the robot in ``crop`` (BGRA, unaligned, the same camera) from aligned
     crops of the same type (heading 0 each): brute-force rotation NCC against every
     reference, the score curves averaged; the best angle refined against the best-matching
-    reference (:func:`rotation_between`). Refused (``heading_deg`` None, both peaks offered
-    as candidates) when the second-best peak scores within ``MIN_PEAK_MARGIN`` of the best:
-    a robot with rotational symmetry, or references that do not match."""
+    reference (:func:`rotation_between`).
+
+    Refused (``heading_deg`` None, the two best peaks offered as candidates) when another
+    peak of the curve, at least 30 degrees away, explains the robot's markings almost as
+    well: the colour-only NCC over the common opaque pixels differs by less than
+    ``MIN_PEAK_MARGIN`` between the two (a disc or a box of one colour, a robot with
+    rotational symmetry). ``confidence`` is that margin (capped at 1)."""
     _check_bgra(crop)
     if not references:
         raise ValueError("no reference crops")
     angles = np.arange(0.0, 360.0, 3.0)
-    curves = np.stack([_rotation_curve(r, crop, angles) for r in references])
+    pairs = [_rotation_curves(r, crop, angles) for r in references]
+    curves = np.stack([c for c, _ in pairs])
     mean = curves.mean(axis=0)
+    colour = np.stack([c for _, c in pairs]).mean(axis=0)
     best_i = int(np.argmax(mean))
+    peaks = (mean >= np.roll(mean, 1)) & (mean >= np.roll(mean, -1))
     far = np.abs(((angles - angles[best_i]) + 180.0) % 360.0 - 180.0) >= _PEAK_SEPARATION_DEG
-    second_i = int(np.argmax(np.where(far, mean, -np.inf)))
-    best, second = float(mean[best_i]), float(mean[second_i])
-    confidence = max(0.0, min(1.0, (best - second) / max(1.0 - second, 1e-6)))
+    others = np.flatnonzero(peaks & far)
     ids = tuple(reference_ids)
-    if best - second < MIN_PEAK_MARGIN:
+    margin = float(colour[best_i])
+    second_i = best_i
+    if others.size:
+        second_i = int(others[np.argmax(mean[others])])
+        margin = float(colour[best_i] - colour[second_i])
+    confidence = max(0.0, min(1.0, margin))
+    if margin < MIN_PEAK_MARGIN:
         return HeadingSuggestion(
             None,
             confidence,
             (float(angles[best_i]), float(angles[second_i])),
             ids,
             f"two rotations match almost equally ({angles[best_i]:g} and {angles[second_i]:g} "
-            f"deg, scores {best:.3f} and {second:.3f}): a symmetric robot; set it by hand",
+            f"deg; markings score {colour[best_i]:.2f} and {colour[second_i]:.2f}): a "
+            "symmetric robot; set it by hand",
         )
     nearest = int(np.argmax(curves[:, best_i]))
     refined = rotation_between(references[nearest], crop)
     # The refinement searches around its own coarse best; keep it only if it agrees.
     d = abs((refined - angles[best_i] + 180.0) % 360.0 - 180.0)
     heading = refined if d <= 6.0 else float(angles[best_i])
+    second = f"next peak at {angles[second_i]:g} deg" if others.size else "no other peak"
     return HeadingSuggestion(
         float(normalize_heading(heading)),
         confidence,
         (float(normalize_heading(heading)),),
         ids,
-        f"registered against {len(references)} aligned crop(s): score {best:.3f}, "
-        f"next peak {second:.3f} at {angles[second_i]:g} deg",
+        f"registered against {len(references)} aligned crop(s): score {mean[best_i]:.3f}, "
+        f"markings {colour[best_i]:.2f}; {second}",
     )
 
 
