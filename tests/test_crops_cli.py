@@ -339,3 +339,93 @@ def test_real_floor_smoke() -> None:
         assert seg.status == "ok", seg.message
         ious.append((seg.mask & frame.silhouette).sum() / (seg.mask | frame.silhouette).sum())
     assert min(ious) > 0.97, ious
+
+
+def test_manual_per_robot_runs_replace_only_their_own_crops(
+    recording: Path, tmp_path: Path, capsys
+) -> None:
+    """Two robots of one frame cropped by two manual runs: the second run neither calls the
+    first robot's crops 'already cropped' nor deletes them with --replace; ids of replaced
+    crops are never given again."""
+    frame = cv2.imread(str(recording / "f_0.png"))
+    scene_mask = cv2.imread(str(recording / "mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    other = np.zeros_like(scene_mask)
+    other[20:50, 20:60] = True  # a second 'robot' (a painted box) in the corner
+    frame[other] = (30, 200, 240)
+    two = tmp_path / "two.png"
+    cv2.imwrite(str(two), frame)
+    for name, m in (("m1.png", scene_mask), ("m2.png", other)):
+        cv2.imwrite(str(tmp_path / name), m.astype(np.uint8) * 255)
+    lib = tmp_path / "lib"
+
+    def manual(mask: str, identity: str, *extra: str) -> int:
+        return main(["crop", "manual", "--mask", str(tmp_path / mask), "--frames", str(two),
+                     "--type", "copter", "--identity", identity, "--heading", "40",
+                     "--out", str(lib), *extra])  # fmt: skip
+
+    assert manual("m1.png", "A") == 0
+    capsys.readouterr()
+    assert manual("m2.png", "B") == 0
+    assert "already had" not in capsys.readouterr().err
+    first_ids = sorted(r.id for r in load_library(lib).records)
+    assert len(first_ids) == 2
+    assert manual("m2.png", "B", "--replace") == 0
+    records = load_library(lib).records
+    assert len(records) == 2
+    assert {r.identity for r in records} == {"A", "B"}
+    new_b = next(r.id for r in records if r.identity == "B")
+    assert new_b not in first_ids  # the replaced crop's id is not reused
+    # Both masks in one run.
+    lib2 = tmp_path / "lib2"
+    argv = ["crop", "manual", "--mask", str(tmp_path / "m1.png"), "--mask", str(tmp_path / "m2.png"),
+            "--frames", str(two), "--type", "copter", "--identity", "A", "--identity", "B",
+            "--heading", "40", "--heading", "0", "--out", str(lib2)]  # fmt: skip
+    assert main(argv) == 0
+    assert sorted((r.identity, r.source_heading_deg) for r in load_library(lib2).records) == [
+        ("A", 40.0),
+        ("B", 0.0),
+    ]
+
+
+def test_ids_are_never_reused_after_removal(tmp_path: Path) -> None:
+    from robcompose.crops import CropLibrary, NewCrop
+
+    library = CropLibrary.open(tmp_path / "lib", create=True)
+    pixels = np.full((4, 4, 4), 255, np.uint8)
+
+    def crop() -> NewCrop:
+        return NewCrop(pixels, "t", "i", "manual", "f.png", (0.0, 0.0, 4.0, 4.0), 0.0)
+
+    a, b = library.add([crop(), crop()])
+    library.remove([b.id])
+    (c,) = CropLibrary.open(tmp_path / "lib").add([crop()])
+    assert c.id not in (a.id, b.id)
+    assert c.id == "t_i_00002"
+
+
+def test_auto_several_robots_with_labels_csv(recording: Path, tmp_path: Path) -> None:
+    """--robots auto with a labels CSV: the still copter is labelled by a click near it."""
+    labels = tmp_path / "labels.csv"
+    rows = "".join(f"f_{i}.png,205,148,copter,Z,40\n" for i in range(4))
+    labels.write_text("frame,x,y,type,identity,heading_deg\n" + rows)
+    lib = tmp_path / "lib"
+    args = auto_args(recording, lib, "--labels", str(labels), "--robots", "auto")
+    assert main(args) == 0
+    records = load_library(lib).records
+    assert [(r.identity, r.source_heading_deg) for r in records] == [("Z", 40.0)] * 4
+
+
+def test_corrupt_png_prints_no_native_message(tmp_path: Path, capfd) -> None:
+    from robcompose.errors import InputError
+    from robcompose.images import read_image
+
+    good = cv2.imencode(".png", np.random.default_rng(0).integers(0, 255, (40, 40, 3), np.uint8))[1]
+    data = bytearray(good.tobytes())
+    data[60:70] = b"\x00" * 10  # inside IDAT: a CRC error for libpng
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError):
+        read_image(bad)
+    captured = capfd.readouterr()
+    assert "libpng" not in captured.err
+    assert captured.err == ""

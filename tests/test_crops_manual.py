@@ -98,3 +98,57 @@ def test_mask_of_another_size_names_the_frame(scene: Scene) -> None:
     with pytest.raises(InputError, match="10x10") as exc:
         manual_crop(mask, frames, robot_type="t", identity="i", heading_deg=0.0)
     assert exc.value.where == "f.png"
+
+
+def test_several_masks_in_one_label_image(scene: Scene, tmp_path: Path) -> None:
+    from robcompose.crops import load_label_masks
+
+    rng = np.random.default_rng(3)
+    robots = [RobotSpec("medium", 30.0, (90.0, 120.0)), RobotSpec("small", 250.0, (250.0, 90.0))]
+    frames = [scene.render(robots, rng) for _ in range(3)]
+    labels = np.zeros((240, 320), np.uint8)
+    labels[frames[0].silhouettes[0]] = 3
+    labels[frames[0].silhouettes[1]] = 7
+    cv2.imwrite(str(tmp_path / "labels.png"), labels)
+    masks = load_label_masks(tmp_path / "labels.png")
+    assert [m.sum() for m in masks] == [s.sum() for s in frames[0].silhouettes]
+    run = manual_crop(
+        masks,
+        frames_from_images([f.image for f in frames]),
+        robot_type="mixed",
+        identity=["copter", "sphero"],
+        heading_deg=[30.0, 250.0],
+    )
+    assert run.summary() == {"frames": 3, "crops": 6, "skipped": {}}
+    for r in run.results:
+        assert r.crop is not None
+        kind = "medium" if r.robot == 0 else "small"
+        assert r.crop.identity == ("copter" if r.robot == 0 else "sphero")
+        d = marker_heading(r.crop.rgba, kind)
+        assert min(d, 360.0 - d) < (1.0 if kind == "medium" else 4.0)
+    # An anti-aliased mask is no label image.
+    soft = cv2.GaussianBlur((labels > 0).astype(np.uint8) * 255, (5, 5), 1.5)
+    cv2.imwrite(str(tmp_path / "soft.png"), soft)
+    with pytest.raises(InputError, match="not a label image"):
+        load_label_masks(tmp_path / "soft.png")
+
+
+def test_still_robot_on_a_dark_floor_is_not_moved() -> None:
+    """Exposure drift on a near-black floor: the gain is measured (not 0), so a still robot
+    stays still in every frame."""
+    from scenes import make_dark_floor
+
+    dark = Scene(size=(320, 240), seed=2, noise_sigma=1.0, shadow_factor=1.0)
+    dark.floor = make_dark_floor(dark.size, np.random.default_rng(2))
+    rng = np.random.default_rng(4)
+    robot = RobotSpec("led", 40.0, (160.0, 120.0))
+    frames = [dark.render([robot], rng, gain=g) for g in (1.0, 0.8, 0.7, 1.15, 0.9)]
+    mask = cv2.dilate(frames[0].silhouette.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    run = manual_crop(
+        mask,
+        frames_from_images([f.image for f in frames]),
+        robot_type="sphero",
+        identity="red",
+        heading_deg=40.0,
+    )
+    assert [r.status for r in run.results] == ["ok"] * 5, [r.message for r in run.results]
