@@ -377,8 +377,9 @@ def test_manual_per_robot_runs_replace_only_their_own_crops(
     assert new_b not in first_ids  # the replaced crop's id is not reused
     # Both masks in one run.
     lib2 = tmp_path / "lib2"
-    argv = ["crop", "manual", "--mask", str(tmp_path / "m1.png"), "--mask", str(tmp_path / "m2.png"),
-            "--frames", str(two), "--type", "copter", "--identity", "A", "--identity", "B",
+    m1, m2 = str(tmp_path / "m1.png"), str(tmp_path / "m2.png")
+    argv = ["crop", "manual", "--mask", m1, "--mask", m2, "--frames", str(two),
+            "--type", "copter", "--identity", "A", "--identity", "B",
             "--heading", "40", "--heading", "0", "--out", str(lib2)]  # fmt: skip
     assert main(argv) == 0
     assert sorted((r.identity, r.source_heading_deg) for r in load_library(lib2).records) == [

@@ -138,9 +138,9 @@ def test_coco_import_reads_masks_identity_and_heading(tmp_path: Path) -> None:
     assert rgba.shape[:2] == (40, 20)
     assert (rgba[..., 2][rgba[..., 3] > 0] > 200).mean() > 0.9
     # The RLE disc keeps its pixel count exactly (a 180-degree turn is lossless).
-    assert int((library.load_rgba(disc)[..., 3] > 0).sum()) == int(mask_utils.area(
-        mask_utils.encode(np.asfortranarray((cv2.circle(np.zeros((120, 160), np.uint8), (110, 70), 15, 1, -1)))))
-    )  # fmt: skip
+    disc_mask = cv2.circle(np.zeros((120, 160), np.uint8), (110, 70), 15, 1, -1)
+    stored = library.load_rgba(disc)[..., 3] > 0
+    assert int(stored.sum()) == int(disc_mask.sum())
     assert box.provenance["format"] == "coco"
 
 

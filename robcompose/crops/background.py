@@ -600,7 +600,7 @@ def segment_robots(
     if count - 1 > _MAX_BLOBS:
         return failed("several_blobs", f"{count - 1} blobs of change: {noise_hint}")
     groups = _group_blobs(np.asarray(labels), np.asarray(stats), p.robot_size_px, max_area)
-    groups = _merge_enclosed(groups, np.asarray(labels), clean)
+    groups = _merge_enclosed(groups, np.asarray(labels), np.asarray(clean, np.uint8))
     sizes = [int(sum(areas[i - 1] for i in g)) for g in groups]
     robots = [g for g, a in zip(groups, sizes, strict=True) if min_area <= a <= max_area]
     if not robots:

@@ -88,7 +88,18 @@ def load_label_masks(path: str | Path) -> list[NDArray[np.bool_]]:
             "not a label image (an anti-aliased mask? give it as --mask)",
             where=p,
         )
-    return [check_mask(image == v, where=f"{p} (label {int(v)})") for v in values]
+    masks = [check_mask(image == v, where=f"{p} (label {int(v)})") for v in values]
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    for v, m in zip(values, masks, strict=True):
+        # A robot's label is a solid region; the levels of an anti-aliased edge are 1 px rings.
+        core = int((cv2.erode(m.astype(np.uint8), cross) > 0).sum())
+        if core < 0.2 * int(m.sum()):
+            raise InputError(
+                f"label value {int(v)} is a thin ring, not a robot's region: not a label image "
+                "(an anti-aliased mask? give it as --mask without --mask-labels)",
+                where=p,
+            )
+    return masks
 
 
 def check_mask(mask: NDArray[np.bool_], *, where: str | Path = "mask") -> NDArray[np.bool_]:

@@ -178,6 +178,7 @@ def auto_crop(
     from the first cropped frame.
     """
     p = params or AutoCropParams()
+    p.excluded(model.shape[:2])  # --roi / --ignore checked against the frames' size first
     tracker = _Tracker(headings, single=p.robots == 1)
     results: list[FrameResult] = []
     for frame in as_frames(frames):
@@ -196,8 +197,9 @@ def auto_crop(
                 results.append(FrameResult(frame.name, frame.source, seg, robot=i))
                 continue
             label = matched[i]
-            if label is None and assigned[i] is not None:  # a tracked robot keeps its label
-                label = tracker.tracks[assigned[i]].label
+            track_of = assigned[i]
+            if label is None and track_of is not None:  # a tracked robot keeps its label
+                label = tracker.tracks[track_of].label
             kind = (label.robot_type if label else None) or robot_type
             who = (label.identity if label else None) or identity
             unaligned = seg.crop_bgra()

@@ -9,6 +9,7 @@ as it was (nothing half-written, nothing existing changed).
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 import zlib
@@ -484,3 +485,192 @@ def _(tmp: Path) -> Case:
     grey = cv2.cvtColor(_frame_pixels(), cv2.COLOR_BGR2GRAY)
     frames = _replace_frame(tmp, grey_alpha_png(grey))
     return Case(_manual(tmp, _square_mask(), frames), "frame_1.png")
+
+
+# ---- crop: the options for several robots, regions, labels, import, registration ---------------
+
+
+def _auto(tmp: Path, *extra: str) -> list[str]:
+    frames = _frames(tmp)
+    write_image(tmp / "empty_floor.png", np.full((120, 160, 3), 90, np.uint8))
+    return [
+        "crop", "auto", "--background", str(tmp / "empty_floor.png"),
+        "--frames", *map(str, frames), "--type", "arrow", "--identity", "a",
+        "--heading", "0", "--out", str(tmp / "lib"), *extra,
+    ]  # fmt: skip
+
+
+@case("crop_auto_robots_not_a_number")
+def _(tmp: Path) -> Case:
+    return Case(_auto(tmp, "--robots", "many"), "--robots")
+
+
+@case("crop_auto_robots_zero")
+def _(tmp: Path) -> Case:
+    return Case(_auto(tmp, "--robots", "0"), "--robots")
+
+
+@case("crop_auto_roi_malformed")
+def _(tmp: Path) -> Case:
+    return Case(_auto(tmp, "--roi", "10,10,50"), "--roi")
+
+
+@case("crop_auto_roi_larger_than_frame")
+def _(tmp: Path) -> Case:
+    return Case(_auto(tmp, "--roi", "100,50,200,200"), "--roi")
+
+
+@case("crop_auto_ignore_mask_wrong_size")
+def _(tmp: Path) -> Case:
+    write_image(tmp / "ignore.png", _square_mask(120, 90))
+    return Case(_auto(tmp, "--ignore", str(tmp / "ignore.png")), "--ignore")
+
+
+@case("crop_auto_ignore_mask_empty")
+def _(tmp: Path) -> Case:
+    write_image(tmp / "ignore.png", np.zeros((120, 160), np.uint8))
+    return Case(_auto(tmp, "--ignore", str(tmp / "ignore.png")), "ignore.png")
+
+
+@case("crop_auto_size_negative")
+def _(tmp: Path) -> Case:
+    return Case(_auto(tmp, "--size", "-4"), "--size")
+
+
+@case("crop_auto_labels_bad_row")
+def _(tmp: Path) -> Case:
+    (tmp / "labels.csv").write_text(
+        "frame,x,y,identity\nframe_0.png,10,20,a\nframe_1.png,ten,20,b\n"
+    )
+    return Case(_auto(tmp, "--labels", str(tmp / "labels.csv")), "labels.csv:3")
+
+
+@case("crop_auto_labels_wrong_header")
+def _(tmp: Path) -> Case:
+    (tmp / "labels.csv").write_text("frame,x,y,colour\nframe_0.png,10,20,red\n")
+    return Case(_auto(tmp, "--labels", str(tmp / "labels.csv")), "labels.csv:1")
+
+
+@case("crop_auto_labels_unknown_frame")
+def _(tmp: Path) -> Case:
+    (tmp / "labels.csv").write_text("frame,x,y,identity\nframe_9.png,10,20,a\n")
+    return Case(_auto(tmp, "--labels", str(tmp / "labels.csv")), "labels.csv:2")
+
+
+@case("crop_manual_heading_count_mismatch")
+def _(tmp: Path) -> Case:
+    argv = _manual(tmp, _square_mask())
+    write_image(tmp / "mask2.png", np.pad(np.full((10, 10), 255, np.uint8), ((100, 10), (140, 10))))
+    i = argv.index("--heading")
+    argv[i : i + 2] = ["--heading", "0", "--heading", "90", "--heading", "180"]
+    return Case([*argv, "--mask", str(tmp / "mask2.png")], "--heading")
+
+
+@case("crop_manual_masks_overlap")
+def _(tmp: Path) -> Case:
+    argv = _manual(tmp, _square_mask())
+    write_image(tmp / "mask2.png", _square_mask())
+    return Case([*argv, "--mask", str(tmp / "mask2.png")], "mask2.png")
+
+
+@case("crop_manual_label_image_anti_aliased")
+def _(tmp: Path) -> Case:
+    soft = cv2.GaussianBlur(_square_mask(), (7, 7), 2.0)
+    return Case([*_manual(tmp, soft), "--mask-labels"], "mask.png")
+
+
+def _import(tmp: Path, source: Path, *extra: str) -> list[str]:
+    make_library(tmp / "lib")
+    return ["crop", "import", str(source), "--out", str(tmp / "lib"), *extra]
+
+
+def _cutouts(tmp: Path) -> Path:
+    folder = tmp / "cutouts"
+    folder.mkdir()
+    for i in range(2):
+        write_image(folder / f"c{i}.png", arrow_crop())
+    return folder
+
+
+@case("crop_import_csv_bad_heading")
+def _(tmp: Path) -> Case:
+    folder = _cutouts(tmp)
+    (tmp / "labels.csv").write_text(
+        "file,type,identity,heading_deg\nc0.png,arrow,a,0\nc1.png,arrow,a,up\n"
+    )
+    return Case(_import(tmp, folder, "--csv", str(tmp / "labels.csv")), "labels.csv:3")
+
+
+@case("crop_import_csv_unknown_file")
+def _(tmp: Path) -> Case:
+    folder = _cutouts(tmp)
+    (tmp / "labels.csv").write_text("file,type,identity,heading_deg\nc7.png,arrow,a,0\n")
+    return Case(_import(tmp, folder, "--csv", str(tmp / "labels.csv")), "labels.csv:2")
+
+
+@case("crop_import_no_heading")
+def _(tmp: Path) -> Case:
+    folder = _cutouts(tmp)
+    return Case(_import(tmp, folder, "--type", "arrow", "--identity", "a"), "c0.png")
+
+
+@case("crop_import_image_without_alpha_or_mask")
+def _(tmp: Path) -> Case:
+    folder = _cutouts(tmp)
+    write_image(folder / "c1.png", arrow_crop()[..., :3])
+    return Case(
+        _import(tmp, folder, "--type", "arrow", "--identity", "a", "--heading", "0"), "c1.png"
+    )
+
+
+@case("crop_import_mask_wrong_size")
+def _(tmp: Path) -> Case:
+    folder = tmp / "pairs"
+    folder.mkdir()
+    write_image(folder / "p.png", _frame_pixels())
+    write_image(folder / "p_mask.png", _square_mask(120, 90))
+    return Case(
+        _import(tmp, folder, "--type", "arrow", "--identity", "a", "--heading", "0"), "p_mask.png"
+    )
+
+
+def _coco_file(tmp: Path, segmentation: Any, file_name: str = "frame.png") -> Path:
+    write_image(tmp / "frame.png", _frame_pixels())
+    data = {
+        "images": [{"id": 1, "file_name": file_name, "width": 160, "height": 120}],
+        "categories": [{"id": 1, "name": "arrow"}],
+        "annotations": [{"id": 5, "image_id": 1, "category_id": 1, "segmentation": segmentation}],
+    }
+    (tmp / "coco.json").write_text(json.dumps(data))
+    return tmp / "coco.json"
+
+
+@case("crop_import_coco_bad_segmentation")
+def _(tmp: Path) -> Case:
+    coco = _coco_file(tmp, {"counts": "not-an-rle", "size": [120, 160]})
+    return Case(_import(tmp, coco, "--identity", "a", "--heading", "0"), "annotations[0]")
+
+
+@case("crop_import_coco_missing_image")
+def _(tmp: Path) -> Case:
+    coco = _coco_file(tmp, [[60, 40, 100, 40, 100, 70, 60, 70]], file_name="gone.png")
+    return Case(_import(tmp, coco, "--identity", "a", "--heading", "0"), "gone.png")
+
+
+@case("crop_import_coco_not_json")
+def _(tmp: Path) -> Case:
+    (tmp / "coco.json").write_text("{ not json")
+    return Case(_import(tmp, tmp / "coco.json", "--identity", "a", "--heading", "0"), "coco.json")
+
+
+@case("crop_align_from_reference_without_crop")
+def _(tmp: Path) -> Case:
+    make_library(tmp / "lib")
+    return Case(["crop", "align", str(tmp / "lib"), "--from-reference"], "--crop")
+
+
+@case("crop_align_from_reference_unknown_type")
+def _(tmp: Path) -> Case:
+    make_library(tmp / "lib")
+    argv = ["crop", "align", str(tmp / "lib"), "--from-reference", "--type", "tank"]
+    return Case(argv, "--type")
