@@ -112,9 +112,9 @@ class HeadingPlan:
                 raise InputError("give either --labels or --headings", where="--headings")
             return
         if (self.heading_deg is None) == (not self.per_frame):
-            raise InputError("give either one heading or per-frame headings", where="--heading")
+            raise InputError("give either one heading or per-frame headings", where="heading")
         if self.track and self.heading_deg is None:
-            raise InputError("tracking needs the first frame's heading", where="--track")
+            raise InputError("tracking needs the first frame's heading", where="track")
 
 
 def cropped_result(
