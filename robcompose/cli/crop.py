@@ -58,14 +58,14 @@ def _crop_common(func: Callable[..., None]) -> Callable[..., None]:
         click.option("--type", "robot_type", required=True, help="Robot type, e.g. sphero."),
         click.option(
             "--identity",
-            "identities",
+            "identity",
             multiple=True,
             required=True,
             help="Identity within the type, e.g. red (manual: once, or once per mask).",
         ),
         click.option(
             "--heading",
-            "headings",
+            "heading",
             type=float,
             multiple=True,
             metavar="DEG",
@@ -234,7 +234,7 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
 )
 @click.option(
     "--ignore",
-    "ignore_path",
+    "ignore",
     type=click.Path(path_type=Path),
     default=None,
     metavar="MASK",
@@ -242,7 +242,7 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
 )
 @click.option(
     "--roi",
-    "roi_text",
+    "roi",
     default=None,
     metavar="X,Y,W,H",
     help="Search only this region of the frames (px).",
@@ -251,8 +251,8 @@ def crop_auto_command(
     backgrounds: tuple[Path, ...],
     frames: tuple[Path, ...],
     robot_type: str,
-    identities: tuple[str, ...],
-    headings: tuple[float, ...],
+    identity: tuple[str, ...],
+    heading: tuple[float, ...],
     out: Path,
     masks_dir: Path | None,
     tags: tuple[str, ...],
@@ -269,8 +269,8 @@ def crop_auto_command(
     robots: str,
     size_px: float | None,
     labels_csv: Path | None,
-    ignore_path: Path | None,
-    roi_text: str | None,
+    ignore: Path | None,
+    roi: str | None,
 ) -> None:
     """Crop a robot from frames by background subtraction against the empty scene."""
     from robcompose.crops import (
@@ -289,13 +289,13 @@ def crop_auto_command(
     from robcompose.errors import InputError
 
     tag_map = parse_tags(tags)
-    identity = _one(identities, "--identity")
-    heading = _one(headings, "--heading") if headings else None
+    one_identity = _one(identity, "--identity")
+    one_heading = _one(heading, "--heading") if heading else None
     robot_count = _robots(robots)
     if size_px is not None and not (size_px >= 3 and size_px < 1e6):
         raise InputError(f"must be a size of 3 px or more, got {size_px:g}", where="--size")
-    roi = _roi(roi_text)
-    ignore = load_mask(ignore_path) if ignore_path is not None else None
+    region = _roi(roi)
+    ignored = load_mask(ignore) if ignore is not None else None
     d = AutoCropParams()  # options left out keep its defaults
     try:
         params = AutoCropParams(
@@ -309,17 +309,17 @@ def crop_auto_command(
             max_area_px=max_area,
             robots=robot_count,
             robot_size_px=size_px,
-            roi=roi,
-            ignore=ignore,
+            roi=region,
+            ignore=ignored,
         )
     except ValueError as exc:  # the one cross-option rule: max area >= min area
         raise InputError(str(exc), where="--max-area") from exc
     library = _open_output(out, masks_dir)
     sequence = open_frames(frames, every=every)
     labels = read_labels_csv(labels_csv, sequence.names) if labels_csv is not None else None
-    if headings_csv is not None and (heading is not None or labels is not None):
+    if headings_csv is not None and (one_heading is not None or labels is not None):
         raise InputError("give one of --heading, --headings and --labels", where="--headings")
-    if heading is None and headings_csv is None and labels is None:
+    if one_heading is None and headings_csv is None and labels is None:
         raise InputError(
             "give --heading DEG, --headings CSV or --labels CSV with headings", where="--heading"
         )
@@ -333,7 +333,7 @@ def crop_auto_command(
         plan = HeadingPlan(per_frame=read_headings_csv(headings_csv, sequence.names))
     else:
         plan = HeadingPlan(
-            heading_deg=None if heading is None else check_heading(heading),
+            heading_deg=None if one_heading is None else check_heading(one_heading),
             track=track,
             from_labels=labels is not None,
         )
@@ -346,7 +346,7 @@ def crop_auto_command(
         model,
         sequence,
         robot_type=robot_type,
-        identity=identity,
+        identity=one_identity,
         headings=plan,
         params=params,
         tags=tag_map,
@@ -393,7 +393,7 @@ def _roi(text: str | None) -> tuple[int, int, int, int] | None:
 @crop.command("manual", cls=_GreedyCommand)
 @click.option(
     "--mask",
-    "mask_paths",
+    "mask",
     required=True,
     multiple=True,
     type=click.Path(path_type=Path),
@@ -414,12 +414,12 @@ def _roi(text: str | None) -> tuple[int, int, int, int] | None:
     help="Share of changed mask-edge pixels that means 'moved'.",
 )
 def crop_manual_command(
-    mask_paths: tuple[Path, ...],
+    mask: tuple[Path, ...],
     mask_labels: bool,
     frames: tuple[Path, ...],
     robot_type: str,
-    identities: tuple[str, ...],
-    headings: tuple[float, ...],
+    identity: tuple[str, ...],
+    heading: tuple[float, ...],
     out: Path,
     masks_dir: Path | None,
     tags: tuple[str, ...],
@@ -439,15 +439,15 @@ def crop_manual_command(
     from robcompose.crops.sequence import check_heading
 
     tag_map = parse_tags(tags)
-    if not headings:
+    if not heading:
         raise InputError("the robot's heading in the frames is required", where="--heading")
-    heads = [check_heading(h) for h in headings]
+    heads = [check_heading(h) for h in heading]
     masks, names = [], []
-    for path in mask_paths:
+    for path in mask:
         found = load_label_masks(path) if mask_labels else [load_mask(path)]
         masks += found
         names += [str(path)] * len(found)
-    for values, option in ((heads, "--heading"), (identities, "--identity")):
+    for values, option in ((heads, "--heading"), (identity, "--identity")):
         if len(values) not in (1, len(masks)):
             raise InputError(
                 f"given {len(values)} times for {len(masks)} masks: give it once, or once per "
@@ -460,7 +460,7 @@ def crop_manual_command(
         masks,
         sequence,
         robot_type=robot_type,
-        identity=list(identities),
+        identity=list(identity),
         heading_deg=heads,
         params=ManualCropParams(moved_fraction=moved_fraction),
         tags=tag_map,

@@ -149,7 +149,7 @@ class AutoCropParams:
             x, y, rw, rh = self.roi
             if x < 0 or y < 0 or x + rw > w or y + rh > h:
                 raise InputError(
-                    f"region {x},{y},{rw},{rh} is not inside the {w}x{h} frame", where="--roi"
+                    f"region {x},{y},{rw},{rh} is not inside the {w}x{h} frame", where="roi"
                 )
             out[:] = True
             out[y : y + rh, x : x + rw] = False
@@ -157,11 +157,13 @@ class AutoCropParams:
             if self.ignore.shape != (h, w):
                 raise InputError(
                     f"mask is {self.ignore.shape[1]}x{self.ignore.shape[0]}, the frames {w}x{h}",
-                    where="--ignore",
+                    where="ignore",
                 )
             out |= self.ignore
         if out.all():
-            raise InputError("--roi and --ignore leave no pixel to search", where="--ignore")
+            raise InputError(
+                "the region and the ignore mask leave no pixel to search", where="ignore"
+            )
         return out
 
 

@@ -141,9 +141,9 @@ def manual_crop(
     masks = [mask] if isinstance(mask, np.ndarray) else list(mask)
     names = [mask_name] * len(masks) if isinstance(mask_name, str) else list(mask_name)
     if not masks:
-        raise InputError("no mask given", where="--mask")
-    identities = _per_mask(identity, len(masks), "--identity")
-    headings = [check_heading(h) for h in _per_mask(heading_deg, len(masks), "--heading")]
+        raise InputError("no mask given", where="mask")
+    identities = _per_mask(identity, len(masks), "identity")
+    headings = [check_heading(h) for h in _per_mask(heading_deg, len(masks), "heading")]
     robots = [_MaskRobot.of(m, n, p) for m, n in zip(masks, names, strict=True)]
     for a in range(len(robots)):
         for b in range(a + 1, len(robots)):

@@ -109,7 +109,7 @@ class HeadingPlan:
     def __post_init__(self) -> None:
         if self.from_labels:
             if self.per_frame:
-                raise InputError("give either --labels or --headings", where="--headings")
+                raise InputError("give either labels or per-frame headings", where="headings_csv")
             return
         if (self.heading_deg is None) == (not self.per_frame):
             raise InputError("give either one heading or per-frame headings", where="heading")
