@@ -430,3 +430,36 @@ def test_corrupt_png_prints_no_native_message(tmp_path: Path, capfd) -> None:
     captured = capfd.readouterr()
     assert "libpng" not in captured.err
     assert captured.err == ""
+
+
+def test_auto_led_robots_with_size_and_ignore(tmp_path: Path, capsys) -> None:
+    """The issue's ceiling camera: near-black floor, LED-only robots, one median plate, a
+    cable (not in the plate) under --ignore."""
+    from scenes import make_dark_floor
+
+    scene = Scene(size=(320, 240), seed=6, noise_sigma=1.2, shadow_factor=1.0)
+    scene.floor = make_dark_floor(scene.size, np.random.default_rng(6))
+    rng = np.random.default_rng(7)
+    plate = np.median(np.stack(scene.empty(9, rng)), axis=0).round().astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "plate.png"), plate)
+    robots = [RobotSpec("led", 30.0 * k, (60.0 + 90 * k, 80.0 + 40 * k)) for k in range(3)]
+    frames = []
+    for i in range(3):
+        image = scene.render(robots, rng, gain=0.85 + 0.05 * i).image
+        cv2.line(image, (250, 20), (300, 30), (90, 90, 90), 3)  # a cable
+        frames.append(tmp_path / f"f{i}.png")
+        cv2.imwrite(str(frames[-1]), image)
+    ignore = np.zeros((240, 320), np.uint8)
+    ignore[10:40, 240:310] = 255
+    cv2.imwrite(str(tmp_path / "ignore.png"), ignore)
+    lib = tmp_path / "lib"
+    base = ["crop", "auto", "--background", str(tmp_path / "plate.png"),
+            "--frames", *map(str, frames), "--type", "sphero", "--identity", "red",
+            "--heading", "0", "--robots", "3", "--out", str(lib)]  # fmt: skip
+    assert main(base) == 0  # without --size or --ignore: reported, nothing cut
+    out = capsys.readouterr().out
+    assert "added 0 crops" in out
+    assert "wrong_count" in out
+    assert main([*base, "--size", "25", "--ignore", str(tmp_path / "ignore.png")]) == 0
+    assert "added 9 crops" in capsys.readouterr().out
+    assert len(load_library(lib)) == 9

@@ -5,6 +5,9 @@ LED-only robots on a near-black floor. Measured against each robot's exact silho
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
 import pytest
 from numpy.typing import NDArray
@@ -239,3 +242,35 @@ def test_labels_give_each_robot_its_identity_and_tracks_follow_them(
         )
         assert r.crop.identity == names[k]
         assert angle_error(r.crop.source_heading_deg, truth[t][k].heading_deg) < 2.0
+
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+
+
+@pytest.mark.skipif(
+    not (REALDATA / "overhead-kilobots" / "utils_images_test.png").is_file(),
+    reason="no ../shared/realdata",
+)
+def test_several_robots_on_a_real_overhead_floor() -> None:
+    """A real overhead photo of a Kilobot arena (cables, paper, the Kilobots themselves) as
+    the floor, one median plate as the background, three rendered robots per frame: each is
+    its own crop, nothing else is."""
+    photo = cv2.imread(str(REALDATA / "overhead-kilobots" / "utils_images_test.png"))
+    floor = cv2.resize(photo, (960, 540), interpolation=cv2.INTER_AREA).astype(np.float32)
+    scene = Scene(size=(960, 540), seed=0)
+    scene.floor = floor
+    rng = np.random.default_rng(1)
+    model = median_background(scene, rng, n=9)
+    # Spots on bare arena floor (a dark robot over a dark Kilobot is invisible to anyone).
+    specs = [
+        RobotSpec("large", 200.0, (560.0, 150.0)),
+        RobotSpec("xframe", 20.0, (250.0, 330.0)),
+        RobotSpec("small", 300.0, (300.0, 470.0)),
+    ]
+    frame = scene.render(specs, rng, gain=0.93)
+    seg = segment_robots(model, frame.image, AutoCropParams(robots=3))
+    assert seg.status == "ok", seg.message
+    found, false = match(specs, frame.silhouettes, [r.mask for r in seg.robots])
+    assert false == 0
+    assert len(found) == 3
+    assert min(score for _, score in found.values()) > 0.96, found
