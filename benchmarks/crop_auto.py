@@ -63,14 +63,23 @@ def main() -> None:
             fn(i)
         return len(frames) / (time.perf_counter() - start)
 
-    roi, full = AutoCropParams(), AutoCropParams(use_roi=False)
+    # --min-area 150: robots of 3x3 coarse pixels or more, so the ROI pass can run (the
+    # default, 20 px for LED-sized robots, tests every pixel at full resolution).
+    roi = AutoCropParams(min_area_px=150)
+    full = AutoCropParams(min_area_px=150, use_roi=False)
+    default = AutoCropParams()
     decode_fps = timed(lambda i: cv2.imdecode(encoded[i], cv2.IMREAD_COLOR))
     roi_fps = timed(lambda i: auto_crop_one(model, frames[i].image, truth[i][1], roi))
     full_fps = timed(lambda i: auto_crop_one(model, frames[i].image, truth[i][1], full))
+    default_fps = timed(lambda i: auto_crop_one(model, frames[i].image, truth[i][1], default))
 
     print(f"1600x1200, {len(frames)} frames, 1 OpenCV thread, noise {model.noise_sigma:.2f} DN")
     print(f"  PNG decode (floor)      {decode_fps:7.1f} frames/s")
-    for label, fps in (("auto crop, ROI pass  ", roi_fps), ("auto crop, full frame", full_fps)):
+    for label, fps in (
+        ("auto crop, ROI pass  ", roi_fps),
+        ("auto crop, full frame", full_fps),
+        ("auto crop, defaults  ", default_fps),
+    ):
         print(f"  {label}   {fps:7.1f} frames/s   ratio to decode {fps / decode_fps:.2f}")
     print(f"  ROI speed-up            {roi_fps / full_fps:7.2f}x")
 

@@ -20,6 +20,7 @@ from robcompose.crops import (
     RobotLabel,
     auto_crop,
     frames_from_images,
+    segment_frame,
     segment_robots,
 )
 from robcompose.crops.background import robust_gain
@@ -132,6 +133,47 @@ def test_several_kinds_per_frame_with_drift_and_a_distractor(
     for kind, values in ious.items():
         assert np.median(values) >= 0.97, (kind, values)
         assert min(values) >= 0.95, (kind, values)
+
+
+def test_default_one_robot_beside_a_static_distractor_at_the_edge(
+    lab: tuple[Scene, BackgroundModel],
+) -> None:
+    """Default options (one robot per frame): a box at the border that the plate lacks is
+    reported as cut by the edge and does not count, so the robot of every frame is cropped;
+    two whole robots are still ``several_blobs``."""
+    scene, model = lab
+    rng = np.random.default_rng(11)
+    distractor = (0, 180, 26, 50)
+    x, y, w, h = distractor
+    for i, kind in enumerate(["small", "xframe", "large"]):
+        specs = place(rng, [kind], distractor)
+        frame = scene.render(specs, rng, gain=0.88 + 0.04 * i)
+        image = frame.image.copy()
+        image[y : y + h, x : x + w] = (60, 62, 64)
+        seg = segment_robots(model, image)
+        assert seg.status == "ok", seg.message
+        assert "1 cut by the edge" in seg.message
+        assert [r.status for r in seg.robots].count("at_border") == 1
+        one = segment_frame(model, image)
+        assert one.status == "ok", one.message
+        assert iou(one.mask, frame.silhouette) >= 0.97
+        run = auto_crop(
+            model,
+            frames_from_images([image], [f"f{i}.png"]),
+            robot_type=kind,
+            identity="a",
+            headings=HeadingPlan(heading_deg=specs[0].heading_deg),
+        )
+        assert sorted(r.status for r in run.results) == ["at_border", "ok"]
+        assert run.summary()["crops"] == 1
+    two = place(rng, ["small", "medium"], distractor)
+    frame = scene.render(two, rng)
+    image = frame.image.copy()
+    image[y : y + h, x : x + w] = (60, 62, 64)
+    seg = segment_robots(model, image)
+    assert seg.status == "several_blobs", seg.message
+    assert seg.message.startswith("3 blobs of robot size (")
+    assert "1 cut by the edge" in seg.message
 
 
 def test_one_median_background_measures_the_noise_on_the_frames(

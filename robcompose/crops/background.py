@@ -523,8 +523,8 @@ def segment_frame(
     """
     p = replace(params or AutoCropParams(), robots=1)
     scene = segment_robots(model, frame, p)
-    if scene.status == "ok":
-        return scene.robots[0]
+    if scene.status == "ok":  # the one robot not cut by the edge, if any
+        return next((r for r in scene.robots if r.status == "ok"), scene.robots[0])
     if scene.blobs is not None:
         return scene.blobs
     return FrameSegmentation(
@@ -620,7 +620,16 @@ def segment_robots(
         )
     robot_sizes = [a for a in sizes if min_area <= a <= max_area]
     listed = ", ".join(str(a) for a in robot_sizes[:8]) + (" ..." if len(robot_sizes) > 8 else "")
-    if p.robots is not None and len(robots) != p.robots:
+    # A blob cut by the frame edge or an excluded region (a cable, a box at the border that
+    # the background lacks) cannot be cropped: it is reported (at_border), and the count
+    # of robots a frame must hold is of the others, unless they are all cut.
+    cut = _touches_edge(np.asarray(labels), robots, (ux0, uy0), shape, excluded)
+    whole = sum(not c for c in cut)
+    if whole < len(robots):  # shown after the sizes: "(523, 1053 px, 1 cut by the edge)"
+        listed += f" px, {len(robots) - whole} cut by the edge or an excluded region"
+    else:
+        listed += " px"
+    if p.robots is not None and p.robots not in (len(robots), whole):
         blobs_mask = np.isin(labels, [i for g in robots for i in g])
         bx, by, bw, bh = _int_box(blobs_mask)
         patch = FrameSegmentation(
@@ -637,9 +646,9 @@ def segment_robots(
             hint = "several robots? use --robots N or --robots auto; a distractor? --ignore/--roi"
             if len(robots) > 20:
                 hint = noise_hint
-            message = f"{len(robots)} blobs of robot size ({listed} px): {hint}"
+            message = f"{len(robots)} blobs of robot size ({listed}): {hint}"
             return failed("several_blobs", message, replace(patch, message=message))
-        message = f"{len(robots)} robots of robot size ({listed} px), expected {p.robots}"
+        message = f"{len(robots)} robots of robot size ({listed}), expected {p.robots}"
         if len(robots) > 3 * p.robots + 5:
             message += f": {noise_hint}"
         return failed("wrong_count", message, replace(patch, status="wrong_count", message=message))
@@ -653,8 +662,36 @@ def segment_robots(
     found.sort(
         key=lambda r: (r.box[1] + r.box[3] / 2, r.box[0] + r.box[2] / 2) if r.box else (0, 0)
     )
-    message = f"{len(found)} robot{'s' if len(found) != 1 else ''} ({listed} px)"
+    message = f"{len(found)} robot{'s' if len(found) != 1 else ''} ({listed})"
     return SceneSegmentation("ok", message, shape, tuple(found), None, gains, scale)
+
+
+def _touches_edge(
+    labels: NDArray[np.int32],
+    groups: list[list[int]],
+    origin: tuple[int, int],
+    shape: tuple[int, int],
+    excluded: NDArray[np.bool_] | None,
+) -> list[bool]:
+    """Whether each group's blobs (``labels`` of the window at ``origin``) come within a
+    pixel of the frame edge or of an ``excluded`` pixel (its matte would be cut there)."""
+    h, w = shape
+    ox, oy = origin
+    out = []
+    for group in groups:
+        blob = np.isin(labels, group)
+        x, y, bw, bh = _int_box(blob)
+        x0, y0, x1, y1 = x + ox, y + oy, x + ox + bw, y + oy + bh
+        cut = x0 <= 1 or y0 <= 1 or x1 >= w - 1 or y1 >= h - 1
+        if not cut and excluded is not None:
+            window = excluded[max(0, y0 - 2) : y1 + 2, max(0, x0 - 2) : x1 + 2]
+            padded = np.zeros(window.shape, np.uint8)
+            py, px = y0 - max(0, y0 - 2), x0 - max(0, x0 - 2)
+            padded[py : py + bh, px : px + bw] = blob[y : y + bh, x : x + bw]
+            grown = cv2.dilate(padded, np.ones((5, 5), np.uint8))
+            cut = bool((grown.astype(bool) & window).any())
+        out.append(cut)
+    return out
 
 
 def _group_blobs(

@@ -286,7 +286,7 @@ class _Tracker:
         first = not self.tracks
         pairs = []
         for i, seg in enumerate(robots):
-            if seg.centre is None or labels[i] is not None:
+            if seg.centre is None or labels[i] is not None or seg.status != "ok":
                 continue
             for t, track in enumerate(self.tracks):
                 d = float(
@@ -301,7 +301,9 @@ class _Tracker:
                 used.add(t)
         for i, seg in enumerate(robots):
             starts = labels[i] is not None or (first and self.plan.heading_deg is not None)
-            if out[i] is None and seg.centre is not None and seg.box is not None and starts:
+            if seg.status != "ok" or not starts:
+                continue
+            if out[i] is None and seg.centre is not None and seg.box is not None:
                 self.tracks.append(_Track(seg.centre, None, None, max(seg.box[2:]), labels[i]))
                 out[i] = len(self.tracks) - 1
         for i, seg in enumerate(robots):
