@@ -220,6 +220,7 @@ def test_led_only_robots_on_a_near_black_floor(lab: tuple[Scene, BackgroundModel
             alone = segment_robots(model, frame.image, AutoCropParams(robots=5))
             assert alone.status == "wrong_count"
             assert "expected 5" in alone.message
+            assert "give --size PX" in alone.message
     assert np.median(ious) >= 0.97, ious
 
 

@@ -651,6 +651,12 @@ def segment_robots(
         message = f"{len(robots)} robots of robot size ({listed}), expected {p.robots}"
         if len(robots) > 3 * p.robots + 5:
             message += f": {noise_hint}"
+        elif len(robots) > p.robots and p.robot_size_px is None:
+            message += ": robots seen as a few LEDs each? give --size PX (the type's size)"
+        elif len(robots) > p.robots:
+            message += ": a distractor? --ignore MASK or --roi X,Y,W,H"
+        else:
+            message += ": robots touching each other, or smaller than --min-area?"
         return failed("wrong_count", message, replace(patch, status="wrong_count", message=message))
     every = clean > 0
     found = []
