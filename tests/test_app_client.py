@@ -329,8 +329,28 @@ def test_align_suggests_draws_and_realigns(served: tuple[Any, Path, dict]) -> No
         ]
     )
     assert heading_difference(marker_heading(library.load_rgba(record), "small"), 90) < 6
-    suggested = client.predict(record.id, api_name="/align_suggest")
+    # No other crop of the type: the principal-axis candidates, no heading chosen.
+    suggested, note = client.predict(record.id, api_name="/align_suggest")
+    assert note.startswith("No heading chosen")
+    assert "Candidates" in note
     assert heading_difference(suggested % 360, 90.0) < 10.0
+    # With a correctly aligned crop of the type: registration, with a confidence.
+    library.add(
+        [
+            NewCrop(
+                rgba=_misaligned_crop(0.0),
+                robot_type="aligntest",
+                identity="a",
+                method="manual",
+                source_frame="synthetic_ref.png",
+                source_box=(0, 0, 27, 27),
+                source_heading_deg=0.0,
+            )
+        ]
+    )
+    suggested, note = client.predict(record.id, api_name="/align_suggest")
+    assert "by registration against 1 aligned crops" in note, note
+    assert heading_difference(suggested % 360, 90.0) < 3.0
     shown = client.predict(record.id, 45.0, api_name="/align_preview")
     image = cv2.imread(str(shown["path"] if isinstance(shown, dict) else shown))
     assert heading_difference(_arrow_heading(image), 45.0) < 5.0

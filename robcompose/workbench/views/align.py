@@ -13,7 +13,7 @@ from typing import Any
 
 import gradio as gr
 
-from robcompose.crops import realign_crop, suggest_heading
+from robcompose.crops import realign_crop, suggest_from_reference
 from robcompose.errors import InputError
 from robcompose.geometry import normalize_heading, vector_to_heading
 from robcompose.workbench.display import crop_with_arrow, to_rgb
@@ -103,10 +103,26 @@ def save(project: Project, crop_id: str | None, offset_deg: float) -> str:
     )
 
 
-def suggest(project: Project, crop_id: str | None) -> float:
+def suggest(project: Project, crop_id: str | None) -> tuple[float, str]:
+    """The slider value and a line for the status: the front's direction in the stored crop
+    by registration against the type's other aligned crops (``crop align
+    --from-reference``); when refused, or for a type with no other crop yet, the first of
+    the candidates (``flip 180°`` gives the other), never presented as the answer."""
     if not crop_id:
         raise InputError("select a crop first", where="crop")
-    return signed(float(suggest_heading(project.library().load_rgba(crop_id))))
+    library = project.library()
+    record = library.get(crop_id)
+    s = suggest_from_reference(
+        library, library.load_rgba(record), record.robot_type, record.identity, exclude=(crop_id,)
+    )
+    if s.heading_deg is not None:
+        value = signed(s.heading_deg)
+        return value, (
+            f"Suggested {value:.1f}° by registration against {len(s.references)} aligned "
+            f"crops (confidence {s.confidence:.2f}). Check the arrow, then save."
+        )
+    choices = " or ".join(f"{signed(c):.1f}°" for c in s.candidates)
+    return signed(s.candidates[0]), f"No heading chosen: {s.reason}. Candidates {choices}."
 
 
 def build(project: Project, demo: gr.Blocks) -> None:
@@ -159,7 +175,7 @@ def build(project: Project, demo: gr.Blocks) -> None:
                 ]
                 flip = gr.Button("flip 180°", size="sm", elem_id="align-flip")
             with gr.Row():
-                suggest_button = gr.Button("Suggest (principal axis)", elem_id="align-suggest")
+                suggest_button = gr.Button("Suggest", elem_id="align-suggest")
                 save_button = gr.Button("Save alignment", variant="primary", elem_id="align-save")
             status = gr.Markdown(elem_classes=["wb-status"], elem_id="align-status")
 
@@ -208,7 +224,7 @@ def build(project: Project, demo: gr.Blocks) -> None:
         return heading_from_click(crop_id, float(x), float(y), project)
 
     @user_errors
-    def on_suggest(crop_id: str | None) -> float:
+    def on_suggest(crop_id: str | None) -> tuple[float, str]:
         return suggest(project, crop_id)
 
     @user_errors
@@ -239,5 +255,5 @@ def build(project: Project, demo: gr.Blocks) -> None:
         lambda c, h: render(project, c, h), [crop, heading], [image], api_name="align_preview"
     )
     image.select(on_click, [crop], [heading])
-    suggest_button.click(on_suggest, [crop], [heading], api_name="align_suggest")
+    suggest_button.click(on_suggest, [crop], [heading, status], api_name="align_suggest")
     save_button.click(on_save, [crop, heading], [status, image, heading], api_name="align_save")
