@@ -21,8 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pycocotools import mask as mask_utils
 
-from robcompose.export.base import DatasetInfo, Exporter
-from robcompose.export.coco import MANIFEST_FORMAT, COCOExporter
+from robcompose.dataset import MANIFEST_FORMAT, DatasetInfo
+from robcompose.export.base import Exporter
+from robcompose.export.coco import COCOExporter
 from robcompose.geometry import mask_to_box
 from robcompose.images import write_image
 from robcompose.records import Instance, Sample
@@ -102,7 +103,8 @@ def build_dataset(
     suffix: str = ".png",
     export_options: Mapping[str, Any] | None = None,
 ) -> Built:
-    """Draw ``(split, robots)`` frames into ``root/images``, write COCO and the manifest."""
+    """Draw ``(split, robots)`` frames into ``root/images/<split>``, write COCO and the
+    manifest."""
     samples, masks, pictures = [], [], []
     for index, (split, robots) in enumerate(frames):
         frame = background(info.image_width, info.image_height)
@@ -129,8 +131,8 @@ def build_dataset(
                 )
             )
             visible_masks.append(visible)
-        file_name = f"{split}/{index:06d}{suffix}"
-        write_image(root / "images" / file_name, frame)
+        file_name = f"{index:06d}{suffix}"
+        write_image(root / "images" / split / file_name, frame)
         samples.append(
             Sample(
                 index=index,

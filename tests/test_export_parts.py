@@ -15,6 +15,7 @@ import numpy as np
 from composekit import base_recipe, write_recipe
 
 from robcompose.cli import main
+from robcompose.dataset import image_path
 from robcompose.export.coco import COCOExporter, iter_samples, read_dataset
 from robcompose.export.stage2 import Stage2Options, cut_square_crop, jitter_window
 from robcompose.images import read_image
@@ -76,7 +77,7 @@ def test_worker_parts_equal_one_process_export(tmp_path: Path) -> None:
         draws = children[position].uniform(lo, hi, size=(16, 4))  # quotas here are <= 7
         window = jitter_window(sample.instances[position].bbox, draws[row["crop_index"]])
         assert row["box_xywh"] == [float(v) for v in window]
-        frame = read_image(out / "images" / sample.file_name)
+        frame = read_image(image_path(out, sample.split, sample.file_name))
         crop = read_image(out / "stage2" / robot_type / split / row["file"])
         assert np.array_equal(crop, cut_square_crop(frame, window, 24, (0, 0, 0)))
 

@@ -19,6 +19,7 @@ from robcompose import __version__
 from robcompose.cli import main
 from robcompose.compose.compositor import Compositor, render_image
 from robcompose.compose.plan import ImagePlan
+from robcompose.dataset import image_path
 from robcompose.errors import OutputError
 from robcompose.export.coco import read_dataset
 from robcompose.images import encode_image
@@ -68,7 +69,7 @@ def test_other_seed_differs(recipe: Recipe, run_1: Path, tmp_path: Path) -> None
 
 def test_image_7_alone_equals_image_7_of_run(recipe: Recipe, run_1: Path) -> None:
     frame, sample = render_image(recipe, 7)
-    on_disk = run_1 / "images" / sample.file_name
+    on_disk = image_path(run_1, sample.split, sample.file_name)
     assert encode_image(frame, ".png") == on_disk.read_bytes()
     _, splits = read_dataset(run_1)
     from_coco = next(s for s in splits[sample.split] if s.index == 7)
@@ -108,7 +109,7 @@ def test_coco_loads_and_gt_vs_gt_is_perfect(run_1: Path) -> None:
         dets = [{**a, "score": 1.0} for a in anns]
         for a in anns:
             image = gt.imgs[a["image_id"]]
-            assert (run_1 / "images" / image["file_name"]).is_file()
+            assert (run_1 / "images" / "train" / image["file_name"]).is_file()
         for iou_type in ("bbox", "segm"):
             ev = COCOeval(
                 gt, gt.loadRes([{k: v for k, v in d.items() if k != "id"} for d in dets]), iou_type
@@ -127,7 +128,7 @@ def test_labels_match_written_pixels(run_1: Path) -> None:
         for sample in split:
             if sample.background_source != "black":
                 continue
-            frame = cv2.imread(str(run_1 / "images" / sample.file_name))
+            frame = cv2.imread(str(image_path(run_1, sample.split, sample.file_name)))
             lit = frame.max(axis=2) > 127
             from pycocotools import mask as mask_utils
 
@@ -147,9 +148,16 @@ def test_refuses_non_empty_output_and_overwrites(recipe: Recipe, tmp_path: Path)
     with pytest.raises(OutputError, match="--overwrite"):
         generate(recipe, out, workers=1, count=2, progress=False)
     assert (out / "keep.txt").read_text() == "mine"
-    generate(recipe, out, workers=1, count=2, overwrite=True, progress=False)
-    assert not (out / "keep.txt").exists()
-    assert (out / "manifest.json").is_file()
+    # overwrite replaces only a robcompose dataset, never a folder of the user's own files.
+    with pytest.raises(OutputError, match="not a robcompose dataset"):
+        generate(recipe, out, workers=1, count=2, overwrite=True, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    (out / "keep.txt").unlink()
+    generate(recipe, out, workers=1, count=2, progress=False)
+    first = (out / "manifest.json").read_bytes()
+    generate(recipe, out, workers=1, count=3, overwrite=True, progress=False)
+    assert (out / "manifest.json").read_bytes() != first
+    assert len(json.loads((out / "manifest.json").read_text())["plans"]) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
 
 
@@ -245,6 +253,6 @@ def test_real_photo_backgrounds(tmp_path: Path) -> None:
     frame, sample = render_image(recipe, 3)
     _, splits = read_dataset(tmp_path / "ds")
     assert next(s for s in splits[sample.split] if s.index == 3) == sample
-    on_disk = cv2.imread(str(tmp_path / "ds" / "images" / sample.file_name))
+    on_disk = cv2.imread(str(image_path(tmp_path / "ds", sample.split, sample.file_name)))
     assert on_disk.shape == (240, 320, 3)
     assert np.abs(on_disk.astype(int) - frame.astype(int)).mean() < 4  # JPEG only

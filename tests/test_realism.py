@@ -19,15 +19,13 @@ from pycocotools import mask as mask_utils
 from robcompose.cli import main
 from robcompose.compose import blend
 from robcompose.compose.assets import Assets
-from robcompose.compose.camera import (
-    apply_homography,
-    floor_heading,
-    floor_position,
-    homography_from_points,
-)
+from robcompose.compose.calibration import CollinearMarks, homography_from_points
+from robcompose.compose.camera import apply_homography, floor_heading, floor_position
 from robcompose.compose.decoys import open_decoys
-from robcompose.compose.plan import ImagePlan, Planner
+from robcompose.compose.plan import ImagePlan
+from robcompose.compose.planner import Planner
 from robcompose.compose.render import render
+from robcompose.dataset import image_path
 from robcompose.errors import RecipeError
 from robcompose.geometry import homography_jacobian
 from robcompose.images import Image, encode_image, write_image
@@ -818,8 +816,9 @@ def test_homography_from_points_recovers_a_known_camera() -> None:
     got = homography_from_points(image, floor)
     for p in [(10.0, 70.0), (90.0, 5.0)]:
         assert np.allclose(apply_homography(got, *p), apply_homography(h, *p), atol=1e-6)
-    with pytest.raises(ValueError, match="collinear"):
+    with pytest.raises(CollinearMarks, match="collinear") as err:
         homography_from_points([*image[:3], (0.0, 0.0)], [(0, 0), (1, 1), (2, 2), (0, 5)])
+    assert (err.value.side, err.value.marks) == ("floor", (0, 1, 2))
 
 
 def test_homography_scale_matches_measured_square() -> None:
@@ -1004,7 +1003,7 @@ def test_generate_with_every_option_is_worker_independent(tmp_path: Path) -> Non
     frame, sample = render_image(recipe, 5)
     assert samples[5] == sample  # truncated flags etc. survive the COCO round trip
     assert all(inst.truncated is not None for inst in sample.instances)
-    on_disk = (tmp_path / "one" / "images" / sample.file_name).read_bytes()
+    on_disk = (image_path(tmp_path / "one", sample.split, sample.file_name)).read_bytes()
     assert on_disk == encode_image(frame, ".png")  # image 5 alone equals image 5 of the run
 
 

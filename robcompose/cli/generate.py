@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING
 
 import click
 
+from robcompose.errors import RobcomposeError
+
 if TYPE_CHECKING:
     pass
 
@@ -52,6 +54,14 @@ if TYPE_CHECKING:
     default=None,
     help="Images per shard (default: up to 256). Output does not depend on it.",
 )
+@click.option(
+    "--background-cache",
+    "background_cache_mb",
+    type=click.FloatRange(min=0),
+    default=None,
+    metavar="MIB",
+    help="Per-worker budget of decoded backgrounds, MiB (default: the recipe's, 256).",
+)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 def generate_command(
     recipe_path: Path,
@@ -64,6 +74,7 @@ def generate_command(
     executor: str | None,
     ray_address: str | None,
     shard_size: int | None,
+    background_cache_mb: float | None,
     no_progress: bool,
 ) -> None:
     """Generate the dataset of RECIPE (YAML): images, COCO annotations, manifest.json."""
@@ -71,6 +82,8 @@ def generate_command(
     from robcompose.recipe import load_recipe
 
     recipe = load_recipe(recipe_path)  # generate() runs the pre-flight checks
+    if background_cache_mb is not None:
+        recipe = recipe.model_copy(update={"background_cache_mb": background_cache_mb})
     out = out_dir if out_dir is not None else Path("datasets") / recipe_path.stem
     result = generate(
         recipe,
@@ -90,9 +103,19 @@ def generate_command(
         f"generated {c.images} images with {c.instances} robots"
         + (f" ({c.dropped} robots left out: no placement)" if c.dropped else "")
     )
+    if result.stats is not None:
+        click.echo(result.stats.summary())
     for f in result.annotation_files:
         click.echo(f"  COCO: {f}")
     click.echo(f"dataset: {result.out_dir}")
+    if result.export_failures:
+        name, error = next(iter(result.export_failures.items()))
+        raise RobcomposeError(
+            f"export {name} failed: {error}; the images, COCO and manifest are kept without "
+            f"it: fix export_options.{name} in the recipe, then run robcompose export "
+            f"{result.out_dir} --format {name} --options {recipe_path}",
+            where=f"export_options.{name}",
+        )
 
 
 @click.command("preview")
