@@ -143,9 +143,7 @@ def test_roi_pass_gives_the_full_resolution_answer() -> None:
         frame = big.render([RobotSpec(kind, heading, (600.0, 450.0))], rng)
         # The ROI pass needs robots of 3x3 coarse pixels: --min-area 150 here (or --size).
         with_roi = segment_frame(model, frame.image, AutoCropParams(min_area_px=150))
-        without = segment_frame(
-            model, frame.image, AutoCropParams(min_area_px=150, use_roi=False)
-        )
+        without = segment_frame(model, frame.image, AutoCropParams(min_area_px=150, use_roi=False))
         assert with_roi.status == without.status == "ok"
         assert np.array_equal(with_roi.mask, without.mask)
         assert iou(with_roi.mask, frame.silhouette) > 0.97
