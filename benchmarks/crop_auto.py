@@ -63,8 +63,8 @@ def main() -> None:
             fn(i)
         return len(frames) / (time.perf_counter() - start)
 
-    # --min-area 150: robots of 3x3 coarse pixels or more, so the ROI pass can run (the
-    # default, 20 px for LED-sized robots, tests every pixel at full resolution).
+    # --min-area 150: robots of 3x3 coarse pixels or more, whose coarse mask is opened; the
+    # default (20 px, LED-sized robots) keeps every changed coarse pixel.
     roi = AutoCropParams(min_area_px=150)
     full = AutoCropParams(min_area_px=150, use_roi=False)
     default = AutoCropParams()

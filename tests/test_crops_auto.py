@@ -3,10 +3,12 @@ failure statuses, flicker and the ROI pass."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from numpy.typing import NDArray
-from scenes import KINDS, RobotSpec, Scene, SceneFrame
+from scenes import KINDS, RobotSpec, Scene, SceneFrame, make_dark_floor
 
 from robcompose.crops import (
     AutoCropParams,
@@ -15,6 +17,7 @@ from robcompose.crops import (
     auto_crop,
     frames_from_images,
     segment_frame,
+    segment_robots,
 )
 from robcompose.errors import InputError
 
@@ -141,12 +144,38 @@ def test_roi_pass_gives_the_full_resolution_answer() -> None:
     rng = np.random.default_rng(2)
     for kind, heading in (("small", 50.0), ("large", 33.0)):
         frame = big.render([RobotSpec(kind, heading, (600.0, 450.0))], rng)
-        # The ROI pass needs robots of 3x3 coarse pixels: --min-area 150 here (or --size).
-        with_roi = segment_frame(model, frame.image, AutoCropParams(min_area_px=150))
-        without = segment_frame(model, frame.image, AutoCropParams(min_area_px=150, use_roi=False))
-        assert with_roi.status == without.status == "ok"
-        assert np.array_equal(with_roi.mask, without.mask)
-        assert iou(with_roi.mask, frame.silhouette) > 0.97
+        # --min-area 150 (robots of 3x3 coarse pixels: opened coarse mask) and the default
+        # of 20 px (every changed coarse pixel kept).
+        for min_area in (150, None):
+            with_roi = segment_frame(model, frame.image, AutoCropParams(min_area_px=min_area))
+            without = segment_frame(
+                model, frame.image, AutoCropParams(min_area_px=min_area, use_roi=False)
+            )
+            assert with_roi.status == without.status == "ok"
+            assert np.array_equal(with_roi.mask, without.mask)
+            assert iou(with_roi.mask, frame.silhouette) > 0.97
+
+
+def test_roi_pass_finds_led_robots_on_a_dark_floor_with_one_plate() -> None:
+    """Robots seen as 4-5 px LEDs (one or two coarse pixels each), one median plate: the
+    ROI pass gives the full-resolution answer."""
+    dark = Scene(size=(1600, 1200), seed=4, noise_sigma=1.2, shadow_factor=1.0)
+    dark.floor = make_dark_floor(dark.size, np.random.default_rng(4))
+    rng = np.random.default_rng(3)
+    plate = np.median(np.stack(dark.empty(9, rng)), axis=0).round().astype(np.uint8)
+    model = BackgroundModel.fit([plate])
+    assert model.coarse_factor == 4
+    params = AutoCropParams(robots=4, robot_size_px=25)
+    specs = [
+        RobotSpec("led", h, c)
+        for h, c in ((10.0, (200.0, 150.0)), (100.0, (900.0, 200.0)), (200.0, (400.0, 700.0)))
+    ] + [RobotSpec("led", 300.0, (1400.0, 1000.0))]
+    frame = dark.render(specs, rng, gain=0.9)
+    with_roi = segment_robots(model, frame.image, params)
+    without = segment_robots(model, frame.image, replace(params, use_roi=False))
+    assert with_roi.status == without.status == "ok"
+    assert len(with_roi.robots) == 4
+    assert np.array_equal(with_roi.mask, without.mask)
 
 
 def test_frame_of_another_size_is_an_error(model: BackgroundModel) -> None:

@@ -492,10 +492,16 @@ def _regions_of_interest(
             excluded.astype(np.uint8), (cw, ch), interpolation=cv2.INTER_AREA
         )
         changed &= np.asarray(coarse_excluded) == 0
-    # A robot of min_area_px covers 3x3 coarse pixels or more: a 2x2 opening keeps it and
-    # drops the lone noise pixels. Growing the rest by the margin joins nearby changes into
-    # one region each.
-    opened = cv2.morphologyEx(changed.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    # A robot of min_area_px covering 3x3 coarse pixels or more survives a 2x2 opening, which
+    # drops the lone noise pixels. A smaller one (an LED robot) may be one or two coarse
+    # pixels: every changed coarse pixel is kept (the coarse model's noise is measured at its
+    # own scale, so a robot visible at full resolution changes its coarse pixels by about as
+    # many sigmas). Growing the rest by the margin joins nearby changes into one region each.
+    opened = changed.astype(np.uint8)
+    if params.min_area() >= (3 * f) ** 2:
+        opened = np.asarray(
+            cv2.morphologyEx(opened, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)), np.uint8
+        )
     margin = math.ceil((params.morph_radius_px + 4) / f) + 2  # coarse pixels
     grown = cv2.dilate(opened, np.ones((2 * margin + 1, 2 * margin + 1), np.uint8))
     _, _, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
@@ -504,11 +510,15 @@ def _regions_of_interest(
         x0, y0 = x * f, y * f
         x1, y1 = min(w, (x + bw) * f), min(h, (y + bh) * f)
         boxes.append((x0, y0, x1 - x0, y1 - y0))
+    if len(boxes) > _MAX_ROI_BOXES:  # speckle: the full-resolution test of the whole frame
+        return [(0, 0, w, h)]
     return boxes
 
 
 # More blobs than this in one frame is noise, not robots: the frame is reported as such.
 _MAX_BLOBS = 200
+# More regions of change than this on the coarse copy: test the whole frame instead.
+_MAX_ROI_BOXES = 400
 
 
 def segment_frame(
@@ -557,8 +567,6 @@ def segment_robots(
     valid = None if excluded is None else ~excluded
     min_area, max_area = p.min_area(), p.max_area(shape)
     coarse_ok = p.use_roi and model.coarse_factor > 1
-    # A robot must span a few coarse pixels to be seen by the ROI pass.
-    coarse_ok = coarse_ok and min_area >= (3 * model.coarse_factor) ** 2
     full_frame = frame.astype(np.float32)
     gain = robust_gain(full_frame, model.full.mean, valid)
     scale = _noise_scale(full_frame, model.full, gain, valid) if p.frame_noise else 1.0
