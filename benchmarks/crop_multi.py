@@ -5,9 +5,10 @@ Scenes: one median plate as the background (its noise ~1/3 of a live frame's), e
 (frames 0.86-1.0 of the plate), a static box at the left edge that the plate lacks:
 (0) one robot per frame, every option at its default (frames cut out of N);
 (a) five robots of four kinds per frame on a textured floor (640x480), ``--robots auto``;
-(b) five LED-only robots (three LED blobs each, the back one saturated blue) on a near-black
-floor; (d) three robots per frame on a REAL overhead photo of a Kilobot arena used as the floor
-(../shared/realdata, skipped when absent). Prints recall, crops without a robot and mask IoU
+(b) on a near-black floor: one small robot per frame at the defaults, then five LED-only
+robots (three LED blobs each, the back one saturated blue); (d) three robots per frame on a
+REAL overhead photo of a Kilobot arena used as the floor (../shared/realdata, skipped when
+absent). Prints recall, crops without a robot and mask IoU
 per kind, with the frame-measured noise on and off; then (c) the heading error of registration
 against two aligned crops per kind next to the principal-axis guess it replaces.
 
@@ -178,6 +179,11 @@ def main() -> None:
         f"(b) 5 LED-only robots per frame, near-black floor, median plate (noise "
         f"{dark_model.noise_sigma:.2f} DN on the plate; the frames have 1.2)"
     )
+    for title, params in (
+        ("1 small robot per frame, defaults", AutoCropParams()),
+        ("1 small robot per frame, plate noise only", AutoCropParams(frame_noise=False)),
+    ):
+        report(title, run_scene(dark, dark_model, ["small"], params, args.frames, 13, None))
     led = ["led"] * 5
     for title, params in (
         ("--robots 5 --size 25", AutoCropParams(robots=5, robot_size_px=25)),
