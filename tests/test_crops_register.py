@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 from scenes import RobotSpec, Scene, make_dark_floor, marker_heading
+from test_crops_multi import place
 
 from robcompose.cli import main
 from robcompose.crops import (
@@ -21,6 +22,7 @@ from robcompose.crops import (
     heading_by_registration,
     load_library,
     segment_frame,
+    segment_robots,
     suggest_from_reference,
 )
 
@@ -69,6 +71,34 @@ def test_heading_from_registration_is_within_2_degrees(kind: str) -> None:
         errors.append(angle_error(suggestion.heading_deg, truth))
     assert np.median(errors) <= 2.0, errors
     assert max(errors) <= 6.0, errors
+
+
+def test_led_robots_from_one_median_plate_are_registered_not_refused() -> None:
+    """LED robots cut against one median plate (frame-measured noise): turned by 180
+    degrees only the middle LED overlaps, so the markings' colour score cannot tell the two
+    peaks apart; the whole picture can. Every crop gets a heading within 1 degree."""
+    scene = Scene(size=(640, 480), seed=4, noise_sigma=1.2, shadow_factor=1.0)
+    scene.floor = make_dark_floor(scene.size, np.random.default_rng(4))
+    rng = np.random.default_rng(0)
+    plate = np.median(np.stack(scene.empty(15, rng)), axis=0).round().astype(np.uint8)
+    model = BackgroundModel.fit([plate])
+    params = AutoCropParams(robots=5, robot_size_px=25.0)
+    crops: list[tuple[np.ndarray, float]] = []
+    for _ in range(4):
+        specs = place(rng, ["led"] * 5)
+        seg = segment_robots(model, scene.render(specs, rng, gain=0.9).image, params)
+        assert seg.status == "ok", seg.message
+        for robot in seg.robots:  # each robot's truth: the nearest rendered centre
+            bgra, c = robot.crop_bgra(), robot.centre
+            assert bgra is not None
+            assert c is not None
+            spec = min(specs, key=lambda s: np.hypot(s.center_xy[0] - c[0], s.center_xy[1] - c[1]))
+            crops.append((bgra, spec.heading_deg))
+    references = [align_crop(c, h) for c, h in crops[:2]]
+    for crop, truth in crops[2:]:
+        suggestion = heading_by_registration(crop, references)
+        assert suggestion.heading_deg is not None, suggestion.reason
+        assert angle_error(suggestion.heading_deg, truth) < 1.0
 
 
 def _disc(radius: int, marker: bool) -> np.ndarray:

@@ -260,8 +260,11 @@ def _check_bgra(bgra: Image) -> None:
 
 # Two angles closer than this are one peak of the rotation score, not two candidates.
 _PEAK_SEPARATION_DEG = 30.0
-# Refuse when another peak explains the markings (colour NCC) within this of the best.
+# Refuse when another peak explains the markings (colour NCC) within this of the best...
 MIN_PEAK_MARGIN = 0.15
+# ...unless the whole picture (colour and alpha NCC) matches the best angle by this much
+# more: robots seen as a few LEDs share too few opaque pixels turned for a colour score.
+MIN_SHAPE_MARGIN = 0.25
 # At most this many reference crops are compared (the first ones by id, evenly spread).
 MAX_REFERENCES = 6
 
@@ -321,10 +324,11 @@ def heading_by_registration(
     reference (:func:`rotation_between`).
 
     Refused (``heading_deg`` None, the two best peaks offered as candidates) when another
-    peak of the curve, at least 30 degrees away, explains the robot's markings almost as
-    well: the colour-only NCC over the common opaque pixels differs by less than
-    ``MIN_PEAK_MARGIN`` between the two (a disc or a box of one colour, a robot with
-    rotational symmetry). ``confidence`` is that margin (capped at 1)."""
+    peak of the curve, at least 30 degrees away, explains the robot almost as well: the
+    colour-only NCC over the common opaque pixels (the markings) differs by less than
+    ``MIN_PEAK_MARGIN`` between the two, and the whole NCC (colour and alpha) by less than
+    ``MIN_SHAPE_MARGIN`` (a disc or a box of one colour, a robot with rotational symmetry).
+    ``confidence`` is the larger margin (capped at 1)."""
     _check_bgra(crop)
     if not references:
         raise ValueError("no reference crops")
@@ -339,12 +343,14 @@ def heading_by_registration(
     others = np.flatnonzero(peaks & far)
     ids = tuple(reference_ids)
     margin = float(colour[best_i])
+    shape_margin = float(mean[best_i])
     second_i = best_i
     if others.size:
         second_i = int(others[np.argmax(mean[others])])
         margin = float(colour[best_i] - colour[second_i])
-    confidence = max(0.0, min(1.0, margin))
-    if margin < MIN_PEAK_MARGIN:
+        shape_margin = float(mean[best_i] - mean[second_i])
+    confidence = max(0.0, min(1.0, max(margin, shape_margin)))
+    if margin < MIN_PEAK_MARGIN and shape_margin < MIN_SHAPE_MARGIN:
         return HeadingSuggestion(
             None,
             confidence,
@@ -366,7 +372,8 @@ def heading_by_registration(
         (float(normalize_heading(heading)),),
         ids,
         f"registered against {len(references)} aligned crop(s): score {mean[best_i]:.3f}, "
-        f"markings {colour[best_i]:.2f}; {second}",
+        f"markings {colour[best_i]:.2f}; {second}"
+        + (f" (score {mean[second_i]:.3f})" if others.size else ""),
     )
 
 
