@@ -463,3 +463,30 @@ def test_auto_led_robots_with_size_and_ignore(tmp_path: Path, capsys) -> None:
     assert main([*base, "--size", "25", "--ignore", str(tmp_path / "ignore.png")]) == 0
     assert "added 9 crops" in capsys.readouterr().out
     assert len(load_library(lib)) == 9
+
+
+def test_crop_auto_options_are_the_library_settings() -> None:
+    """Each tunable option of ``crop auto`` is built from robcompose.crops.params: its help
+    shows the library's default, and a value just outside the library's range is refused
+    by both the option and AutoCropParams (they cannot drift apart)."""
+    import click
+
+    from robcompose.cli import cli
+    from robcompose.crops.params import TUNABLE, AutoCropParams, default_of
+
+    group = cli.commands["crop"]
+    assert isinstance(group, click.Group)
+    command = group.commands["auto"]
+    options = {p.name: p for p in command.params if isinstance(p, click.Option)}
+    for t in TUNABLE:
+        option = options[t.name]
+        assert f"[default {t.default_text or default_of(t.name)}]" in (option.help or "")
+        edge = t.bound.lo if t.bound.lo is not None else t.bound.hi
+        assert edge is not None
+        outside = edge if t.bound.lo_open else edge - 1
+        with pytest.raises(click.BadParameter):
+            option.type.convert(outside, option, None)
+        with pytest.raises(ValueError, match=t.name):
+            AutoCropParams(**{t.name: t.kind(outside)})
+        inside = edge + 0.5 if t.kind is float else int(edge) + 1
+        assert option.type.convert(inside, option, None) == inside

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from robcompose.crops.params import TUNABLE, default_of
 from robcompose.errors import InputError
 
 if TYPE_CHECKING:
@@ -149,6 +150,40 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
         )
 
 
+def tunable_flag(name: str) -> str:
+    """The flag of a :data:`~robcompose.crops.params.TUNABLE` setting: ``min_area_px`` ->
+    ``--min-area``."""
+    return "--" + name.removesuffix("_px").replace("_", "-")
+
+
+def _tunable_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """One option per tunable ``crop auto`` setting, built from its range, default and help
+    in :mod:`robcompose.crops.params` (the parameter is the field's name)."""
+    for t in reversed(TUNABLE):
+        bound = t.bound
+        kind: click.ParamType
+        if t.kind is int:
+            kind = click.IntRange(
+                None if bound.lo is None else int(bound.lo),
+                None if bound.hi is None else int(bound.hi),
+                min_open=bound.lo_open,
+                max_open=bound.hi_open,
+            )
+        else:
+            kind = click.FloatRange(
+                bound.lo, bound.hi, min_open=bound.lo_open, max_open=bound.hi_open
+            )
+        default = t.default_text or f"{default_of(t.name)}"
+        command = click.option(
+            tunable_flag(t.name),
+            t.name,
+            type=kind,
+            default=None,
+            help=f"{t.help} [default {default}]",
+        )(command)
+    return command
+
+
 @crop.command("auto", cls=_GreedyCommand)
 @click.option(
     "--background",
@@ -172,42 +207,7 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
     is_flag=True,
     help="The robot moves: --heading is the first frame's; later ones are tracked.",
 )
-@click.option(
-    "--noise-k",
-    type=click.FloatRange(min=0.5),
-    default=None,
-    help="Threshold in measured noise sigmas [default 4].",
-)
-@click.option(
-    "--shadow-min-ratio",
-    type=click.FloatRange(0.01, 0.99),
-    default=None,
-    help="Darkest brightness ratio still taken as shadow [default 0.5].",
-)
-@click.option(
-    "--shadow-max-chroma",
-    type=click.FloatRange(min=0.0),
-    default=None,
-    help="Largest chroma change of a shadow, relative [default 0.1].",
-)
-@click.option(
-    "--morph-radius",
-    type=click.IntRange(min=0),
-    default=None,
-    help="Closing radius bridging gaps in the mask, px [default 2].",
-)
-@click.option(
-    "--min-area",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Smallest robot, px [default 0.02 x size^2 with --size, else 20].",
-)
-@click.option(
-    "--max-area",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Largest robot (px; default 2 x size^2 with --size, else a quarter of the frame).",
-)
+@_tunable_options
 @click.option(
     "--robots",
     "robots",
@@ -263,9 +263,9 @@ def crop_auto_command(
     noise_k: float | None,
     shadow_min_ratio: float | None,
     shadow_max_chroma: float | None,
-    morph_radius: int | None,
-    min_area: int | None,
-    max_area: int | None,
+    morph_radius_px: int | None,
+    min_area_px: int | None,
+    max_area_px: int | None,
     robots: str,
     size_px: float | None,
     labels_csv: Path | None,
@@ -296,24 +296,24 @@ def crop_auto_command(
         raise InputError(f"must be a size of 3 px or more, got {size_px:g}", where="--size")
     region = _roi(roi)
     ignored = load_mask(ignore) if ignore is not None else None
-    d = AutoCropParams()  # options left out keep its defaults
-    try:
+    given: dict[str, Any] = {
+        "noise_k": noise_k,
+        "shadow_min_ratio": shadow_min_ratio,
+        "shadow_max_chroma": shadow_max_chroma,
+        "morph_radius_px": morph_radius_px,
+        "min_area_px": min_area_px,
+        "max_area_px": max_area_px,
+    }
+    try:  # options left out keep AutoCropParams' defaults
         params = AutoCropParams(
-            noise_k=d.noise_k if noise_k is None else noise_k,
-            shadow_min_ratio=d.shadow_min_ratio if shadow_min_ratio is None else shadow_min_ratio,
-            shadow_max_chroma=d.shadow_max_chroma
-            if shadow_max_chroma is None
-            else shadow_max_chroma,
-            morph_radius_px=d.morph_radius_px if morph_radius is None else morph_radius,
-            min_area_px=min_area,
-            max_area_px=max_area,
+            **{k: v for k, v in given.items() if v is not None},
             robots=robot_count,
             robot_size_px=size_px,
             roi=region,
             ignore=ignored,
         )
     except ValueError as exc:  # the one cross-option rule: max area >= min area
-        raise InputError(str(exc), where="--max-area") from exc
+        raise InputError(str(exc), where="max_area_px") from exc
     library = _open_output(out, masks_dir)
     sequence = open_frames(frames, every=every)
     labels = read_labels_csv(labels_csv, sequence.names) if labels_csv is not None else None

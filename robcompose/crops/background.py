@@ -26,13 +26,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robcompose.crops.params import AutoCropParams, IntBox
 from robcompose.errors import InputError
 from robcompose.geometry import mask_to_box
 from robcompose.images import Image
@@ -41,7 +42,6 @@ F32 = NDArray[np.float32]
 Status = Literal[
     "ok", "no_robot", "several_blobs", "wrong_count", "at_border", "moved", "unlabelled"
 ]
-IntBox = tuple[int, int, int, int]
 
 # Rounding to 8 bits alone leaves 1/sqrt(12) DN of noise: the smallest sigma that is real.
 _QUANTISATION_SIGMA = 1.0 / math.sqrt(12.0)
@@ -50,121 +50,6 @@ _QUANTISATION_SIGMA = 1.0 / math.sqrt(12.0)
 _NOISE_POOL_PX = 15
 # Width of the coarse image used to find regions of interest.
 _COARSE_WIDTH = 400
-
-
-DEFAULT_MIN_AREA_PX = 20
-"""Smallest blob (px) without a robot size: with the noise measured on the frames, an empty
-frame gives no blob this large after the 3x3 opening (``benchmarks/crop_auto.py``)."""
-
-
-@dataclass(frozen=True)
-class AutoCropParams:
-    """Settings of ``crop auto``; the defaults work from what the frames show.
-
-    - ``noise_k``: a pixel changed if its colour moved more than ``noise_k`` measured noise
-      sigmas from the background (chi-square, 3 dof: 4 -> about 1 false pixel in 900).
-    - ``shadow_min_ratio``: darkest brightness ratio (frame / background) still taken as a
-      shadow; darker pixels are robot whatever their colour (indoor shadows under several
-      lamps keep more than half the light; a dark robot of the floor's hue does not).
-    - ``shadow_max_chroma``: largest chroma change of a shadow relative to its brightness
-      (radians, roughly): shadows on a real floor turn slightly bluer.
-    - ``morph_radius_px``: closing radius that bridges gaps in the mask (pixels).
-    - ``robots``: robots per frame: 1 (a frame with more is ``several_blobs``), N (exactly
-      N; another count is ``wrong_count``) or None (any number, "auto").
-    - ``robot_size_px``: the type's expected size, longest side in pixels (None: unknown).
-      With it, blobs that fit together within 1.25 sizes are one robot (a robot seen as a
-      few LEDs), and the area limits default to 0.02 .. 2 sizes squared.
-    - ``min_area_px`` / ``max_area_px``: a robot has this many pixels; None: from
-      ``robot_size_px``, else ``DEFAULT_MIN_AREA_PX`` .. a quarter of the frame.
-    - ``roi``: ``(x, y, w, h)`` region of the frame searched (None: the whole frame);
-      ``ignore``: ``(H, W)`` bool mask of pixels never searched (cloth, cables). A robot that
-      touches either's edge is ``at_border`` like one cut by the frame edge.
-    - ``frame_noise``: also measure the noise on each frame (robustly, on the pixels that did
-      not change) and use it where it exceeds the background's: one median background has
-      much less noise than a live frame.
-    - ``use_roi``: find regions of change on a downscaled copy first (much faster; off
-      means every pixel is tested at full resolution).
-    """
-
-    noise_k: float = 4.0
-    shadow_min_ratio: float = 0.5
-    shadow_max_chroma: float = 0.1
-    morph_radius_px: int = 2
-    min_area_px: int | None = None
-    max_area_px: int | None = None
-    robots: int | None = 1
-    robot_size_px: float | None = None
-    roi: IntBox | None = None
-    ignore: NDArray[np.bool_] | None = field(default=None, compare=False, repr=False)
-    frame_noise: bool = True
-    use_roi: bool = True
-
-    def __post_init__(self) -> None:
-        if not self.noise_k > 0:
-            raise ValueError(f"noise_k must be > 0, got {self.noise_k}")
-        if not 0.0 < self.shadow_min_ratio < 1.0:
-            raise ValueError(f"shadow_min_ratio must be in (0, 1), got {self.shadow_min_ratio}")
-        if self.shadow_max_chroma < 0:
-            raise ValueError(f"shadow_max_chroma must be >= 0, got {self.shadow_max_chroma}")
-        if self.morph_radius_px < 0:
-            raise ValueError(f"morph_radius_px must be >= 0, got {self.morph_radius_px}")
-        if self.min_area_px is not None and self.min_area_px < 1:
-            raise ValueError(f"min_area_px must be >= 1, got {self.min_area_px}")
-        if self.robots is not None and self.robots < 1:
-            raise ValueError(f"robots must be >= 1 or None (any number), got {self.robots}")
-        if self.robot_size_px is not None and not (
-            math.isfinite(self.robot_size_px) and self.robot_size_px >= 3
-        ):
-            raise ValueError(f"robot_size_px must be >= 3 px, got {self.robot_size_px}")
-        if self.roi is not None and (len(self.roi) != 4 or self.roi[2] < 1 or self.roi[3] < 1):
-            raise ValueError(f"roi must be x, y, w, h with w, h >= 1, got {self.roi}")
-        if self.max_area_px is not None and self.max_area_px < self.min_area():
-            raise ValueError(
-                f"max_area_px ({self.max_area_px}) must be >= min_area_px ({self.min_area()})"
-            )
-
-    def min_area(self) -> int:
-        """The smallest robot in pixels (given, from ``robot_size_px``, or the default)."""
-        if self.min_area_px is not None:
-            return self.min_area_px
-        if self.robot_size_px is not None:
-            return max(4, round(0.02 * self.robot_size_px**2))
-        return DEFAULT_MIN_AREA_PX
-
-    def max_area(self, frame_shape: tuple[int, int]) -> int:
-        """The largest robot in pixels for frames of ``(H, W)``."""
-        if self.max_area_px is not None:
-            return self.max_area_px
-        if self.robot_size_px is not None:
-            return max(self.min_area(), round(2.0 * self.robot_size_px**2))
-        return max(self.min_area(), frame_shape[0] * frame_shape[1] // 4)
-
-    def excluded(self, frame_shape: tuple[int, int]) -> NDArray[np.bool_] | None:
-        """``(H, W)`` bool: pixels outside ``roi`` or inside ``ignore`` (None: none)."""
-        if self.roi is None and self.ignore is None:
-            return None
-        h, w = frame_shape
-        out = np.zeros((h, w), bool)
-        if self.roi is not None:
-            x, y, rw, rh = self.roi
-            if x < 0 or y < 0 or x + rw > w or y + rh > h:
-                raise InputError(
-                    f"region {x},{y},{rw},{rh} is not inside the {w}x{h} frame", where="roi"
-                )
-            out[:] = True
-            out[y : y + rh, x : x + rw] = False
-        if self.ignore is not None:
-            if self.ignore.shape != (h, w):
-                raise InputError(
-                    f"mask is {self.ignore.shape[1]}x{self.ignore.shape[0]}, the frames {w}x{h}",
-                    where="ignore",
-                )
-            out |= self.ignore
-        if out.all():
-            raise InputError(
-                "the region and the ignore mask leave no pixel to search", where="ignore"
-            )
-        return out
 
 
 @dataclass(frozen=True)
