@@ -86,3 +86,23 @@ def test_layer_contract_is_kept() -> None:
     assert exe is not None, "lint-imports (import-linter) is not installed beside python"
     proc = subprocess.run([exe], cwd=ROOT, capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stdout[-3000:]
+
+
+def test_every_module_is_in_the_architecture_doc_with_a_summary_line() -> None:
+    """docs/architecture.md lists every module of the package (the layout a new engineer
+    reads first), and each module's docstring starts with the one thing it holds."""
+    import ast
+
+    doc = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    missing, undocumented = [], []
+    for path in sorted((ROOT / "robcompose").rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if path.name == "__main__.py":
+            continue
+        if f"`{rel}`" not in doc:
+            missing.append(rel)
+        summary = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8")))
+        if not summary or not summary.strip().split("\n")[0].strip():
+            undocumented.append(rel)
+    assert missing == [], f"not in docs/architecture.md: {missing}"
+    assert undocumented == [], f"no summary line: {undocumented}"
