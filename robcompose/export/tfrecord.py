@@ -4,10 +4,11 @@ Writes ``DATASET/tfrecord/``:
 
 - ``<split>-SSSSS-of-NNNNN.tfrecord``: one ``tf.train.Example`` per image with exactly the
   keys the OD API's ``TfExampleDecoder`` reads (see :data:`EXAMPLE_KINDS`) plus two robot keys
-  it ignores (``image/object/robot/identity``, ``image/object/robot/heading_deg``). Images
-  are assigned to shards round-robin by their position in the split, as the OD API's own
-  ``create_coco_tf_record.py`` does; every split of the dataset gets its shards, empty ones
-  included.
+  it ignores (``image/object/robot/identity``, ``image/object/robot/heading_deg``). By
+  default a split's images fill shards of ``images_per_shard`` (1000) in image order; with
+  ``num_shards`` they are assigned round-robin by their position in the split, as the OD
+  API's own ``create_coco_tf_record.py`` does. Every split of the dataset gets its shards,
+  empty ones included.
 - ``label_map.pbtxt``: ``item { id: 1 name: 'sphero' }``, ids from 1 in category order.
 - ``pipeline.config``: SSD MobileNet v2 at 400x300 with the paper's stage-1 settings,
   pointing at the shards and the label map by paths relative to the dataset folder.
