@@ -137,6 +137,8 @@ def stage2_transform(
     rotate_limit_deg: float = 10.0,
     photometric: bool = True,
     fill: tuple[int, int, int] = (0, 0, 0),
+    shift: float = 0.0,
+    scale: float = 0.0,
 ) -> A.Compose:
     """Stage-2 training pipeline for square crops; use :func:`apply_stage2`.
 
@@ -145,8 +147,22 @@ def stage2_transform(
     they look like the padding the network sees at inference: a reflected border would add
     mirrored marker parts; large angles would cut robot corners off the square).
     ``photometric``: brightness/contrast only, never hue (colour can be the identity).
+    ``shift`` / ``scale``: box jitter as a detector's boxes have it: the crop moved by up to
+    ``shift`` of its side along each axis (uniform) and scaled by a factor in ``[1 - scale,
+    1 + scale]`` about its centre, uncovered parts filled with ``fill`` (translation and
+    uniform scaling leave the heading unchanged; it is recomputed anyway).
     """
     transforms: list[Any] = []
+    if shift > 0 or scale > 0:
+        transforms.append(
+            A.Affine(
+                translate_percent={"x": (-shift, shift), "y": (-shift, shift)},
+                scale=(1.0 - scale, 1.0 + scale),
+                border_mode=cv2.BORDER_CONSTANT,
+                fill=tuple(float(c) for c in fill),
+                p=1.0,
+            )
+        )
     if flips:
         transforms += [A.HorizontalFlip(p=0.5), A.VerticalFlip(p=0.5)]
     if rotate90:

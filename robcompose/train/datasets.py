@@ -54,62 +54,95 @@ def to_tensor(image_rgb: NDArray[np.uint8]) -> torch.Tensor:
 
 def load_coco(dataset_root: str | Path, split: str) -> dict[str, Any]:
     """The COCO dict of one split; InputError naming the file when missing or malformed."""
-    path = Path(dataset_root) / "annotations" / f"instances_{split}.json"
+    return load_coco_file(Path(dataset_root) / "annotations" / f"instances_{split}.json")
+
+
+def load_coco_file(path: str | Path) -> dict[str, Any]:
+    """A COCO detection dict from a file; InputError naming the file when missing or
+    malformed."""
+    path = Path(path)
     data = _load_json(path)
     if not isinstance(data, dict) or not {"images", "annotations", "categories"} <= set(data):
         raise InputError("not a COCO detection file (images/annotations/categories)", where=path)
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(data[key], list):
+            raise InputError(f"{key} must be a list", where=path)
     return data
 
 
 class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
-    """Stage-1 frames and targets from a COCO export.
+    """Stage-1 frames and targets from a COCO export (or any COCO detection file).
 
     Item ``i``: ``(image, target)`` with ``image`` ``(3, H, W)`` float32 resized to
-    ``size = (width, height)`` and ``target`` = ``{"boxes": (N, 4) float32 XYXY pixels of the
-    resized image, "labels": (N,) int64 COCO category ids (robot type position + 1),
+    ``size = (width, height)`` (``None``: kept at full resolution) and ``target`` =
+    ``{"boxes": (N, 4) float32 XYXY pixels of the resized image, "labels": (N,) int64 type
+    labels (position + 1 of the category in :attr:`categories`, which are sorted by COCO id),
     "image_id": int64 scalar, "annotation_ids": (N,) int64}``. The annotation ids lead back
     to ``identity`` / ``heading_deg`` in :attr:`coco` for evaluation. ``transform`` (from
     :func:`robcompose.train.augment.stage1_transform`) runs on the resized image.
+
+    ``coco_file`` / ``images_root``: read that COCO file and its images instead of
+    ``DATASET/annotations/instances_<split>.json`` and ``DATASET/images`` (a file labelled in
+    CVAT, labelme or the workbench; category ids may be any integers).
     """
 
     def __init__(
         self,
-        dataset_root: str | Path,
+        dataset_root: str | Path | None,
         split: str,
         *,
-        size: tuple[int, int] = (400, 300),
+        size: tuple[int, int] | None = (400, 300),
         transform: Stage1Transform | None = None,
+        coco_file: str | Path | None = None,
+        images_root: str | Path | None = None,
     ) -> None:
-        self.root = Path(dataset_root)
+        self.root = Path(dataset_root) if dataset_root is not None else Path(".")
         self.split = split
         self.size = size
         self.transform = transform
-        self.coco = load_coco(self.root, split)
+        if coco_file is None:
+            self.coco_path = self.root / "annotations" / f"instances_{split}.json"
+            self.coco = load_coco(self.root, split)
+        else:
+            self.coco_path = Path(coco_file)
+            self.coco = load_coco_file(self.coco_path)
+        self.images_root = Path(images_root) if images_root is not None else self.root / "images"
         self.images = sorted(self.coco["images"], key=lambda im: im["id"])
         cats = sorted(self.coco["categories"], key=lambda c: int(c["id"]))
-        if [int(c["id"]) for c in cats] != list(range(1, len(cats) + 1)):
-            # The export numbers types 1..N by position; labels k <-> categories[k - 1] rely on it.
-            raise InputError(
-                "category ids must be 1..N (robot type position + 1)",
-                where=self.root / "annotations" / f"instances_{split}.json",
-            )
-        self.categories = [str(c["name"]) for c in cats]
+        names = [str(c["name"]) for c in cats]
+        if len(set(names)) != len(names):
+            raise InputError("two categories share a name", where=self.coco_path)
+        self.categories = names
+        self.label_of = {int(c["id"]): k + 1 for k, c in enumerate(cats)}
+        """COCO category id -> detector label (1-based position in :attr:`categories`)."""
         self._anns: dict[Any, list[Mapping[str, Any]]] = {im["id"]: [] for im in self.images}
         for ann in self.coco["annotations"]:
+            if int(ann["category_id"]) not in self.label_of:
+                raise InputError(
+                    f"annotation {ann.get('id')} has category_id {ann['category_id']}, "
+                    "which is not in categories",
+                    where=self.coco_path,
+                )
             self._anns.setdefault(ann["image_id"], []).append(ann)
 
     def __len__(self) -> int:
         return len(self.images)
 
     def image_path(self, index: int) -> Path:
-        return self.root / "images" / str(self.images[index]["file_name"])
+        return self.images_root / str(self.images[index]["file_name"])
 
     def load_resized(self, index: int) -> tuple[NDArray[np.uint8], tuple[float, float]]:
         """Resized RGB frame and the (x, y) scale from original to resized pixels."""
         image = read_rgb(self.image_path(index))
+        if self.size is None:
+            return image, (1.0, 1.0)
         h, w = image.shape[:2]
         resized = np.asarray(cv2.resize(image, self.size, interpolation=cv2.INTER_AREA), np.uint8)
         return resized, (self.size[0] / w, self.size[1] / h)
+
+    def type_of(self, annotation: Mapping[str, Any]) -> str:
+        """Robot type name of an annotation (by its category id)."""
+        return self.categories[self.label_of[int(annotation["category_id"])] - 1]
 
     def robots(self, index: int) -> list[dict[str, Any]]:
         """Ground-truth robots of frame ``index`` for evaluation: ``{"annotation_id", "type",
@@ -119,14 +152,38 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         return [
             {
                 "annotation_id": int(a["id"]),
-                "type": self.categories[int(a["category_id"]) - 1],
-                "identity": a.get("attributes", {}).get("identity"),
-                "heading_deg": a.get("attributes", {}).get("heading_deg"),
+                "type": self.type_of(a),
+                "identity": (a.get("attributes") or {}).get("identity"),
+                "heading_deg": (a.get("attributes") or {}).get("heading_deg"),
                 "bbox": [float(v) for v in a["bbox"]],
             }
             for a in self._anns.get(info["id"], [])
             if not a.get("iscrowd", 0) and a["bbox"][2] > 0 and a["bbox"][3] > 0
         ]
+
+    def full_frame(
+        self, index: int
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+        """Full-resolution RGB frame, its visible boxes (N, 4) XYXY pixels, their 0-based type
+        indices (N,) and the crowd / ``ignore`` regions (M, 4) XYXY."""
+        image = read_rgb(self.image_path(index))
+        anns = [
+            a
+            for a in self._anns.get(self.images[index]["id"], [])
+            if a["bbox"][2] > 0 and a["bbox"][3] > 0
+        ]
+        crowd = [bool(a.get("iscrowd", 0) or a.get("ignore", 0)) for a in anns]
+
+        def xyxy(rows: list[Mapping[str, Any]]) -> NDArray[np.float64]:
+            return convert_boxes(
+                np.array([a["bbox"] for a in rows], np.float64).reshape(-1, 4),
+                BoxFormat.XYWH,
+                BoxFormat.XYXY,
+            )
+
+        robots = [a for a, c in zip(anns, crowd, strict=True) if not c]
+        labels = np.array([self.label_of[int(a["category_id"])] - 1 for a in robots], np.int64)
+        return image, xyxy(robots), labels, xyxy([a for a, c in zip(anns, crowd, strict=True) if c])
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         info = self.images[index]
@@ -137,7 +194,7 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
             BoxFormat.XYWH,
             BoxFormat.XYXY,
         ) * np.array([sx, sy, sx, sy])
-        labels = [int(a["category_id"]) for a in anns]
+        labels = [self.label_of[int(a["category_id"])] for a in anns]
         ids = [int(a["id"]) for a in anns]
         if self.transform is not None:
             out = self.transform(

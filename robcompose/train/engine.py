@@ -14,13 +14,16 @@ from ``seed``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-from collections.abc import Callable, Iterable, Iterator
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -30,13 +33,16 @@ from tqdm import tqdm
 from robcompose.errors import InputError, OutputError
 from robcompose.images import write_bytes_atomic
 from robcompose.train.augment import apply_stage2, stage1_transform, stage2_transform
+from robcompose.train.centernet import TileDataset, box_sizes, centernet_loss, tile_collate
 from robcompose.train.datasets import (
     CocoDetection,
     Stage2Crops,
     detection_collate,
     read_classes,
+    read_rgb,
     stage2_export_options,
     stage2_folder,
+    to_tensor,
 )
 from robcompose.train.metrics import evaluate_detections, heading_errors, stage2_metrics
 from robcompose.train.models import (
@@ -72,6 +78,20 @@ class TrainOptions:
     0.004 -> 0.0004 after 15k steps)."""
     workers: int = 0
     """DataLoader worker processes (0: load in the main process)."""
+    max_minutes: float | None = None
+    """Wall-clock budget of the run, minutes: training stops at the last step that leaves
+    time for the final validation (as long as the previous one took), then validates and
+    saves as after any epoch. ``metrics.json``'s last epoch says where it stopped."""
+    budget_clock: str = "wall"
+    """``max_minutes`` counts ``wall`` time or ``cpu`` time (this process's CPU seconds / torch
+    threads: what the run would take on that many free cores; benchmarks on a shared
+    machine)."""
+    warmup_steps: int = 0
+    """Linear learning-rate warm-up from 0 over this many steps."""
+    schedule: str = "constant"
+    """``constant`` (the paper's, with ``lr_drop_steps``) or ``cosine``: decay to 5 % of
+    ``lr`` over the run's progress, the larger of steps done / all planned steps and minutes
+    used / ``max_minutes``."""
 
 
 def pick_device(name: str | None) -> str:
@@ -109,6 +129,9 @@ def _reseed_worker(worker_id: int) -> None:
     """
     info = torch.utils.data.get_worker_info()
     if info is None:
+        return
+    if hasattr(info.dataset, "reseed"):
+        info.dataset.reseed(info.seed % 2**32)
         return
     transform = getattr(info.dataset, "transform", None)
     pipeline: Any = getattr(transform, "pipeline", transform)
@@ -153,59 +176,167 @@ def _optional_val(make: Any, split: str | None, marker: Path | None) -> Any:
 # --------------------------------------------------------------------------------------------
 
 
+class _Clock:
+    """Seconds of a run minus the paused spans (callbacks that are not training).
+
+    ``wall``: wall-clock time. ``cpu``: this process's CPU time divided by torch's thread
+    count, the wall time the same work takes on a machine of that many free cores (on a
+    shared machine the wall clock also counts other users' work; loader worker processes
+    are not counted, so use it with ``workers=0``)."""
+
+    def __init__(self, kind: str = "wall") -> None:
+        if kind not in ("wall", "cpu"):
+            raise InputError(f"budget clock must be wall or cpu, got {kind!r}")
+        self.kind = kind
+        self.start = self.now()
+        self.paused = 0.0
+
+    def now(self) -> float:
+        if self.kind == "cpu":
+            return time.process_time() / max(torch.get_num_threads(), 1)
+        return time.perf_counter()
+
+    def elapsed(self) -> float:
+        return self.now() - self.start - self.paused
+
+    @contextlib.contextmanager
+    def pause(self) -> Iterator[None]:
+        t = self.now()
+        try:
+            yield
+        finally:
+            self.paused += self.now() - t
+
+
+def lr_factor(step: int, opts: TrainOptions, planned_steps: int, elapsed_s: float) -> float:
+    """Multiplier of ``opts.lr`` after ``step`` optimizer steps: warm-up, then the schedule
+    (``constant`` with 10x drops after each of ``lr_drop_steps``, or ``cosine`` to 5 % over
+    the run's progress, see :attr:`TrainOptions.schedule`)."""
+    factor = 1.0
+    if opts.warmup_steps and step < opts.warmup_steps:
+        factor = (step + 1) / opts.warmup_steps
+    factor *= 0.1 ** sum(1 for d in opts.lr_drop_steps if step >= d)
+    if opts.schedule == "cosine":
+        progress = step / max(planned_steps, 1)
+        if opts.max_minutes:
+            progress = max(progress, elapsed_s / (60.0 * opts.max_minutes))
+        progress = min(progress, 1.0)
+        factor *= 0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * progress))
+    return factor
+
+
 def _train_epochs(
     model: nn.Module,
     config: Any,
     optimizer: torch.optim.Optimizer,
-    schedule: torch.optim.lr_scheduler.LRScheduler,
     loader: DataLoader[Any],
     opts: TrainOptions,
     out: Path,
     desc: str,
     batch_loss: Callable[[Any], torch.Tensor],
     validate: Callable[[float], tuple[dict[str, Any], float]] | None,
+    on_epoch: Callable[[dict[str, Any], nn.Module], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """The epoch loop both stages share: ``batch_loss`` turns one loader batch into the loss
+    """The epoch loop all stages share: ``batch_loss`` turns one loader batch into the loss
     to step on; ``validate`` (None without a validation set) takes the default score (minus
     the mean training loss) and returns the validation metrics and the epoch's score. Writes
-    ``last.pt``, ``best.pt`` (highest score) and ``metrics.json`` after every epoch."""
+    ``last.pt``, ``best.pt`` (highest score) and ``metrics.json`` after every epoch.
+
+    One progress bar over all planned steps (tqdm: rate and ETA; with ``max_minutes`` also
+    the minutes left). With ``max_minutes`` the run stops when the next validation would end
+    past the budget; the last record then has ``"stopped": {"reason": "max_minutes",
+    "steps", "planned_steps", "epochs_planned"}``. ``on_epoch(record, model)`` (benchmarks)
+    runs after each epoch on a paused clock: its time is not part of the budget.
+    """
+    per_epoch = min(len(loader), opts.max_steps or len(loader))
+    planned = per_epoch * opts.epochs
+    clock = _Clock(opts.budget_clock)
+    wall_start = time.perf_counter()
+    budget_s = 60.0 * opts.max_minutes if opts.max_minutes else math.inf
+    base_lr = [g["lr"] for g in optimizer.param_groups]
     history: list[dict[str, Any]] = []
     best = -math.inf
-    for epoch in range(1, opts.epochs + 1):
-        model.train()
-        losses: list[float] = []
-        bar = tqdm(
-            _steps(loader, opts.max_steps),
-            desc=f"{desc} epoch {epoch}",
-            disable=not opts.progress,
-            leave=False,
-            total=min(len(loader), opts.max_steps or len(loader)),
-        )
-        for batch in bar:
-            loss = batch_loss(batch)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            schedule.step()
-            losses.append(float(loss.detach()))
-            bar.set_postfix(loss=f"{losses[-1]:.3f}")
-        record: dict[str, Any] = {
-            "epoch": epoch,
-            "steps": len(losses),
-            "train_loss": float(np.mean(losses)) if losses else None,
-            "step_losses": losses,
-            "lr": float(optimizer.param_groups[0]["lr"]),
-        }
-        score = -float(np.mean(losses)) if losses else -math.inf
-        if validate is not None:
-            record["val"], score = validate(score)
-        history.append(record)
-        save_checkpoint(out / "last.pt", model, config, epoch=epoch)
-        if score > best:
-            best = score
-            save_checkpoint(out / "best.pt", model, config, epoch=epoch)
-        _write_json(out / "metrics.json", history)
+    step = 0
+    val_s = 0.0  # duration of the last validation: kept free at the end of the budget
+    out_of_time = False
+    bar = tqdm(total=planned, desc=desc, disable=not opts.progress, dynamic_ncols=True)
+    try:
+        for epoch in range(1, opts.epochs + 1):
+            model.train()
+            losses: list[float] = []
+            for batch in _steps(loader, opts.max_steps):
+                if clock.elapsed() + val_s >= budget_s:
+                    out_of_time = True
+                    break
+                factor = lr_factor(step, opts, planned, clock.elapsed())
+                for group, lr in zip(optimizer.param_groups, base_lr, strict=True):
+                    group["lr"] = lr * factor
+                loss = batch_loss(batch)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                step += 1
+                losses.append(float(loss.detach()))
+                bar.update(1)
+                post = {"epoch": epoch, "loss": f"{losses[-1]:.3f}"}
+                if opts.max_minutes:
+                    post["min_left"] = f"{max(budget_s - clock.elapsed(), 0) / 60:.1f}"
+                bar.set_postfix(post)
+            record: dict[str, Any] = {
+                "epoch": epoch,
+                "steps": len(losses),
+                "train_loss": float(np.mean(losses)) if losses else None,
+                "step_losses": losses,
+                "lr": float(optimizer.param_groups[0]["lr"]),
+            }
+            score = -float(np.mean(losses)) if losses else -math.inf
+            if validate is not None and (losses or not history):
+                t = clock.now()
+                record["val"], score = validate(score)
+                val_s = clock.now() - t
+            record["elapsed_s"] = clock.elapsed()
+            record["wall_s"] = time.perf_counter() - wall_start
+            if out_of_time:
+                record["stopped"] = {
+                    "reason": "max_minutes",
+                    "steps": step,
+                    "planned_steps": planned,
+                    "epochs_planned": opts.epochs,
+                }
+            if losses or not history:
+                history.append(record)
+                save_checkpoint(out / "last.pt", model, config, epoch=epoch)
+                if score > best:
+                    best = score
+                    save_checkpoint(out / "best.pt", model, config, epoch=epoch)
+            elif history:
+                history[-1]["stopped"] = record.get("stopped")
+            _write_json(out / "metrics.json", history)
+            if on_epoch is not None:
+                with clock.pause():
+                    on_epoch(history[-1], model)
+            if out_of_time:
+                break
+    finally:
+        bar.close()
     return history
+
+
+def stop_summary(history: Sequence[dict[str, Any]]) -> str:
+    """One line on how far a run got: epochs and steps, and the budget when it stopped."""
+    if not history:
+        return "no epoch finished"
+    last = history[-1]
+    steps = sum(int(h["steps"]) for h in history)
+    minutes = float(last.get("elapsed_s", 0.0)) / 60.0
+    stopped = last.get("stopped")
+    if stopped:
+        return (
+            f"stopped at the time budget after {minutes:.1f} min: {steps} of "
+            f"{stopped['planned_steps']} planned steps, epoch {last['epoch']} of "
+            f"{stopped['epochs_planned']}"
+        )
+    return f"{len(history)} epochs, {steps} steps in {minutes:.1f} min"
 
 
 @torch.no_grad()
@@ -277,10 +408,14 @@ def train_stage2(
     weights: str | Path | None = None,
     options: TrainOptions | None = None,
     flips: bool = False,
+    shift_jitter: float = 0.0,
+    scale_jitter: float = 0.0,
 ) -> list[dict[str, Any]]:
     """Train one type's stage-2 network on ``stage2/<type>/<train split>``; returns the
     per-epoch metrics (also in ``out_dir/metrics.json``) with each step's loss under
-    ``step_losses``."""
+    ``step_losses``. ``shift_jitter`` / ``scale_jitter``: the training augmentation's box
+    jitter (:func:`~robcompose.train.augment.stage2_transform`'s ``shift`` and ``scale``),
+    so the network reads detector boxes that are off-centre or loose."""
     opts = options or TrainOptions()
     out = Path(out_dir)
     identities = tuple(read_classes(dataset_root, robot_type))
@@ -288,7 +423,15 @@ def train_stage2(
     # detections exactly as these crops were cut (size, padding colour, centred window).
     export = stage2_export_options(dataset_root)
     size = int(export.size)
-    aug = stage2_transform(opts.seed, flips=flips, fill=export.pad_color) if opts.augment else None
+    aug = None
+    if opts.augment:
+        aug = stage2_transform(
+            opts.seed,
+            flips=flips,
+            fill=export.pad_color,
+            shift=shift_jitter,
+            scale=scale_jitter,
+        )
     train_set = Stage2Crops(
         dataset_root,
         robot_type,
@@ -322,13 +465,14 @@ def train_stage2(
             "train": vars_of(opts),
             "dataset": str(dataset_root),
             "flips": flips,
+            "shift_jitter": shift_jitter,
+            "scale_jitter": scale_jitter,
         },
     )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(opts.seed)  # scoped: init + dropout of this run only
         model = build_stage2(config, weights).to(opts.device)
         optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
-        schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
         loader = _loader(train_set, opts)
 
         def batch_loss(batch: Any) -> torch.Tensor:
@@ -346,7 +490,6 @@ def train_stage2(
             model,
             config,
             optimizer,
-            schedule,
             loader,
             opts,
             out,
@@ -388,6 +531,38 @@ def detect(
     return result
 
 
+def category_ids_by_name(
+    model_categories: Sequence[str], dataset_categories: Sequence[dict[str, Any]], where: Any
+) -> dict[int, int]:
+    """Detector label (1-based position in ``model_categories``) -> the evaluated file's
+    category id, matched by *name*, never by position. A file with a robot type the model
+    does not know is an :class:`InputError` (its robots could only count as misses, or
+    worse, be paired with another type's detections); model types the file lacks are left
+    out (their detections have no ground truth to meet)."""
+    by_name = {str(c["name"]): int(c["id"]) for c in dataset_categories}
+    unknown = sorted(set(by_name) - set(model_categories))
+    if unknown:
+        raise InputError(
+            f"robot types {', '.join(unknown)} are not known to the model "
+            f"(it detects {', '.join(model_categories)})",
+            where=where,
+        )
+    return {k + 1: by_name[name] for k, name in enumerate(model_categories) if name in by_name}
+
+
+def stage1_tensor(
+    frame_rgb: np.ndarray, config: Stage1Config
+) -> tuple[torch.Tensor, tuple[float, float]]:
+    """A full-resolution RGB frame ``(H, W, 3)`` uint8 as the detector's input tensor (resized
+    as :meth:`Stage1Config.frame_size` says, INTER_AREA) and the (x, y) scale applied."""
+    h, w = frame_rgb.shape[:2]
+    size = config.frame_size(w, h)
+    if size is None:
+        return to_tensor(frame_rgb), (1.0, 1.0)
+    small = np.asarray(cv2.resize(frame_rgb, size, interpolation=cv2.INTER_AREA), np.uint8)
+    return to_tensor(small), (size[0] / w, size[1] / h)
+
+
 def evaluate_stage1(
     model: nn.Module,
     config: Stage1Config,
@@ -396,101 +571,269 @@ def evaluate_stage1(
     device: str = "cpu",
     batch_size: int = 8,
 ) -> tuple[dict[str, Any], Any]:
-    """VOC 2010 mAP@0.5 of the detector on a COCO split (boxes compared in original pixels)."""
+    """VOC mAP@0.5 (and @0.3) per type of the detector on a COCO file (boxes compared in
+    original pixels; types matched by name), and frames per second of the detector
+    (resize included, image decoding not)."""
+    ids = category_ids_by_name(config.categories, dataset.coco["categories"], dataset.coco_path)
     detections = []
-    for start in range(0, len(dataset), batch_size):
-        idx = list(range(start, min(start + batch_size, len(dataset))))
-        frames, scales = [], []
-        for i in idx:
-            image, scale = dataset.load_resized(i)
-            frames.append(
-                torch.from_numpy(image.transpose(2, 0, 1).copy()).float().div(255).to(device)
-            )
-            scales.append(scale)
-        for i, det in zip(idx, detect(model, config, frames, scales), strict=True):
+    seconds = 0.0
+    step = batch_size if config.arch != "centernet" else 1
+    for start in range(0, len(dataset), step):
+        idx = list(range(start, min(start + step, len(dataset))))
+        raw = [read_rgb(dataset.image_path(i)) for i in idx]
+        t = time.perf_counter()
+        inputs = [stage1_tensor(frame, config) for frame in raw]
+        dets = detect(model, config, [x.to(device) for x, _ in inputs], [sc for _, sc in inputs])
+        seconds += time.perf_counter() - t
+        for i, det in zip(idx, dets, strict=True):
             image_id = dataset.images[i]["id"]
             for box, label, score in zip(det["boxes"], det["labels"], det["scores"], strict=True):
+                if int(label) not in ids:
+                    continue
                 x0, y0, x1, y1 = (float(v) for v in box)
                 detections.append(
                     {
                         "image_id": image_id,
-                        "category_id": int(label),
+                        "category_id": ids[int(label)],
                         "bbox": [x0, y0, x1 - x0, y1 - y0],
                         "score": float(score),
                     }
                 )
     result = evaluate_detections(dataset.coco, detections)
-    return result.to_json(), result
+    loose = evaluate_detections(dataset.coco, detections, iou_threshold=0.3)
+    report = result.to_json()
+    report["map_iou30"] = loose.mean_ap
+    report["ap_iou30"] = dict(loose.per_class_ap)
+    report["frames_per_second"] = len(dataset) / seconds if seconds > 0 else None
+    report["centre_error"] = centre_errors(dataset.coco, detections, result)
+    return report, result
+
+
+def centre_errors(
+    coco: dict[str, Any], detections: Sequence[dict[str, Any]], result: Any
+) -> dict[str, dict[str, float | None]]:
+    """Per type, how far the true positives' box centres (IoU >= 0.5) are from the truth:
+    median and 90th percentile in pixels and as a fraction of the true box's longest side
+    (what stage 2's box jitter must cover)."""
+    anns = coco["annotations"]
+    out: dict[str, dict[str, float | None]] = {}
+    for curve in result.curves:
+        px, frac = [], []
+        for det_id, gt in zip(curve.detection_ids, curve.matched_gt, strict=True):
+            if gt < 0:
+                continue
+            d, a = detections[int(det_id) - 1]["bbox"], anns[int(gt)]["bbox"]
+            err = math.hypot(d[0] + d[2] / 2 - a[0] - a[2] / 2, d[1] + d[3] / 2 - a[1] - a[3] / 2)
+            px.append(err)
+            frac.append(err / max(a[2], a[3]))
+        out[curve.name] = {
+            "median_px": float(np.median(px)) if px else None,
+            "p90_px": float(np.percentile(px, 90)) if px else None,
+            "median_fraction": float(np.median(frac)) if frac else None,
+            "p90_fraction": float(np.percentile(frac, 90)) if frac else None,
+        }
+    return out
+
+
+def ssd_scales_from_boxes(
+    longest_px: np.ndarray, input_size: tuple[int, int], frame_size: tuple[int, int]
+) -> tuple[float, float]:
+    """Default-box scales (smallest, largest; fractions of the input) that cover a dataset's
+    robots: its 5th percentile of the longest box side, resized to the input, for the first
+    feature map, and 1.5 x the 99th percentile (at least 4 x the smallest, at most 0.95)
+    for the last. ``longest_px``: longest sides in frame pixels; sizes are (width, height)."""
+    if longest_px.size == 0:
+        return 0.2, 0.95
+    shrink = min(input_size[0] / frame_size[0], input_size[1] / frame_size[1])
+    ref = float(min(input_size))
+    small = float(np.percentile(longest_px, 5)) * shrink / ref
+    large = float(np.percentile(longest_px, 99)) * shrink * 1.5 / ref
+    lo = float(np.clip(small, 0.02, 0.5))
+    hi = float(np.clip(max(large, 4 * lo), lo + 0.05, 0.95))
+    return round(lo, 4), round(hi, 4)
 
 
 def train_stage1(
     dataset_root: str | Path,
     out_dir: str | Path,
     *,
-    arch: Stage1Arch = "ssd_mobilenet_v2",
+    arch: Stage1Arch = "centernet",
     alpha: float = 1.0,
     input_size: tuple[int, int] = (400, 300),
-    min_scale: float = 0.2,
+    min_scale: float | None = None,
     weights: str | Path | None = None,
     options: TrainOptions | None = None,
+    width: int = 16,
+    tile_size: int = 256,
+    tiles_per_frame: int = 4,
+    input_scale: float = 1.0,
+    on_epoch: Callable[[dict[str, Any], nn.Module], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Train the detector on ``annotations/instances_<train split>.json``; returns the
-    per-epoch metrics (also in ``out_dir/metrics.json``)."""
+    per-epoch metrics (also in ``out_dir/metrics.json``).
+
+    ``centernet`` (default): :mod:`robcompose.train.centernet` on ``tiles_per_frame``
+    full-resolution tiles of ``tile_size`` per frame and batch item (a batch of B frames is
+    B x tiles_per_frame tiles), AdamW. ``ssd_mobilenet_v2`` / ``ssdlite320_mobilenet_v3_large``:
+    the paper's SSD on frames resized to ``input_size``, RMSprop; ``min_scale`` None sets
+    the default-box scales from the training boxes (:func:`ssd_scales_from_boxes`).
+    ``on_epoch``: see :func:`_train_epochs`.
+    """
     opts = options or TrainOptions(batch_size=16, lr=4e-3)
     out = Path(out_dir)
-    if arch == "ssdlite320_mobilenet_v3_large":
-        input_size = (320, 320)
-    aug = stage1_transform(opts.seed) if opts.augment else None
-    train_set = CocoDetection(dataset_root, opts.train_split, size=input_size, transform=aug)
+    root = Path(dataset_root)
     val_file = None
     if opts.val_split is not None:
-        val_file = Path(dataset_root) / "annotations" / f"instances_{opts.val_split}.json"
+        val_file = root / "annotations" / f"instances_{opts.val_split}.json"
+    if arch == "centernet":
+        frames: Any = CocoDetection(root, opts.train_split, size=None)
+        if input_scale != 1.0:
+            frames = _ScaledFrames(frames, input_scale)
+        train_set: Any = TileDataset(
+            frames,
+            len(frames.categories),
+            tile_size=tile_size,
+            tiles_per_frame=tiles_per_frame,
+            seed=opts.seed,
+            augment=opts.augment,
+        )
+        categories = tuple(frames.categories)
+        config = Stage1Config(
+            categories,
+            "centernet",
+            input_size=(0, 0),
+            width=width,
+            tile_size=tile_size,
+            input_scale=input_scale,
+        )
+        val_size = None
+    else:
+        if arch == "ssdlite320_mobilenet_v3_large":
+            input_size = (320, 320)
+        aug = stage1_transform(opts.seed) if opts.augment else None
+        train_set = CocoDetection(root, opts.train_split, size=input_size, transform=aug)
+        categories = tuple(train_set.categories)
+        max_scale = 0.95
+        if min_scale is None:
+            frame = _frame_size(train_set)
+            min_scale, max_scale = ssd_scales_from_boxes(
+                box_sizes(train_set.coco), input_size, frame
+            )
+        config = Stage1Config(
+            categories, arch, alpha, input_size, min_scale=min_scale, max_scale=max_scale
+        )
+        val_size = input_size
     val_set = _optional_val(
-        lambda s: CocoDetection(dataset_root, s, size=input_size), opts.val_split, val_file
+        lambda s: CocoDetection(root, s, size=val_size), opts.val_split, val_file
     )
     if len(train_set) < 2:
-        raise InputError(
-            "need at least 2 training frames", where=Path(dataset_root) / "annotations"
-        )
-    config = Stage1Config(tuple(train_set.categories), arch, alpha, input_size, min_scale=min_scale)
+        raise InputError("need at least 2 training frames", where=root / "annotations")
     _prepare_out(out)
     _write_json(
         out / "config.json",
-        {"model": config.to_json(), "train": vars_of(opts), "dataset": str(dataset_root)},
+        {
+            "model": config.to_json(),
+            "train": vars_of(opts),
+            "dataset": str(dataset_root),
+            "tiles_per_frame": tiles_per_frame,
+        },
     )
+    if arch == "centernet":
+        generator = torch.Generator().manual_seed(opts.seed)
+        model = build_stage1(config, weights, generator=generator).to(opts.device)
+        model = model.to(memory_format=torch.channels_last)  # faster convolutions on CPU
+        optimizer: torch.optim.Optimizer = torch.optim.AdamW(
+            model.parameters(), lr=opts.lr, weight_decay=1e-4
+        )
+        loader = _loader(train_set, opts, tile_collate)
+
+        def batch_loss(batch: Any) -> torch.Tensor:
+            images, target = batch
+            target = {k: v.to(opts.device) for k, v in target.items()}
+            images = images.to(opts.device, memory_format=torch.channels_last)
+            loss, _parts = centernet_loss(model(images), target)
+            return loss
+
+        return _run_stage1(
+            model, config, optimizer, loader, opts, out, batch_loss, val_set, on_epoch
+        )
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(opts.seed)
+        torch.manual_seed(opts.seed)  # scoped: torchvision's SSD initialises from it
         model = build_stage1(config, weights).to(opts.device)
         optimizer = torch.optim.RMSprop(
             model.parameters(), lr=opts.lr, alpha=0.9, momentum=0.9, eps=1.0
         )
-        schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_drop_steps), 0.1)
         loader = _loader(train_set, opts, detection_collate)
 
-        def batch_loss(batch: Any) -> torch.Tensor:
+        def ssd_loss(batch: Any) -> torch.Tensor:
             images, targets = batch
             images = [im.to(opts.device) for im in images]
             targets = [{k: v.to(opts.device) for k, v in t.items()} for t in targets]
             parts = model(images, targets)
             return parts["bbox_regression"] + parts["classification"]
 
-        def validate(score: float) -> tuple[dict[str, Any], float]:
-            val, _ = evaluate_stage1(model, config, val_set, device=opts.device)
-            return val, val["map"] if val["map"] is not None else score
+        return _run_stage1(model, config, optimizer, loader, opts, out, ssd_loss, val_set, on_epoch)
 
-        history = _train_epochs(
-            model,
-            config,
-            optimizer,
-            schedule,
-            loader,
-            opts,
-            out,
-            "stage1",
-            batch_loss,
-            validate if val_set is not None and len(val_set) else None,
-        )
-    return history
+
+def _run_stage1(
+    model: nn.Module,
+    config: Stage1Config,
+    optimizer: torch.optim.Optimizer,
+    loader: DataLoader[Any],
+    opts: TrainOptions,
+    out: Path,
+    batch_loss: Callable[[Any], torch.Tensor],
+    val_set: CocoDetection | None,
+    on_epoch: Callable[[dict[str, Any], nn.Module], None] | None,
+) -> list[dict[str, Any]]:
+    def validate(score: float) -> tuple[dict[str, Any], float]:
+        assert val_set is not None
+        val, _ = evaluate_stage1(model, config, val_set, device=opts.device)
+        return val, val["map"] if val["map"] is not None else score
+
+    return _train_epochs(
+        model,
+        config,
+        optimizer,
+        loader,
+        opts,
+        out,
+        f"stage1 {config.arch}",
+        batch_loss,
+        validate if val_set is not None and len(val_set) else None,
+        on_epoch,
+    )
+
+
+def _frame_size(dataset: CocoDetection) -> tuple[int, int]:
+    """(width, height) of a split's first frame, from its COCO entry or the file."""
+    info = dataset.images[0]
+    if "width" in info and "height" in info:
+        return int(info["width"]), int(info["height"])
+    h, w = read_rgb(dataset.image_path(0)).shape[:2]
+    return w, h
+
+
+class _ScaledFrames:
+    """A :class:`CocoDetection` whose full frames come at ``scale`` of their resolution
+    (``centernet`` with ``input_scale`` != 1)."""
+
+    def __init__(self, frames: CocoDetection, scale: float) -> None:
+        self.frames = frames
+        self.scale = scale
+        self.categories = frames.categories
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def full_frame(self, index: int) -> Any:
+        image, boxes, labels, ignore = self.frames.full_frame(index)
+        h, w = image.shape[:2]
+        size = (max(round(w * self.scale), 1), max(round(h * self.scale), 1))
+        small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        sx, sy = size[0] / w, size[1] / h
+        k = np.array([sx, sy, sx, sy])
+        return small, boxes * k, labels, ignore * k
 
 
 def vars_of(opts: TrainOptions) -> dict[str, Any]:

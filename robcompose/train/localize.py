@@ -1,7 +1,9 @@
 """The paper's two-stage inference (needs the ``[train]`` extra).
 
-1. Stage 1 detects robots and their type on the frame resized to the detector's input size
-   (400x300 by default); boxes are scaled back to full-resolution pixels.
+1. Stage 1 detects robots and their type on the frame as the detector takes it
+   (:meth:`~robcompose.train.models.Stage1Config.frame_size`: SSD resizes it to its input
+   size, 400x300 by default; ``centernet`` reads the full resolution); boxes are scaled back
+   to full-resolution pixels.
 2. Each box is cut from the *full-resolution* frame with the stage-2 export's rule, using
    the export settings the type's network was trained on (stored in its
    :class:`~robcompose.train.models.Stage2Config`, read from the dataset's manifest when
@@ -40,7 +42,7 @@ from robcompose.errors import InputError
 from robcompose.export.stage2 import cut_square_crop, jitter_window
 from robcompose.geometry import heading_to_vector
 from robcompose.train.datasets import to_tensor
-from robcompose.train.engine import detect, predict_stage2
+from robcompose.train.engine import detect, predict_stage2, stage1_tensor
 from robcompose.train.models import Stage1Config, Stage2Config, load_checkpoint
 
 DEFAULT_MARGIN = 0.025
@@ -124,13 +126,9 @@ class Localizer:
     ) -> tuple[list[dict[str, Any]], dict[str, float]]:
         """Robots of one BGR frame ``(H, W, 3)`` uint8 and the latency per stage (ms)."""
         rgb = np.ascontiguousarray(frame_bgr[..., ::-1])
-        h, w = rgb.shape[:2]
         t0 = time.perf_counter()
-        size = self.stage1_config.input_size
-        small = np.asarray(cv2.resize(rgb, size, interpolation=cv2.INTER_AREA), np.uint8)
-        scale = (size[0] / w, size[1] / h)
-        frames = [to_tensor(small).to(self.device)]
-        det = detect(self.stage1, self.stage1_config, frames, [scale])[0]
+        tensor, scale = stage1_tensor(rgb, self.stage1_config)
+        det = detect(self.stage1, self.stage1_config, [tensor.to(self.device)], [scale])[0]
         t1 = time.perf_counter()
         keep = det["scores"] >= self.score_threshold
         records: list[dict[str, Any]] = []

@@ -86,6 +86,7 @@ class DetectionResult:
 
     curves: tuple[ClassCurve, ...]
     per_class_ap: dict[str, float | None] = field(default_factory=dict)
+    iou_threshold: float = IOU_THRESHOLD
 
     @property
     def mean_ap(self) -> float | None:
@@ -94,7 +95,7 @@ class DetectionResult:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "iou_threshold": IOU_THRESHOLD,
+            "iou_threshold": self.iou_threshold,
             "map": self.mean_ap,
             "ap": dict(self.per_class_ap),
             "num_gt": {c.name: c.num_gt for c in self.curves},
@@ -121,8 +122,10 @@ def evaluate_detections(
     detections: Sequence[Mapping[str, Any]],
     *,
     max_detections: int = 100,
+    iou_threshold: float = IOU_THRESHOLD,
 ) -> DetectionResult:
-    """Match ``detections`` to ``ground_truth`` with COCOeval at IoU 0.5 and compute VOC AP.
+    """Match ``detections`` to ``ground_truth`` with COCOeval at IoU 0.5 (``iou_threshold``:
+    another single threshold, e.g. 0.3 for boxes that are not tight) and compute VOC AP.
 
     ``ground_truth``: a COCO detection dict (``images``, ``annotations``, ``categories``).
     ``detections``: COCO result dicts ``{"image_id", "category_id", "bbox": [x, y, w, h],
@@ -170,7 +173,7 @@ def evaluate_detections(
             ClassCurve(names[c], num_gt[c], empty_f, empty_f, empty_f, empty_i, empty_i)
             for c in names
         )
-        return DetectionResult(curves, {c.name: c.ap for c in curves})
+        return DetectionResult(curves, {c.name: c.ap for c in curves}, iou_threshold)
 
     results = [
         {
@@ -184,7 +187,7 @@ def evaluate_detections(
     with contextlib.redirect_stdout(io.StringIO()):
         dt = gt.loadRes(results)
         ev = COCOeval(gt, dt, iouType="bbox")
-        ev.params.iouThrs = np.array([IOU_THRESHOLD])
+        ev.params.iouThrs = np.array([iou_threshold])
         ev.params.maxDets = [max_detections]
         ev.params.areaRng = [[0.0, 1e10]]
         ev.params.areaRngLbl = ["all"]
@@ -227,7 +230,7 @@ def evaluate_detections(
             )
         )
     curves = tuple(curves_list)
-    return DetectionResult(curves, {c.name: c.ap for c in curves})
+    return DetectionResult(curves, {c.name: c.ap for c in curves}, iou_threshold)
 
 
 # --------------------------------------------------------------------------------------------

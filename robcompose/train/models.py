@@ -44,7 +44,7 @@ from robcompose.geometry import HEADING_BINS, circular_mean_deg, vector_to_headi
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 ALPHAS = (0.25, 0.5, 0.75, 1.0)
-Stage1Arch = Literal["ssd_mobilenet_v2", "ssdlite320_mobilenet_v3_large"]
+Stage1Arch = Literal["centernet", "ssd_mobilenet_v2", "ssdlite320_mobilenet_v3_large"]
 HeadingMode = Literal["bins", "regression"]
 CHECKPOINT_FORMAT = "robcompose-train/1"
 
@@ -67,6 +67,22 @@ class Stage1Config:
     """Default-box scale of the first feature map, as a fraction of the input size (the TF
     OD API's 0.2; robots a few pixels wide at 400x300, e.g. Spheros, match better with ~0.05)."""
     max_scale: float = 0.95
+    width: int = 16
+    """``centernet``: channel width (see :class:`~robcompose.train.centernet.CenterNetDetector`)."""
+    tile_size: int = 256
+    """``centernet``: side of the square full-resolution training tiles, pixels."""
+    input_scale: float = 1.0
+    """``centernet``: frames are processed at this scale of their full resolution (1 = as
+    recorded; the training tiles are cut at the same scale)."""
+
+    def frame_size(self, width: int, height: int) -> tuple[int, int] | None:
+        """(width, height) a frame of that size is resized to before detection; None: kept
+        as it is. SSD: the fixed ``input_size``; centernet: ``input_scale`` of the frame."""
+        if self.arch != "centernet":
+            return self.input_size
+        if self.input_scale == 1.0:
+            return None
+        return max(round(width * self.input_scale), 1), max(round(height * self.input_scale), 1)
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "stage": "stage1"}
@@ -81,6 +97,9 @@ class Stage1Config:
             score_thresh=float(d.get("score_thresh", 0.01)),
             min_scale=float(d.get("min_scale", 0.2)),
             max_scale=float(d.get("max_scale", 0.95)),
+            width=int(d.get("width", 16)),
+            tile_size=int(d.get("tile_size", 256)),
+            input_scale=float(d.get("input_scale", 1.0)),
         )
 
 
@@ -127,11 +146,25 @@ class MobileNetV2SSDBackbone(nn.Module):
         return OrderedDict((str(i), m) for i, m in enumerate(maps))
 
 
-def build_stage1(config: Stage1Config, weights: str | Path | None = None) -> nn.Module:
-    """The stage-1 detector (torchvision ``SSD``); ``weights``: optional local file."""
+def build_stage1(
+    config: Stage1Config,
+    weights: str | Path | None = None,
+    generator: torch.Generator | None = None,
+) -> nn.Module:
+    """The stage-1 detector (``centernet`` or torchvision's ``SSD``); ``weights``: optional
+    local file. ``generator``: initial weights of ``centernet`` (SSD: torch's default init,
+    seeded by the caller)."""
     num_classes = len(config.categories) + 1
-    if config.arch == "ssdlite320_mobilenet_v3_large":
-        model: nn.Module = ssdlite320_mobilenet_v3_large(
+    if config.arch == "centernet":
+        from robcompose.train.centernet import CenterNetDetector
+
+        net = CenterNetDetector(
+            len(config.categories), config.width, score_thresh=config.score_thresh
+        )
+        net.init_weights(generator or torch.Generator().manual_seed(0))
+        model: nn.Module = net.to(memory_format=torch.channels_last)
+    elif config.arch == "ssdlite320_mobilenet_v3_large":
+        model = ssdlite320_mobilenet_v3_large(
             weights=None,
             weights_backbone=None,
             num_classes=num_classes,

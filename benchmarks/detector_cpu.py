@@ -1,0 +1,323 @@
+"""Stage 1 on a CPU: the ``centernet`` detector trained for a few minutes, tested on a world
+the training data never saw.
+
+Training data: robcompose's own pipeline (``generate``) with the demo crop library
+(``builtin:demo/crops``: sphero, copter, youbot) pasted at about 25, 100 and 200 px on the
+demo floors and photos at 1600x1200, with the realism options (blending, shadows).
+
+Held-out test world, rendered here in code: procedural floors the training never saw (tiles
+with grout, wooden planks, carpet, stained concrete), unlabelled decoys painted on them
+(discs, rings, crosses and boxes in the robots' colours and sizes, some with an LED-like
+dot), robots pasted by the same pipeline (another seed), then relit per frame (an uneven
+light field, a colour cast, gamma), sensor noise and JPEG artefacts. It is written as a plain
+COCO file + image folder and evaluated through ``CocoDetection(coco_file=..., images_root=...)``,
+the path of ``robcompose evaluate RUN --coco FILE --images DIR``.
+
+Prints VOC mAP@0.5 per robot kind against training minutes (the held-out evaluation runs on
+a paused clock: it is not part of the training budget), then frames per second of the
+detector at 1600x1200.
+
+    nice -n 10 .venv/bin/python benchmarks/detector_cpu.py --minutes 15 --work /tmp/detbench
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+import robcompose.train  # noqa: F401  (keeps albumentations offline)
+from robcompose.images import read_image, write_image
+from robcompose.pipeline import generate
+from robcompose.recipe import load_recipe
+
+SIZE = (1600, 1200)
+ROBOTS = {"sphero": [22, 28], "copter": [90, 110], "youbot": [180, 220]}
+"""Longest side of each kind, pixels: about 25, 100 and 200 at 1600x1200."""
+
+
+# --------------------------------------------------------------------------------------------
+# The held-out world
+# --------------------------------------------------------------------------------------------
+
+
+def _noise_field(rng: np.random.Generator, size: tuple[int, int], scale: int) -> np.ndarray:
+    """Smooth noise in [0, 1] of ``size`` (width, height), features about ``scale`` px."""
+    w, h = size
+    small = rng.random((max(h // scale, 2), max(w // scale, 2))).astype(np.float32)
+    field = cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
+    lo, hi = float(field.min()), float(field.max())
+    return (field - lo) / max(hi - lo, 1e-6)
+
+
+def render_floor(kind: str, rng: np.random.Generator) -> np.ndarray:
+    """A BGR floor of one of four kinds none of the training backgrounds has."""
+    w, h = SIZE
+    if kind == "tiles":
+        a, b = rng.uniform(60, 220, 3), rng.uniform(60, 220, 3)
+        side = int(rng.integers(70, 200))
+        yy, xx = np.mgrid[0:h, 0:w]
+        checker = ((xx // side + yy // side) % 2)[..., None]
+        img = np.where(checker == 1, a, b).astype(np.float32)
+        grout = ((xx % side) < 4) | ((yy % side) < 4)
+        img[grout] = rng.uniform(30, 90)
+    elif kind == "wood":
+        base = rng.uniform([40, 70, 110], [90, 130, 190])
+        plank = int(rng.integers(60, 140))
+        yy = np.arange(h)[:, None]
+        grain = 0.5 + 0.5 * np.sin(
+            np.arange(w)[None, :] / rng.uniform(8, 25) + 6 * _noise_field(rng, SIZE, 40)
+        )
+        shade = 0.75 + 0.5 * rng.random(h // plank + 2)[yy // plank]
+        img = base[None, None, :] * (0.75 + 0.25 * grain[..., None]) * shade[..., None]
+        img[(yy % plank < 3).repeat(w, axis=1)] *= 0.4
+    elif kind == "carpet":
+        colour = rng.uniform(30, 200, 3)
+        fine = rng.normal(0, 18, (h, w, 1)).astype(np.float32)
+        img = colour[None, None, :] * (0.7 + 0.6 * _noise_field(rng, SIZE, 150))[..., None] + fine
+    else:  # concrete with stains
+        grey = rng.uniform(100, 190)
+        img = np.repeat(
+            (grey * (0.8 + 0.4 * _noise_field(rng, SIZE, 60)))[..., None], 3, axis=2
+        ) + rng.normal(0, 6, (h, w, 1))
+        stains = _noise_field(rng, SIZE, 300) > 0.7
+        img[stains] *= 0.7
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def paint_decoys(img: np.ndarray, rng: np.random.Generator, count: int) -> None:
+    """Unlabelled robot-like shapes: discs, rings, crosses and boxes of the robots' colours
+    and sizes (8 - 120 px), some with a small bright dot like a sphero's LED."""
+    palette = [(30, 30, 200), (40, 180, 40), (200, 60, 30), (230, 230, 230), (20, 20, 20)]
+    h, w = img.shape[:2]
+    for _ in range(count):
+        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        r = int(rng.integers(5, 60))
+        colour = tuple(int(v) for v in palette[int(rng.integers(len(palette)))])
+        shape = int(rng.integers(4))
+        if shape == 0:
+            cv2.circle(img, c, r, colour, -1, cv2.LINE_AA)
+        elif shape == 1:
+            cv2.circle(img, c, r, colour, max(r // 4, 2), cv2.LINE_AA)
+        elif shape == 2:
+            t = max(r // 5, 2)
+            cv2.line(img, (c[0] - r, c[1] - r), (c[0] + r, c[1] + r), colour, t, cv2.LINE_AA)
+            cv2.line(img, (c[0] - r, c[1] + r), (c[0] + r, c[1] - r), colour, t, cv2.LINE_AA)
+        else:
+            cv2.rectangle(img, (c[0] - r, c[1] - r // 2), (c[0] + r, c[1] + r // 2), colour, -1)
+        if rng.random() < 0.4:
+            cv2.circle(img, c, max(r // 5, 2), (255, 255, 255), -1, cv2.LINE_AA)
+
+
+def relight(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Uneven light (a linear ramp times a vignette, 0.55 - 1.35), a colour cast, gamma
+    0.8 - 1.25 and Gaussian sensor noise (sigma 2 - 8 grey levels)."""
+    h, w = img.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    angle = rng.uniform(0, 2 * np.pi)
+    ramp = (np.cos(angle) * xx / w + np.sin(angle) * yy / h) * rng.uniform(0.2, 0.5)
+    r2 = ((xx - w / 2) / w) ** 2 + ((yy - h / 2) / h) ** 2
+    light = np.clip((0.95 + ramp - ramp.mean()) * (1 - rng.uniform(0.1, 0.6) * r2), 0.55, 1.35)
+    cast = rng.uniform(0.85, 1.15, 3)
+    out = img.astype(np.float32) / 255.0 * light[..., None] * cast[None, None, :]
+    out = np.clip(out, 0, 1) ** rng.uniform(0.8, 1.25) * 255.0
+    out += rng.normal(0, rng.uniform(2, 8), out.shape)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _recipe(path: Path, **kw: Any) -> Path:
+    base = {
+        "image_size": list(SIZE),
+        "library": "builtin:demo/crops",
+        "robots_per_image": [3, 8],
+        "robot_types": {t: {"size_px": s} for t, s in ROBOTS.items()},
+        "exports": ["coco"],
+        "image_format": "jpg",
+        "jpeg_quality": 90,
+        "max_occlusion": 0.2,
+        "min_visible_fraction": 0.7,
+    }
+    path.write_text(yaml.safe_dump({**base, **kw}, sort_keys=True))
+    return path
+
+
+def make_training_data(work: Path, count: int) -> Path:
+    out = work / "train_ds"
+    if (out / "manifest.json").is_file():
+        return out
+    recipe = _recipe(
+        work / "train.yaml",
+        seed=0,
+        count=count,
+        backgrounds=[
+            {"name": "lab", "path": "builtin:demo/lab-floor", "weight": 2},
+            {"name": "general", "path": "builtin:demo/photos", "weight": 1},
+        ],
+        splits={"train": 0.95, "val": 0.05},
+        blending={
+            "modes": {"alpha": 1, "feather": 2, "motion": 0.5},
+            "feather_px": [1, 2],
+            "motion_px": [2, 6],
+            "colour_match": [0.1, 0.4],
+            "jitter": {"brightness": 0.05, "contrast": 0.1, "saturation": 0.1},
+        },
+        shadows={"probability": 0.6, "offset": [0.04, 0.1], "strength": [0.2, 0.45]},
+    )
+    generate(load_recipe(recipe), out, progress=False)
+    return out
+
+
+def make_test_world(work: Path, count: int, seed: int = 2027) -> tuple[Path, Path]:
+    """``(coco_file, images_dir)`` of the held-out world."""
+    folder = work / "test_world"
+    coco_file, images = folder / "instances_test.json", folder / "images"
+    if coco_file.is_file():
+        return coco_file, images
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    floors = work / "test_floors"
+    floors.mkdir(parents=True, exist_ok=True)
+    kinds = ("tiles", "wood", "carpet", "concrete")
+    for i in range(12):
+        floor = render_floor(kinds[i % 4], rng)
+        paint_decoys(floor, rng, int(rng.integers(6, 16)))
+        write_image(floors / f"floor_{i:02d}.png", floor)
+    recipe = _recipe(
+        work / "test.yaml",
+        seed=seed,
+        count=count,
+        backgrounds=[{"name": "held-out", "path": str(floors), "weight": 1}],
+        splits={"test": 1.0},
+    )
+    raw = work / "test_raw"
+    generate(load_recipe(recipe), raw, progress=False)
+    coco = json.loads((raw / "annotations" / "instances_test.json").read_text())
+    # A file not laid out by robcompose: ids in another order than the export's positions,
+    # to show that evaluation matches categories by name.
+    new_id = {
+        c["id"]: 10 + 7 * (len(coco["categories"]) - k) for k, c in enumerate(coco["categories"])
+    }
+    for c in coco["categories"]:
+        c["id"] = new_id[c["id"]]
+    for a in coco["annotations"]:
+        a["category_id"] = new_id[a["category_id"]]
+    images.mkdir(parents=True, exist_ok=True)
+    for im in coco["images"]:
+        frame = relight(read_image(raw / "images" / im["file_name"]), rng)
+        name = Path(im["file_name"]).name
+        quality = int(rng.integers(70, 92))
+        ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        assert ok
+        (images / name).write_bytes(buf.tobytes())
+        im["file_name"] = name
+    coco_file.write_text(json.dumps(coco))
+    shutil.rmtree(raw)
+    return coco_file, images
+
+
+# --------------------------------------------------------------------------------------------
+# Training and the curve
+# --------------------------------------------------------------------------------------------
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--minutes", type=float, default=15.0, help="training budget")
+    parser.add_argument("--work", type=Path, default=Path("/tmp/robcompose-detector-bench"))
+    parser.add_argument("--train-frames", type=int, default=300)
+    parser.add_argument("--test-frames", type=int, default=40)
+    parser.add_argument(
+        "--eval-every", type=float, default=3.0, help="minutes between curve points"
+    )
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--clock",
+        choices=["cpu", "wall"],
+        default="cpu",
+        help="the budget in CPU time / threads (default: a shared machine's other users do "
+        "not count) or wall time",
+    )
+    parser.add_argument("--width", type=int, default=16)
+    args = parser.parse_args()
+
+    import torch
+
+    from robcompose.train.datasets import CocoDetection
+    from robcompose.train.engine import TrainOptions, evaluate_stage1, stop_summary, train_stage1
+
+    torch.set_num_threads(args.threads)
+    args.work.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    train_ds = make_training_data(args.work, args.train_frames)
+    coco_file, images = make_test_world(args.work, args.test_frames)
+    print(f"data ready in {time.perf_counter() - t:.0f} s: {train_ds}, {coco_file}")
+    test = CocoDetection(None, "test", size=None, coco_file=coco_file, images_root=images)
+    run = args.work / f"run_{time.strftime('%H%M%S')}"
+    curve: list[dict[str, Any]] = []
+    last_eval = [-1e9]
+
+    def on_epoch(record: dict[str, Any], model: Any) -> None:
+        minutes = record["elapsed_s"] / 60
+        wall = record["wall_s"] / 60
+        if minutes - last_eval[0] < args.eval_every and not record.get("stopped"):
+            return
+        last_eval[0] = minutes
+        from robcompose.train.models import Stage1Config, load_checkpoint
+
+        net, config = load_checkpoint(run / "last.pt")
+        assert isinstance(config, Stage1Config)
+        report, _ = evaluate_stage1(net, config, test)
+        point = {
+            "minutes": round(minutes, 2),
+            "wall_minutes": round(wall, 2),
+            "epoch": record["epoch"],
+            **report,
+        }
+        curve.append(point)
+        aps = " ".join(f"{k} {v:.3f}" for k, v in report["ap"].items())
+        print(
+            f"  {minutes:5.1f} min, epoch {record['epoch']:3d}: mAP@0.5 {report['map']:.3f} ({aps})"
+        )
+        model.train()
+
+    opts = TrainOptions(
+        epochs=1000,
+        batch_size=4,
+        lr=2e-3,
+        seed=0,
+        max_minutes=args.minutes,
+        warmup_steps=50,
+        schedule="cosine",
+        workers=0,
+        budget_clock=args.clock,
+        progress=False,
+    )
+    history = train_stage1(
+        train_ds, run, arch="centernet", width=args.width, options=opts, on_epoch=on_epoch
+    )
+    print(stop_summary(history))
+    from robcompose.train.models import Stage1Config, load_checkpoint
+
+    net, config = load_checkpoint(run)  # best.pt (by the training world's val split)
+    assert isinstance(config, Stage1Config)
+    report, _ = evaluate_stage1(net, config, test)
+    print("\nheld-out world, best.pt (chosen on the training world's val split):")
+    print(f"{'kind':8s} {'AP@0.5':>7s} {'AP@0.3':>7s} {'robots':>7s}")
+    for kind, ap in report["ap"].items():
+        print(f"{kind:8s} {ap:7.3f} {report['ap_iou30'][kind]:7.3f} {report['num_gt'][kind]:7d}")
+    print(f"mAP@0.5 {report['map']:.3f}, mAP@0.3 {report['map_iou30']:.3f}")
+    fps = report["frames_per_second"]
+    print(f"detector at 1600x1200: {fps:.2f} frames/s ({args.threads} threads)")
+    (run / "benchmark.json").write_text(
+        json.dumps({"curve": curve, "final": report, "args": vars(args)}, default=str, indent=1)
+    )
+
+
+if __name__ == "__main__":
+    main()
