@@ -77,6 +77,8 @@ def test_train_evaluate_localize_end_to_end(
         "train",
         "stage1",
         root,
+        "--arch",
+        "ssd",
         "--alpha",
         "0.25",
         "--batch",
@@ -118,7 +120,7 @@ def test_train_evaluate_localize_end_to_end(
     assert (tmp_path / "s2" / "eval.png").stat().st_size > 0
     code, out, err = _run(capsys, "evaluate", tmp_path / "s1" / "last.pt", root)
     assert code == 0, err
-    assert "stage 1 val: mAP@0.5" in out
+    assert "stage 1: mAP@0.5" in out
 
     frames = sorted((root / "images" / "val").glob("*.png"))
     code, out, err = _run(

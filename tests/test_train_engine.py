@@ -124,7 +124,14 @@ def test_weights_file_loads_by_name_and_shape(tmp_path: Path) -> None:
 def test_stage1_trains_and_checkpoint_reloads(tmp_path: Path) -> None:
     root = make_coco(tmp_path / "ds", counts={"train": 8, "val": 3})
     opts = TrainOptions(epochs=2, batch_size=4, lr=1e-3, progress=False)
-    history = train_stage1(root, tmp_path / "run", alpha=0.25, input_size=(160, 120), options=opts)
+    history = train_stage1(
+        root,
+        tmp_path / "run",
+        arch="ssd_mobilenet_v2",
+        alpha=0.25,
+        input_size=(160, 120),
+        options=opts,
+    )
     losses = [x for h in history for x in h["step_losses"]]
     assert len(losses) == 4
     assert all(np.isfinite(losses))
@@ -135,7 +142,10 @@ def test_stage1_trains_and_checkpoint_reloads(tmp_path: Path) -> None:
     val, _ = evaluate_stage1(model, config, CocoDetection(root, "val", size=(160, 120)))
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
     best_epoch = torch.load(tmp_path / "run" / "best.pt", weights_only=True)["epoch"]
-    assert val == on_disk[best_epoch - 1]["val"]
+    speed = "frames_per_second"  # a timing, different on every run
+    assert {k: v for k, v in val.items() if k != speed} == {
+        k: v for k, v in on_disk[best_epoch - 1]["val"].items() if k != speed
+    }
 
 
 def test_coco_dataset_targets_in_torchvision_format(tmp_path: Path) -> None:
@@ -156,14 +166,29 @@ def test_coco_dataset_targets_in_torchvision_format(tmp_path: Path) -> None:
     assert robots[0]["heading_deg"] == first[0]["attributes"]["heading_deg"]
 
 
-def test_coco_category_ids_must_be_type_positions(tmp_path: Path) -> None:
-    """Detector label k is the type at position k - 1, as the export numbers categories."""
-    root = make_coco(tmp_path, counts={"train": 1})
+def test_coco_labels_follow_the_categories_sorted_by_id_whatever_the_ids(tmp_path: Path) -> None:
+    """Detector label k is the type at position k - 1 of the categories sorted by id; the ids
+    themselves may be any integers (a file from another labelling tool)."""
+    root = make_coco(tmp_path, counts={"train": 2})
     path = root / "annotations" / "instances_train.json"
     coco = json.loads(path.read_text())
-    coco["categories"][1]["id"] = 5
+    new = {1: 40, 2: 7}  # block (was 2) now sorts first
+    for c in coco["categories"]:
+        c["id"] = new[c["id"]]
+    for a in coco["annotations"]:
+        a["category_id"] = new[a["category_id"]]
     path.write_text(json.dumps(coco))
-    with pytest.raises(InputError, match=r"instances_train.json: category ids must be 1..N"):
+    ds = CocoDetection(root, "train")
+    assert ds.categories == ["block", "disc"]
+    _, target = ds[0]
+    first = [a for a in coco["annotations"] if a["image_id"] == ds.images[0]["id"]]
+    assert target["labels"].tolist() == [1 if a["category_id"] == 7 else 2 for a in first]
+    assert [r["type"] for r in ds.robots(0)] == [
+        "block" if a["category_id"] == 7 else "disc" for a in first
+    ]
+    coco["annotations"][0]["category_id"] = 99
+    path.write_text(json.dumps(coco))
+    with pytest.raises(InputError, match=r"instances_train.json: annotation 1 has category_id 99"):
         CocoDetection(root, "train")
 
 
@@ -346,6 +371,12 @@ def test_stage1_memorises_a_few_frames(tmp_path: Path) -> None:
         epochs=60, batch_size=4, lr=1e-3, progress=False, augment=False, val_split="train"
     )
     history = train_stage1(
-        root, tmp_path / "run", alpha=0.5, input_size=(160, 120), min_scale=0.1, options=opts
+        root,
+        tmp_path / "run",
+        arch="ssd_mobilenet_v2",
+        alpha=0.5,
+        input_size=(160, 120),
+        min_scale=0.1,
+        options=opts,
     )
     assert history[-1]["val"]["map"] > 0.6

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import click
 
 from robcompose.errors import OptionalDependencyError
 
 if TYPE_CHECKING:
-    pass
+    from robcompose.train.models import Stage1Arch
 
 
 def _require_train() -> None:
@@ -53,6 +53,9 @@ def _train_options(**kw: Any) -> Any:
         augment=not kw["no_augment"],
         lr_drop_steps=tuple(sorted(kw["lr_drop_step"])),
         workers=int(kw["workers"]),
+        max_minutes=kw["max_minutes"],
+        warmup_steps=int(kw["warmup_steps"]),
+        schedule=str(kw["schedule"]),
     )
 
 
@@ -65,7 +68,8 @@ def _common_train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                 "--lr",
                 type=click.FloatRange(min=0, min_open=True),
                 default=None,
-                help="Learning rate (stage 1: RMSprop 0.004; stage 2: Adam 0.0004).",
+                help="Learning rate (centernet: AdamW 0.002; SSD: RMSprop 0.004; stage 2: "
+                "Adam 0.001).",
             ),
             click.option(
                 "--weights",
@@ -95,6 +99,25 @@ def _common_train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                 default=0,
                 show_default=True,
                 help="Data-loading worker processes.",
+            ),
+            click.option(
+                "--max-minutes",
+                type=click.FloatRange(min=0, min_open=True),
+                default=None,
+                help="Stop at this wall-clock budget (keeps best.pt; says how far it got).",
+            ),
+            click.option(
+                "--warmup-steps",
+                type=click.IntRange(min=0),
+                default=None,
+                help="Linear learning-rate warm-up (default: centernet 50, stage 2 30, SSD 0).",
+            ),
+            click.option(
+                "--schedule",
+                type=click.Choice(["cosine", "constant"]),
+                default=None,
+                help="Learning-rate schedule over the run (steps or --max-minutes, whichever "
+                "ends first); default cosine, SSD constant (the paper's).",
             ),
             click.option("--no-augment", is_flag=True, help="Train without augmentation."),
             click.option("--no-progress", is_flag=True, help="Hide the progress bar."),
@@ -127,48 +150,108 @@ def train_group() -> None:
     """Train the paper's networks on a robcompose dataset (needs robcompose[train])."""
 
 
+ARCHS = {
+    "centernet": "centernet",
+    "ssd": "ssd_mobilenet_v2",
+    "ssd_mobilenet_v2": "ssd_mobilenet_v2",
+    "ssdlite320_mobilenet_v3_large": "ssdlite320_mobilenet_v3_large",
+}
+
+
 @train_group.command("stage1")
 @_common_train_options
-@click.option("--batch", type=click.IntRange(min=2), default=16, show_default=True)
-@_alpha_option(default="1.0")
 @click.option(
     "--arch",
-    type=click.Choice(["ssd_mobilenet_v2", "ssdlite320_mobilenet_v3_large"]),
-    default="ssd_mobilenet_v2",
+    type=click.Choice(list(ARCHS)),
+    default="centernet",
     show_default=True,
+    help="centernet: small heat-map detector on full-resolution tiles, trains on a CPU; "
+    "ssd (= ssd_mobilenet_v2): the paper's SSD-MobileNetV2 at --input-size.",
 )
-@click.option("--input-size", default="400x300", show_default=True, help="WIDTHxHEIGHT.")
+@click.option(
+    "--batch",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Frames per step (centernet: 4, each giving --tiles-per-frame tiles; SSD: 16).",
+)
+@click.option(
+    "--width",
+    type=click.IntRange(min=4),
+    default=16,
+    show_default=True,
+    help="centernet: channel width.",
+)
+@click.option(
+    "--tile-size",
+    type=click.IntRange(min=64),
+    default=256,
+    show_default=True,
+    help="centernet: training tile side, pixels (a multiple of 32).",
+)
+@click.option(
+    "--tiles-per-frame",
+    type=click.IntRange(min=1),
+    default=4,
+    show_default=True,
+    help="centernet: tiles cut from each frame per step.",
+)
+@click.option(
+    "--input-scale",
+    type=click.FloatRange(0.05, 4.0),
+    default=1.0,
+    show_default=True,
+    help="centernet: scale frames are read at (1: full resolution).",
+)
+@_alpha_option(default="1.0")
+@click.option("--input-size", default="400x300", show_default=True, help="SSD: WIDTHxHEIGHT.")
 @click.option(
     "--min-scale",
     type=click.FloatRange(0.01, 0.9),
-    default=0.2,
-    show_default=True,
-    help="Smallest default box, fraction of the input (smaller for tiny robots).",
+    default=None,
+    help="SSD: smallest default box, fraction of the input (default: from the training "
+    "boxes' sizes).",
 )
 def train_stage1_command(**kw: Any) -> None:
-    """Stage 1: SSD + MobileNetV2 robot detector on annotations/instances_train.json."""
+    """Stage 1: the robot detector on annotations/instances_train.json."""
     _require_train()
-    from robcompose.train.engine import train_stage1
+    from robcompose.train.engine import stop_summary, train_stage1
 
+    arch = cast("Stage1Arch", ARCHS[kw["arch"]])
+    centernet = arch == "centernet"
+    if centernet and kw["tile_size"] % 32:
+        raise click.BadParameter("must be a multiple of 32", param_hint="--tile-size")
     try:
         w, h = (int(v) for v in str(kw["input_size"]).lower().split("x"))
     except ValueError:
         raise click.BadParameter("expected WIDTHxHEIGHT", param_hint="--input-size") from None
-    kw["lr"] = 4e-3 if kw["lr"] is None else kw["lr"]
+    defaults = {
+        "lr": 2e-3 if centernet else 4e-3,
+        "batch": 4 if centernet else 16,
+        "warmup_steps": 50 if centernet else 0,
+        "schedule": "cosine" if centernet else "constant",
+    }
+    for key, value in defaults.items():
+        kw[key] = value if kw[key] is None else kw[key]
+    if not centernet and kw["batch"] < 2:
+        raise click.BadParameter("SSD needs at least 2 frames per step", param_hint="--batch")
     history = train_stage1(
         kw["dataset"],
         kw["out_dir"],
-        arch=kw["arch"],
+        arch=arch,
         alpha=float(kw["alpha"]),
         input_size=(w, h),
-        min_scale=float(kw["min_scale"]),
+        min_scale=kw["min_scale"],
         weights=kw["weights"],
         options=_train_options(**kw),
+        width=int(kw["width"]),
+        tile_size=int(kw["tile_size"]),
+        tiles_per_frame=int(kw["tiles_per_frame"]),
+        input_scale=float(kw["input_scale"]),
     )
     last = history[-1]
     click.echo(
-        f"stage 1: {len(history)} epochs, last train loss {last['train_loss']:.4f}, "
-        f"val {last.get('val', {}).get('map')} -> {kw['out_dir']}"
+        f"stage 1 {arch}: {stop_summary(history)}; last train loss {last['train_loss']:.4f}, "
+        f"val mAP@0.5 {(last.get('val') or {}).get('map')} -> {kw['out_dir']}"
     )
 
 
@@ -185,12 +268,28 @@ def train_stage1_command(**kw: Any) -> None:
     help="360 one-degree bins or (cos, sin) regression.",
 )
 @click.option("--flips", is_flag=True, help="Also flip crops (off: mirrored markers do not exist).")
+@click.option(
+    "--shift-jitter",
+    type=click.FloatRange(0, 0.5),
+    default=0.1,
+    show_default=True,
+    help="Box-centre jitter of the training crops, fraction of the crop side per axis.",
+)
+@click.option(
+    "--scale-jitter",
+    type=click.FloatRange(0, 0.5),
+    default=0.1,
+    show_default=True,
+    help="Box-scale jitter of the training crops (factor 1 +- this).",
+)
 def train_stage2_command(**kw: Any) -> None:
     """Stage 2: one type's identity + heading MobileNetV2 on stage2/<type>/train."""
     _require_train()
-    from robcompose.train.engine import train_stage2
+    from robcompose.train.engine import stop_summary, train_stage2
 
-    kw["lr"] = 4e-4 if kw["lr"] is None else kw["lr"]
+    defaults = {"lr": 1e-3, "warmup_steps": 30, "schedule": "cosine"}
+    for key, value in defaults.items():
+        kw[key] = value if kw[key] is None else kw[key]
     history = train_stage2(
         kw["dataset"],
         str(kw["robot_type"]),
@@ -200,18 +299,35 @@ def train_stage2_command(**kw: Any) -> None:
         weights=kw["weights"],
         options=_train_options(**kw),
         flips=bool(kw["flips"]),
+        shift_jitter=float(kw["shift_jitter"]),
+        scale_jitter=float(kw["scale_jitter"]),
     )
     last = history[-1]
     click.echo(
-        f"stage 2 {kw['robot_type']}: {len(history)} epochs, last train loss "
+        f"stage 2 {kw['robot_type']}: {stop_summary(history)}; last train loss "
         f"{last['train_loss']:.4f}, val {last.get('val')} -> {kw['out_dir']}"
     )
 
 
 @click.command("evaluate")
 @click.argument("model", type=click.Path(path_type=Path))
-@click.argument("dataset", type=click.Path(path_type=Path))
+@click.argument("dataset", type=click.Path(path_type=Path), required=False)
 @click.option("--split", default="val", show_default=True)
+@click.option(
+    "--coco",
+    "coco_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Evaluate on this COCO file instead of DATASET's split (any labelling tool; "
+    "attributes.identity / attributes.heading_deg used when present).",
+)
+@click.option(
+    "--images",
+    "images_root",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="With --coco: folder its file_names are relative to (default: the file's folder).",
+)
 @click.option(
     "--two-stage",
     is_flag=True,
@@ -225,7 +341,7 @@ def train_stage2_command(**kw: Any) -> None:
     show_default=True,
     help="Two-stage: detections kept by stage 1 (low: mAP integrates over all scores).",
 )
-@click.option("--device", default=None)
+@click.option("--device", default=None, help="cpu, cuda, ... (default: CUDA if present).")
 @click.option(
     "--out",
     "out_dir",
@@ -235,22 +351,31 @@ def train_stage2_command(**kw: Any) -> None:
 )
 def evaluate_command(
     model: Path,
-    dataset: Path,
+    dataset: Path | None,
     split: str,
+    coco_file: Path | None,
+    images_root: Path | None,
     two_stage: bool,
     stage2_runs: tuple[str, ...],
     score_threshold: float,
     device: str | None,
     out_dir: Path | None,
 ) -> None:
-    """Paper metrics: stage 1 VOC mAP@0.5, stage 2 accuracy + heading MAE, or Table III."""
+    """Stage 1 VOC mAP@0.5/@0.3 per type, stage 2 accuracy + heading MAE, or the whole
+    framework (--two-stage), on a DATASET split or any COCO file (--coco FILE --images DIR)."""
     _require_train()
     from robcompose.train import evaluate as ev
     from robcompose.train.engine import pick_device
 
+    if (dataset is None) == (coco_file is None):
+        raise click.UsageError("give either DATASET or --coco FILE")
+    if images_root is not None and coco_file is None:
+        raise click.UsageError("--images needs --coco FILE")
     dev = pick_device(device)
     out = out_dir or (model if model.is_dir() else model.parent)
     if two_stage:
+        source = ev.frames_source(dataset, split, coco_file, images_root)
+        extra: dict[str, Any] = {}
         if model.suffix == ".jsonl":
             frames = ev.read_results(model)
         else:
@@ -259,22 +384,25 @@ def evaluate_command(
             localizer = Localizer.from_runs(
                 model, _parse_stage2_runs(stage2_runs), device=dev, score_threshold=score_threshold
             )
-            frames = ev.localize_split(localizer, dataset, split)
-        report = ev.evaluate_two_stage_results(frames, dataset, split, out)
-        click.echo(
-            f"two-stage {split}: mAP@0.5 {report['map']}, heading MAE "
-            f"{report['heading_mae_deg']} deg -> {out / 'eval.json'}"
+            ev.check_types(localizer.stage1_config.categories, source)
+            frames = ev.localize_split(localizer, source)
+            if localizer.stage2:
+                extra["box_shift"] = ev.stage2_box_shift(localizer.stage2, source, device=dev)
+        report = ev.evaluate_two_stage_results(
+            frames,
+            dataset,
+            split,
+            out,
+            coco_file=coco_file,
+            images_root=images_root,
+            extra=extra,
         )
+        click.echo(ev.summary_lines(report) + f"\n-> {out / 'eval.json'}")
         return
-    report = ev.evaluate_model(model, dataset, split, out, device=dev)
-    if report["stage"] == "stage1":
-        click.echo(f"stage 1 {split}: mAP@0.5 {report['map']} -> {out / 'eval.json'}")
-    else:
-        click.echo(
-            f"stage 2 {report['type']} {split}: identity accuracy "
-            f"{report['identity_accuracy']:.4f}, heading MAE "
-            f"{report['heading_mae_deg']:.2f} deg -> {out / 'eval.json'}"
-        )
+    report = ev.evaluate_model(
+        model, dataset, split, out, device=dev, coco_file=coco_file, images_root=images_root
+    )
+    click.echo(ev.summary_lines(report) + f"\n-> {out / 'eval.json'}")
 
 
 @click.command("localize")
@@ -300,7 +428,8 @@ def localize_command(
     score_threshold: float,
     device: str | None,
 ) -> None:
-    """Two-stage inference: detect at low resolution, identify + heading at full resolution."""
+    """Two-stage inference: detect robots and types, then identity + heading at full
+    resolution."""
     _require_train()
     import json
 

@@ -16,8 +16,13 @@ import numpy as np
 
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_bytes_atomic
-from robcompose.train.datasets import CocoDetection, Stage2Crops, load_coco
-from robcompose.train.metrics import ClassCurve, evaluate_two_stage_details, heading_errors
+from robcompose.train.datasets import CocoDetection, Stage2Crops
+from robcompose.train.metrics import (
+    ClassCurve,
+    evaluate_detections,
+    evaluate_two_stage_details,
+    heading_errors,
+)
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -60,22 +65,69 @@ def _plot(path: Path, curves: Sequence[ClassCurve], errors: np.ndarray | None, t
     plt.close(fig)
 
 
+def frames_source(
+    dataset: Path | None,
+    split: str,
+    coco_file: Path | None = None,
+    images_root: Path | None = None,
+) -> CocoDetection:
+    """The labelled frames to evaluate on at full resolution: a dataset's split, or any COCO
+    detection file (``coco_file``) with its images under ``images_root`` (default: the
+    file's folder), e.g. frames labelled in CVAT, labelme or the workbench."""
+    if coco_file is not None:
+        root = images_root if images_root is not None else coco_file.parent
+        if not root.is_dir():
+            raise InputError("image folder not found", where=root)
+        return CocoDetection(None, split, size=None, coco_file=coco_file, images_root=root)
+    if dataset is None:
+        raise InputError("give a DATASET or --coco FILE", where="evaluate")
+    return CocoDetection(dataset, split, size=None)
+
+
+def _source_name(source: CocoDetection) -> str:
+    return str(source.coco_path)
+
+
 def evaluate_model(
-    model_path: Path, dataset: Path, split: str, out_dir: Path, *, device: str = "cpu"
+    model_path: Path,
+    dataset: Path | None,
+    split: str,
+    out_dir: Path,
+    *,
+    device: str = "cpu",
+    coco_file: Path | None = None,
+    images_root: Path | None = None,
 ) -> dict[str, Any]:
-    """Stage 1: VOC mAP@0.5 per type; stage 2: identity accuracy and heading MAE."""
+    """Stage 1: VOC mAP@0.5 (and @0.3) per type and frames per second; stage 2: identity
+    accuracy and heading MAE on the dataset's crops, or, with ``coco_file``, on the file's
+    ground-truth boxes cut from its frames, against box shift (:data:`BOX_SHIFTS_PX`)."""
     from robcompose.train.engine import evaluate_stage1, evaluate_stage2
     from robcompose.train.models import Stage1Config, load_checkpoint
 
     model, config = load_checkpoint(model_path)
     model.to(device)
-    out_dir.mkdir(parents=True, exist_ok=True)
     if isinstance(config, Stage1Config):
-        data = CocoDetection(dataset, split, size=config.input_size)
+        data = frames_source(dataset, split, coco_file, images_root)
+        if config.arch != "centernet":
+            data.size = config.input_size
         metrics, result = evaluate_stage1(model, config, data, device=device)
-        report = {"stage": "stage1", "split": split, "dataset": str(dataset), **metrics}
+        report = {"stage": "stage1", "split": split, "source": _source_name(data), **metrics}
+        out_dir.mkdir(parents=True, exist_ok=True)
         _plot(out_dir / "eval.png", result.curves, None, f"stage 1, {split}")
+    elif coco_file is not None:
+        data = frames_source(dataset, split, coco_file, images_root)
+        nets = {config.robot_type: (model, config)}
+        shifts = stage2_box_shift(nets, data, device=device)
+        report = {
+            "stage": "stage2",
+            "type": config.robot_type,
+            "source": _source_name(data),
+            "box_shift": shifts,
+            **shifts["0"].get(config.robot_type, {}),
+        }
+        out_dir.mkdir(parents=True, exist_ok=True)
     else:
+        assert dataset is not None
         crops = Stage2Crops(dataset, config.robot_type, split, size=config.input_size)
         metrics2, arrays = evaluate_stage2(model, config, crops, device=device)
         report = {
@@ -86,6 +138,7 @@ def evaluate_model(
             **metrics2,
         }
         errors = heading_errors(arrays["pred_heading"], arrays["true_heading"])
+        out_dir.mkdir(parents=True, exist_ok=True)
         _plot(out_dir / "eval.png", [], errors, "")
     _write_json(out_dir / "eval.json", report)
     return report
@@ -124,36 +177,267 @@ def records_for_coco(
     return records
 
 
+BOX_SHIFTS_PX = (0, 2, 4, 6)
+"""Box-centre shifts (pixels) at which stage 2 is evaluated on ground-truth boxes."""
+
+
+def stage2_box_shift(
+    nets: Mapping[str, tuple[Any, Any]],
+    source: CocoDetection,
+    *,
+    shifts: Sequence[float] = BOX_SHIFTS_PX,
+    device: str = "cpu",
+    seed: int = 0,
+) -> dict[str, dict[str, dict[str, float | None]]]:
+    """Stage 2 on the ground-truth boxes of ``source``, each moved by ``d`` pixels (same
+    size) in a direction drawn per robot, for every ``d`` of ``shifts``: how much a
+    detector's centre error costs. ``nets``: type -> (network, Stage2Config).
+
+    Returns ``{str(d): {type: {"identity_accuracy", "heading_mae_deg", "count",
+    "heading_count"}}}``; identity accuracy counts robots whose ``attributes.identity`` is
+    one of the network's identities, heading MAE those with ``attributes.heading_deg``
+    (None when there are none). Directions: ``numpy.random.default_rng(SeedSequence(seed,
+    spawn_key=(annotation id,)))``, the same for every ``d``.
+    """
+    import torch
+
+    from robcompose.train.datasets import read_rgb, to_tensor
+    from robcompose.train.engine import predict_stage2
+    from robcompose.train.localize import stage2_input
+
+    crops: dict[tuple[float, str], list[Any]] = {}
+    truth: dict[str, list[tuple[Any, Any]]] = {t: [] for t in nets}
+    for i in range(len(source)):
+        robots = [r for r in source.robots(i) if r["type"] in nets]
+        if not robots:
+            continue
+        frame = read_rgb(source.image_path(i))
+        for r in robots:
+            rng = np.random.default_rng(
+                np.random.SeedSequence(seed, spawn_key=(r["annotation_id"],))
+            )
+            angle = float(rng.uniform(0, 2 * np.pi))
+            truth[r["type"]].append((r["identity"], r["heading_deg"]))
+            x, y, w, h = r["bbox"]
+            cfg = nets[r["type"]][1]
+            for d in shifts:
+                box = (x + d * np.cos(angle), y + d * np.sin(angle), w, h)
+                crops.setdefault((d, r["type"]), []).append(
+                    to_tensor(stage2_input(frame, box, cfg))
+                )
+    report: dict[str, dict[str, dict[str, float | None]]] = {}
+    for d in shifts:
+        per_type: dict[str, dict[str, float | None]] = {}
+        for robot_type, (net, cfg) in nets.items():
+            items = crops.get((d, robot_type), [])
+            if not items:
+                continue
+            pred_id, pred_h = [], []
+            for start in range(0, len(items), 64):
+                batch = torch.stack(items[start : start + 64]).to(device)
+                ident, _, heading, _ = predict_stage2(net.eval(), cfg, batch)
+                pred_id += [cfg.identities[int(k)] for k in ident]
+                pred_h += [float(v) for v in heading]
+            ids = [(p, t[0]) for p, t in zip(pred_id, truth[robot_type], strict=True)]
+            ids = [(p, t) for p, t in ids if t is not None and str(t) in cfg.identities]
+            hs = [(p, t[1]) for p, t in zip(pred_h, truth[robot_type], strict=True)]
+            hs = [(p, float(t)) for p, t in hs if t is not None]
+            per_type[robot_type] = {
+                "identity_accuracy": (
+                    float(np.mean([p == str(t) for p, t in ids])) if ids else None
+                ),
+                "heading_mae_deg": (
+                    float(np.mean(heading_errors([p for p, _ in hs], [t for _, t in hs])))
+                    if hs
+                    else None
+                ),
+                "count": float(len(items)),
+                "heading_count": float(len(hs)),
+            }
+        report[str(int(d) if float(d).is_integer() else d)] = per_type
+    return report
+
+
 def evaluate_two_stage_results(
     frames: Sequence[Mapping[str, Any]],
-    dataset: Path,
+    dataset: Path | None,
     split: str,
     out_dir: Path,
     *,
     heading_min_score: float = 0.0,
+    coco_file: Path | None = None,
+    images_root: Path | None = None,
+    extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Table III (mAP over (type, identity), heading MAE of true positives) from results."""
-    coco = load_coco(dataset, split)
-    records = [r for r in records_for_coco(frames, coco, dataset / "images") if r["identity"]]
-    report, result, errors = evaluate_two_stage_details(
-        coco, records, heading_min_score=heading_min_score
+    """The whole framework on labelled frames (a dataset's split or any COCO file).
+
+    Always, per type (categories matched by name): VOC AP@0.5 and @0.3 of the boxes and
+    types; among the detections that match a ground-truth robot at IoU 0.5 (its true
+    positives), identity accuracy where the file has ``attributes.identity`` and heading MAE
+    where it has ``attributes.heading_deg``; frames per second from the results' latency.
+    When every robot has an identity and a heading, also the paper's Table III (mAP over (type,
+    identity) classes, heading MAE of their true positives) under ``table3``; its ``map``
+    and ``heading_mae_deg`` are the report's top-level ones, as before. ``extra``: merged
+    into the report (e.g. :func:`stage2_box_shift`'s ``box_shift``).
+    """
+    source = frames_source(dataset, split, coco_file, images_root)
+    coco = source.coco
+    records = records_for_coco(frames, coco, source.images_root)
+    known = sorted({str(r["type"]) for r in records})
+    report = type_level_report(coco, records, source)
+    errors = np.zeros(0)
+    result = None
+    has_identity = bool(coco["annotations"]) and all(
+        (a.get("attributes") or {}).get(key) is not None
+        for a in coco["annotations"]
+        for key in ("identity", "heading_deg")
     )
+    if has_identity:
+        # Table III pairs records with ground truth by type *name* (category ids unused).
+        table, result, errors = evaluate_two_stage_details(
+            coco, [r for r in records if r.get("identity")], heading_min_score=heading_min_score
+        )
+        report["table3"] = table
+        report["map"] = table["map"]
+        report["heading_mae_deg"] = table["heading_mae_deg"]
+        report["per_type_table3"] = table["per_type"]
     latencies = [f["latency_ms"] for f in frames if "latency_ms" in f]
     if latencies:
         report["latency_ms"] = {k: float(np.mean([x[k] for x in latencies])) for k in latencies[0]}
-    report.update({"stage": "two-stage", "split": split, "dataset": str(dataset)})
+        total = report["latency_ms"].get("total_ms")
+        report["frames_per_second"] = 1000.0 / total if total else None
+    report.update(
+        {"stage": "two-stage", "split": split, "source": _source_name(source), "types": known}
+    )
+    if extra:
+        report.update(extra)
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_json(out_dir / "eval.json", report)
-    _plot(out_dir / "eval.png", result.curves, errors, f"two-stage, {split}")
+    _plot(
+        out_dir / "eval.png",
+        result.curves if result is not None else [],
+        errors if errors.size else None,
+        f"two-stage, {split}",
+    )
     return report
 
 
-def localize_split(localizer: Any, dataset: Path, split: str) -> list[dict[str, Any]]:
-    """Run a :class:`~robcompose.train.localize.Localizer` over every frame of a split."""
-    coco = load_coco(dataset, split)
+def type_level_report(
+    coco: Mapping[str, Any], records: Sequence[Mapping[str, Any]], source: CocoDetection
+) -> dict[str, Any]:
+    """Per type: AP@0.5 and AP@0.3 of ``records`` (boxes + type, ranked by ``type_score``
+    when present), and identity accuracy / heading MAE of the AP@0.5 true positives where
+    the ground truth has them. A record type the file lacks is dropped; a file type no
+    record can have is an error only at stage-1 evaluation (here such robots count as
+    misses)."""
+    id_of = {str(c["name"]): int(c["id"]) for c in coco["categories"]}
+    kept = [r for r in records if str(r["type"]) in id_of]
+    dets = [
+        {
+            "image_id": r["image_id"],
+            "category_id": id_of[str(r["type"])],
+            "bbox": r["bbox"],
+            "score": float(r["type_score"] if r.get("type_score") is not None else r["score"]),
+        }
+        for r in kept
+    ]
+    strict = evaluate_detections(coco, dets)
+    loose = evaluate_detections(coco, dets, iou_threshold=0.3)
+    anns = coco["annotations"]
+    per_type: dict[str, Any] = {}
+    for curve in strict.curves:
+        ident_hits, head_err = [], []
+        for det_id, gt in zip(curve.detection_ids, curve.matched_gt, strict=True):
+            if gt < 0:
+                continue
+            r, attrs = kept[int(det_id) - 1], anns[int(gt)].get("attributes") or {}
+            if attrs.get("identity") is not None and r.get("identity") is not None:
+                ident_hits.append(str(r["identity"]) == str(attrs["identity"]))
+            if attrs.get("heading_deg") is not None and r.get("heading_deg") is not None:
+                head_err.append(
+                    float(heading_errors([float(r["heading_deg"])], [attrs["heading_deg"]])[0])
+                )
+        per_type[curve.name] = {
+            "ap50": curve.ap,
+            "ap30": loose.per_class_ap.get(curve.name),
+            "num_gt": curve.num_gt,
+            "true_positives": int(np.sum(curve.matched_gt >= 0)),
+            "identity_accuracy": float(np.mean(ident_hits)) if ident_hits else None,
+            "heading_mae_deg": float(np.mean(head_err)) if head_err else None,
+        }
+    return {
+        "map": strict.mean_ap,
+        "map50": strict.mean_ap,
+        "map30": loose.mean_ap,
+        "per_type": per_type,
+        "heading_mae_deg": None,
+    }
+
+
+def localize_split(
+    localizer: Any, dataset: Path | CocoDetection, split: str = "val"
+) -> list[dict[str, Any]]:
+    """Run a :class:`~robcompose.train.localize.Localizer` over every frame of a split (or
+    of a :func:`frames_source`)."""
+    source = dataset if isinstance(dataset, CocoDetection) else frames_source(dataset, split)
     frames = []
-    for im in sorted(coco["images"], key=lambda im: im["id"]):
-        path = dataset / "images" / str(im["file_name"])
+    for i in range(len(source)):
+        path = source.image_path(i)
         robots, latency = localizer(read_image(path))
         frames.append({"image": str(path), "robots": robots, "latency_ms": latency})
     return frames
+
+
+def check_types(model_categories: Sequence[str], source: CocoDetection) -> None:
+    """InputError (one line, naming the file) when ``source`` has a robot type the detector
+    does not know; categories are matched by name."""
+    from robcompose.train.engine import category_ids_by_name
+
+    category_ids_by_name(model_categories, source.coco["categories"], source.coco_path)
+
+
+def _fmt(value: Any, spec: str = ".3f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def summary_lines(report: Mapping[str, Any]) -> str:
+    """A few human lines of an evaluation report (the full one is ``eval.json``)."""
+    lines = []
+    if report["stage"] == "stage1":
+        lines.append(
+            f"stage 1: mAP@0.5 {_fmt(report['map'])}, mAP@0.3 {_fmt(report.get('map_iou30'))}, "
+            f"{_fmt(report.get('frames_per_second'), '.2f')} frames/s"
+        )
+        for name, ap in report["ap"].items():
+            lines.append(
+                f"  {name}: AP@0.5 {_fmt(ap)}, AP@0.3 {_fmt(report['ap_iou30'].get(name))}, "
+                f"{report['num_gt'][name]} robots"
+            )
+    elif report["stage"] == "stage2":
+        lines.append(
+            f"stage 2 {report['type']}: identity accuracy "
+            f"{_fmt(report.get('identity_accuracy'), '.4f')}, heading MAE "
+            f"{_fmt(report.get('heading_mae_deg'), '.2f')} deg"
+        )
+    else:
+        lines.append(
+            f"two-stage: mAP@0.5 {_fmt(report['map'])} "
+            f"({'type/identity classes' if 'table3' in report else 'types'}), "
+            f"{_fmt(report.get('frames_per_second'), '.2f')} frames/s"
+        )
+        for name, t in report["per_type"].items():
+            lines.append(
+                f"  {name}: AP@0.5 {_fmt(t['ap50'])}, AP@0.3 {_fmt(t['ap30'])}, identity "
+                f"{_fmt(t['identity_accuracy'])}, heading MAE {_fmt(t['heading_mae_deg'], '.1f')}"
+                f" deg ({t['true_positives']} of {t['num_gt']} found)"
+            )
+    shifts = report.get("box_shift")
+    if shifts:
+        lines.append("  stage 2 on ground-truth boxes moved by d px (identity, heading MAE):")
+        for d, per_type in shifts.items():
+            cells = ", ".join(
+                f"{t} {_fmt(v['identity_accuracy'])} / {_fmt(v['heading_mae_deg'], '.1f')}"
+                for t, v in per_type.items()
+            )
+            lines.append(f"    d={d}: {cells}")
+    return "\n".join(lines)
