@@ -173,6 +173,9 @@ def test_a_file_with_robot_types_the_model_does_not_know_is_refused(
     with pytest.raises(InputError, match=r"f.json: robot types youbot are not known"):
         category_ids_by_name(["disc", "block"], cats, "f.json")
     assert category_ids_by_name(["disc", "block"], cats[:1], "f.json") == {1: 1}
+    many = [{"id": i, "name": f"t{i:02d}"} for i in range(10)]  # e.g. MS COCO's 80 classes
+    with pytest.raises(InputError, match=r"types t00, .*, t07 and 2 more are not known"):
+        category_ids_by_name(["disc"], many, "f.json")
 
     root = make_coco(tmp_path / "ds", counts={"train": 2, "val": 1})
     opts = TrainOptions(epochs=1, batch_size=2, progress=False, val_split=None)

@@ -380,3 +380,42 @@ def test_stage1_memorises_a_few_frames(tmp_path: Path) -> None:
         options=opts,
     )
     assert history[-1]["val"]["map"] > 0.6
+
+
+def test_centre_errors_measure_shift_and_size_bias_of_true_positives() -> None:
+    """Three true positives whose shifts and sizes are worked out by hand, plus a false
+    positive (listed first, highest score) that must not count."""
+    from robcompose.train.engine import centre_errors
+    from robcompose.train.metrics import evaluate_detections
+
+    gt_boxes = [[10, 10, 20, 20], [50, 50, 40, 20], [10, 60, 20, 20]]
+    coco = {
+        "images": [{"id": 1, "width": 100, "height": 100}],
+        "annotations": [
+            {"id": i + 1, "image_id": 1, "category_id": 1, "bbox": b, "area": b[2] * b[3]}
+            for i, b in enumerate(gt_boxes)
+        ],
+        "categories": [{"id": 1, "name": "sphero"}],
+    }
+    dets = [
+        {"image_id": 1, "category_id": 1, "bbox": [80, 5, 10, 10], "score": 0.99},  # FP
+        # centre (20, 20) -> (22, 19), width x 1.2: dx 2, dy -1
+        {"image_id": 1, "category_id": 1, "bbox": [10, 9, 24, 20], "score": 0.9},
+        # centre (70, 60) -> (73, 60), width x 1.2: dx 3, dy 0
+        {"image_id": 1, "category_id": 1, "bbox": [49, 50, 48, 20], "score": 0.8},
+        # centre (20, 70) -> (20, 72), width x 1.2: dx 0, dy 2
+        {"image_id": 1, "category_id": 1, "bbox": [8, 62, 24, 20], "score": 0.7},
+    ]
+    result = evaluate_detections(coco, dets)
+    err = centre_errors(coco, dets, result)["sphero"]
+    assert err["count"] == 3
+    assert err["median_dx_px"] == pytest.approx(2.0)
+    assert err["median_dy_px"] == pytest.approx(0.0)
+    assert err["width_ratio_median"] == pytest.approx(1.2)
+    assert err["height_ratio_median"] == pytest.approx(1.0)
+    assert err["size_ratio_median"] == pytest.approx(1.2**0.5)
+    assert err["median_px"] == pytest.approx(5**0.5)  # of sqrt(5), 3, 2
+    assert err["median_fraction"] == pytest.approx(0.1)  # of sqrt(5)/20, 3/40, 2/20
+    empty = centre_errors(coco, dets[:1], evaluate_detections(coco, dets[:1]))["sphero"]
+    assert empty["count"] == 0
+    assert empty["median_px"] is None

@@ -542,8 +542,11 @@ def category_ids_by_name(
     by_name = {str(c["name"]): int(c["id"]) for c in dataset_categories}
     unknown = sorted(set(by_name) - set(model_categories))
     if unknown:
+        named = ", ".join(unknown[:8]) + (
+            f" and {len(unknown) - 8} more" if len(unknown) > 8 else ""
+        )
         raise InputError(
-            f"robot types {', '.join(unknown)} are not known to the model "
+            f"robot types {named} are not known to the model "
             f"(it detects {', '.join(model_categories)})",
             where=where,
         )
@@ -612,25 +615,49 @@ def evaluate_stage1(
 def centre_errors(
     coco: dict[str, Any], detections: Sequence[dict[str, Any]], result: Any
 ) -> dict[str, dict[str, float | None]]:
-    """Per type, how far the true positives' box centres (IoU >= 0.5) are from the truth:
-    median and 90th percentile in pixels and as a fraction of the true box's longest side
-    (what stage 2's box jitter must cover)."""
+    """Per type, how the true positives' boxes (IoU >= 0.5) differ from the truth: the
+    centre error (median and 90th percentile, pixels and fraction of the true box's longest
+    side: what stage 2's box jitter must cover), its systematic part (median signed centre
+    shift ``median_dx_px``/``median_dy_px``, x right, y down) and the size bias (median
+    ratio detected / true of width, height and sqrt(area): 1.0 is unbiased, above 1 loose
+    boxes). ``count``: the true positives measured (all values None when there are none)."""
     anns = coco["annotations"]
     out: dict[str, dict[str, float | None]] = {}
     for curve in result.curves:
-        px, frac = [], []
+        rows = []
         for det_id, gt in zip(curve.detection_ids, curve.matched_gt, strict=True):
             if gt < 0:
                 continue
             d, a = detections[int(det_id) - 1]["bbox"], anns[int(gt)]["bbox"]
-            err = math.hypot(d[0] + d[2] / 2 - a[0] - a[2] / 2, d[1] + d[3] / 2 - a[1] - a[3] / 2)
-            px.append(err)
-            frac.append(err / max(a[2], a[3]))
+            dx = d[0] + d[2] / 2 - a[0] - a[2] / 2
+            dy = d[1] + d[3] / 2 - a[1] - a[3] / 2
+            rows.append(
+                (
+                    math.hypot(dx, dy),
+                    math.hypot(dx, dy) / max(a[2], a[3]),
+                    dx,
+                    dy,
+                    d[2] / a[2],
+                    d[3] / a[3],
+                    math.sqrt(d[2] * d[3] / (a[2] * a[3])),
+                )
+            )
+        arr = np.asarray(rows, np.float64).reshape(-1, 7)
+
+        def stat(col: int, q: float = 50.0, arr: np.ndarray = arr) -> float | None:
+            return float(np.percentile(arr[:, col], q)) if len(arr) else None
+
         out[curve.name] = {
-            "median_px": float(np.median(px)) if px else None,
-            "p90_px": float(np.percentile(px, 90)) if px else None,
-            "median_fraction": float(np.median(frac)) if frac else None,
-            "p90_fraction": float(np.percentile(frac, 90)) if frac else None,
+            "count": float(len(arr)),
+            "median_px": stat(0),
+            "p90_px": stat(0, 90),
+            "median_fraction": stat(1),
+            "p90_fraction": stat(1, 90),
+            "median_dx_px": stat(2),
+            "median_dy_px": stat(3),
+            "width_ratio_median": stat(4),
+            "height_ratio_median": stat(5),
+            "size_ratio_median": stat(6),
         }
     return out
 

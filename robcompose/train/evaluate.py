@@ -413,6 +413,16 @@ def summary_lines(report: Mapping[str, Any]) -> str:
                 f"  {name}: AP@0.5 {_fmt(ap)}, AP@0.3 {_fmt(report['ap_iou30'].get(name))}, "
                 f"{report['num_gt'][name]} robots"
             )
+            err = (report.get("centre_error") or {}).get(name) or {}
+            if err.get("count"):
+                lines.append(
+                    f"    boxes of the {int(err['count'])} true positives: centre error median "
+                    f"{_fmt(err['median_px'], '.1f')} px (p90 {_fmt(err['p90_px'], '.1f')}), "
+                    f"shift dx {_fmt(err['median_dx_px'], '+.1f')} dy "
+                    f"{_fmt(err['median_dy_px'], '+.1f')} px, size detected/true w "
+                    f"{_fmt(err['width_ratio_median'], '.2f')} h "
+                    f"{_fmt(err['height_ratio_median'], '.2f')}"
+                )
     elif report["stage"] == "stage2":
         lines.append(
             f"stage 2 {report['type']}: identity accuracy "
