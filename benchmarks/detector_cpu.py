@@ -34,6 +34,7 @@ import numpy as np
 import yaml
 
 import robcompose.train  # noqa: F401  (keeps albumentations offline)
+from robcompose.dataset import image_path
 from robcompose.images import read_image, write_image
 from robcompose.pipeline import generate
 from robcompose.recipe import load_recipe
@@ -209,7 +210,7 @@ def make_test_world(work: Path, count: int, seed: int = 2027) -> tuple[Path, Pat
         a["category_id"] = new_id[a["category_id"]]
     images.mkdir(parents=True, exist_ok=True)
     for im in coco["images"]:
-        frame = relight(read_image(raw / "images" / im["file_name"]), rng)
+        frame = relight(read_image(image_path(raw, "test", im["file_name"])), rng)
         name = Path(im["file_name"]).name
         quality = int(rng.integers(70, 92))
         ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])

@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from robcompose.errors import RecipeError, RobcomposeError
+from robcompose.errors import RecipeError
 from robcompose.realism import BlendSpec, CameraSpec, DecoySpec, PhysicalSize, ShadowSpec
 from robcompose.schema import CountRange, Fraction, Name, PositiveRange
 from robcompose.schema import RecipeModel as _Model
@@ -102,6 +102,12 @@ class Recipe(_Model):
         "local",
         description="What runs the shards: local processes or Ray tasks (--executor"
         " overrides; not recorded in the manifest, the dataset does not depend on it).",
+    )
+    background_cache_mb: float = Field(
+        256.0,
+        ge=0,
+        description="Per-worker budget of decoded backgrounds kept for reuse, MiB"
+        " (--background-cache overrides; not recorded, the dataset does not depend on it).",
     )
     max_truncated_fraction: Fraction = Field(
         1.0,
@@ -184,7 +190,9 @@ class Recipe(_Model):
         omitted, so recipes that use none of them record exactly what they did before."""
         from robcompose.realism import strip_default_options
 
-        return strip_default_options(self.model_dump(mode="json"))
+        # How a run is executed is no part of the dataset (run.json records the same).
+        data = self.model_dump(mode="json", exclude={"background_cache_mb"})
+        return strip_default_options(data)
 
 
 def _recipe_error(exc: ValidationError, source: str | Path | None) -> RecipeError:
@@ -210,8 +218,11 @@ def parse_recipe(data: Any, *, source: str | Path | None = None) -> Recipe:
     try:
         return Recipe.model_validate(dict(data))
     except ValidationError as exc:
-        raise _recipe_error(exc, source) from exc
-    except RobcomposeError:
+        error = _recipe_error(exc, source)
+        error.in_recipe = True
+        raise error from exc
+    except RecipeError as exc:  # the cross-field checks name recipe fields too
+        exc.in_recipe = True
         raise
 
 

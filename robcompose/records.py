@@ -9,9 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
-CropMethod = Literal["auto", "manual"]
+CropMethod = Literal["auto", "manual", "imported"]
+CROP_METHODS = ("auto", "manual", "imported")
 Box = tuple[float, float, float, float]
 
 
@@ -34,7 +36,9 @@ class CropRecord:
     ``source_box`` is the crop's box in the *source frame* before alignment and
     ``source_heading_deg`` the heading the robot had there, so the unrotated crop can be
     reproduced. ``file`` is relative to the library folder; ``width``/``height`` are the
-    aligned PNG's size in pixels.
+    aligned PNG's size in pixels. ``provenance`` says where an ``imported`` crop came from
+    (``format``, ``file``, ``row`` or ``annotation_id``); empty for the croppers' own crops
+    and then not written.
     """
 
     id: str
@@ -49,23 +53,27 @@ class CropRecord:
     source_heading_deg: float
     mask_threshold: float | None = None
     tags: Mapping[str, str] = field(default_factory=dict)
+    provenance: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("id", "robot_type", "identity", "file"):
             if not getattr(self, name):
                 raise ValueError(f"CropRecord.{name} must be non-empty")
-        if self.method not in ("auto", "manual"):
-            raise ValueError(f"CropRecord.method must be 'auto' or 'manual', got {self.method!r}")
+        if self.method not in CROP_METHODS:
+            raise ValueError(
+                f"CropRecord.method must be one of {', '.join(CROP_METHODS)}, got {self.method!r}"
+            )
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"CropRecord size must be positive, got {self.width}x{self.height}")
         _check_box("CropRecord.source_box", self.source_box)
         _check_heading("CropRecord.source_heading_deg", self.source_heading_deg)
         object.__setattr__(self, "source_box", tuple(float(v) for v in self.source_box))
         object.__setattr__(self, "tags", dict(sorted(self.tags.items())))
+        object.__setattr__(self, "provenance", dict(sorted(self.provenance.items())))
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (keys as on disk in the library index)."""
-        return {
+        data: dict[str, Any] = {
             "id": self.id,
             "robot_type": self.robot_type,
             "identity": self.identity,
@@ -79,6 +87,9 @@ class CropRecord:
             "mask_threshold": self.mask_threshold,
             "tags": dict(self.tags),
         }
+        if self.provenance:
+            data["provenance"] = dict(self.provenance)
+        return data
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> CropRecord:
@@ -98,6 +109,7 @@ class CropRecord:
                 None if data.get("mask_threshold") is None else float(data["mask_threshold"])
             ),
             tags={str(k): str(v) for k, v in dict(data.get("tags", {})).items()},
+            provenance={str(k): str(v) for k, v in dict(data.get("provenance", {})).items()},
         )
 
 
@@ -147,8 +159,9 @@ class Sample:
     """One composited frame and its labels.
 
     ``index`` is the image's position in the run (0-based; what its generators derive
-    from); ``file_name`` is relative to the dataset's ``images/`` folder
-    (``train/000007.jpg``); ``background`` names the background source and file.
+    from); ``file_name`` is the frame's bare name (``000007.jpg``), the frame lying in
+    ``DATASET/images/<split>/`` (:func:`robcompose.dataset.image_path`); ``background``
+    names the background source and file.
     """
 
     index: int
@@ -165,3 +178,5 @@ class Sample:
             raise ValueError(f"Sample.index must be >= 0, got {self.index}")
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"Sample size must be positive, got {self.width}x{self.height}")
+        if not self.file_name or Path(self.file_name).name != self.file_name:
+            raise ValueError(f"Sample.file_name must be a bare file name, got {self.file_name!r}")

@@ -13,16 +13,10 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
+from robcompose.dataset import MANIFEST_FORMAT, DatasetInfo, annotation_file, image_path
 from robcompose.errors import InputError
 from robcompose.export import get_exporter
-from robcompose.export.base import DatasetInfo
-from robcompose.export.coco import (
-    MANIFEST_FORMAT,
-    COCOExporter,
-    annotation_file,
-    iter_samples,
-    read_dataset,
-)
+from robcompose.export.coco import COCOExporter, iter_samples, read_dataset
 from robcompose.geometry import mask_to_box
 from robcompose.records import Instance, Sample
 
@@ -70,7 +64,7 @@ def _samples() -> list[Sample]:
             Sample(
                 index=i,
                 split=split,
-                file_name=f"{split}/{i:06d}.jpg",
+                file_name=f"{i:06d}.jpg",
                 width=W,
                 height=H,
                 background_source="lab",
@@ -117,6 +111,9 @@ def test_fields_and_ids(tmp_path: Path) -> None:
     train = json.loads(annotation_file(tmp_path, "train").read_text())
     val = json.loads(annotation_file(tmp_path, "val").read_text())
     assert [im["id"] for im in train["images"]] == [1, 2, 3, 5]
+    # The COCO 2017 layout: bare names, the split's frames in images/<split>/.
+    assert [im["file_name"] for im in val["images"]] == ["000003.jpg"]
+    assert image_path(tmp_path, "val", "000003.jpg") == tmp_path / "images" / "val" / "000003.jpg"
     assert [im["id"] for im in val["images"]] == [4]
     ids = [a["id"] for a in train["annotations"]] + [a["id"] for a in val["annotations"]]
     assert sorted(ids) == list(range(1, len(ids) + 1))
@@ -130,7 +127,10 @@ def test_fields_and_ids(tmp_path: Path) -> None:
         {"size": ann["segmentation"]["size"], "counts": ann["segmentation"]["counts"].encode()}
     )
     assert ann["area"] == int(m.sum())
-    assert ann["bbox"] == list(mask_to_box(m) or ())
+    # The tight box measured on the pixels (not with the mask_to_box the exporter used).
+    ys, xs = np.nonzero(m)
+    tight = [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1)]
+    assert ann["bbox"] == [*tight, float(ys.max() - ys.min() + 1)]
 
 
 def test_byte_identical(tmp_path: Path) -> None:
@@ -176,6 +176,18 @@ def test_not_a_dataset(tmp_path: Path) -> None:
         read_dataset(tmp_path)
     with pytest.raises(InputError, match="not found"):
         read_dataset(tmp_path / "missing")
+
+
+def test_file_name_with_a_folder_is_refused(tmp_path: Path) -> None:
+    """The layout of earlier robcompose versions (``train/000000.jpg``) is named, not
+    followed into ``images/train/train/``."""
+    _write(tmp_path, _samples())
+    path = annotation_file(tmp_path, "train")
+    data = json.loads(path.read_text())
+    data["images"][0]["file_name"] = "train/000000.jpg"
+    path.write_text(json.dumps(data))
+    with pytest.raises(InputError, match=r"instances_train\.json.*not a bare file name"):
+        list(iter_samples(tmp_path))
 
 
 def test_missing_annotation_file(tmp_path: Path) -> None:

@@ -153,7 +153,9 @@ def test_a_tiny_net_learns_a_few_frames(tmp_path: Path) -> None:
         a["category_id"] = swap[a["category_id"]]
     swapped = tmp_path / "swapped.json"
     swapped.write_text(json.dumps(coco))
-    data = CocoDetection(None, "x", size=None, coco_file=swapped, images_root=root / "images")
+    data = CocoDetection(
+        None, "x", size=None, coco_file=swapped, images_root=root / "images" / "train"
+    )
     again, _ = evaluate_stage1(model, config, data)
     assert again["ap"] == report["ap"]
     # Names swapped instead (ids kept): every disc is now called a block; only the weak
@@ -161,7 +163,9 @@ def test_a_tiny_net_learns_a_few_frames(tmp_path: Path) -> None:
     for c in coco["categories"]:
         c["name"] = {"disc": "block", "block": "disc"}[c["name"]]
     swapped.write_text(json.dumps(coco))
-    data = CocoDetection(None, "x", size=None, coco_file=swapped, images_root=root / "images")
+    data = CocoDetection(
+        None, "x", size=None, coco_file=swapped, images_root=root / "images" / "train"
+    )
     wrong, _ = evaluate_stage1(model, config, data)
     assert wrong["map"] < report["map"] - 0.2
 
@@ -185,7 +189,14 @@ def test_a_file_with_robot_types_the_model_does_not_know_is_refused(
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(coco))
     code = main(
-        ["evaluate", str(tmp_path / "run"), "--coco", str(bad), "--images", str(root / "images")]
+        [
+            "evaluate",
+            str(tmp_path / "run"),
+            "--coco",
+            str(bad),
+            "--images",
+            str(root / "images" / "val"),
+        ]
     )
     err = capsys.readouterr().err
     assert code == 1
@@ -258,7 +269,9 @@ def test_evaluate_stage2_on_a_coco_file_reports_box_shift(
 ) -> None:
     root, run = _stage2_on_coco(tmp_path)
     coco = root / "annotations" / "instances_val.json"
-    code = main(["evaluate", str(run), "--coco", str(coco), "--images", str(root / "images")])
+    code = main(
+        ["evaluate", str(run), "--coco", str(coco), "--images", str(root / "images" / "val")]
+    )
     out = capsys.readouterr().out
     assert code == 0
     report = json.loads((run / "eval.json").read_text())
@@ -317,7 +330,7 @@ def test_two_stage_on_a_coco_file_through_the_cli(
             "--coco",
             str(other),
             "--images",
-            str(root / "images"),
+            str(root / "images" / "val"),
             "--stage2",
             f"disc={s2}",
             "--out",

@@ -23,8 +23,8 @@ from numpy.typing import NDArray
 from pydantic import ValidationError
 from torch.utils.data import Dataset
 
+from robcompose.dataset import MANIFEST_NAME, annotation_file, read_manifest, split_images_dir
 from robcompose.errors import InputError
-from robcompose.export.coco import MANIFEST_NAME, read_manifest
 from robcompose.export.stage2 import Stage2Options
 from robcompose.geometry import BoxFormat, convert_boxes, heading_to_bin
 from robcompose.images import read_image
@@ -54,7 +54,7 @@ def to_tensor(image_rgb: NDArray[np.uint8]) -> torch.Tensor:
 
 def load_coco(dataset_root: str | Path, split: str) -> dict[str, Any]:
     """The COCO dict of one split; InputError naming the file when missing or malformed."""
-    return load_coco_file(Path(dataset_root) / "annotations" / f"instances_{split}.json")
+    return load_coco_file(annotation_file(dataset_root, split))
 
 
 def load_coco_file(path: str | Path) -> dict[str, Any]:
@@ -101,12 +101,14 @@ class CocoDetection(Dataset[tuple[torch.Tensor, dict[str, torch.Tensor]]]):
         self.size = size
         self.transform = transform
         if coco_file is None:
-            self.coco_path = self.root / "annotations" / f"instances_{split}.json"
+            self.coco_path = annotation_file(self.root, split)
             self.coco = load_coco(self.root, split)
         else:
             self.coco_path = Path(coco_file)
             self.coco = load_coco_file(self.coco_path)
-        self.images_root = Path(images_root) if images_root is not None else self.root / "images"
+        self.images_root = (
+            Path(images_root) if images_root is not None else split_images_dir(self.root, split)
+        )
         self.images = sorted(self.coco["images"], key=lambda im: im["id"])
         cats = sorted(self.coco["categories"], key=lambda c: int(c["id"]))
         names = [str(c["name"]) for c in cats]

@@ -30,6 +30,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from robcompose.dataset import annotation_file
 from robcompose.errors import InputError, OutputError
 from robcompose.images import write_bytes_atomic
 from robcompose.train.augment import apply_stage2, stage1_transform, stage2_transform
@@ -711,7 +712,7 @@ def train_stage1(
     root = Path(dataset_root)
     val_file = None
     if opts.val_split is not None:
-        val_file = root / "annotations" / f"instances_{opts.val_split}.json"
+        val_file = annotation_file(root, opts.val_split)
     if arch == "centernet":
         frames: Any = CocoDetection(root, opts.train_split, size=None)
         if input_scale != 1.0:

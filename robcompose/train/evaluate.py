@@ -80,7 +80,7 @@ def frames_source(
             raise InputError("image folder not found", where=root)
         return CocoDetection(None, split, size=None, coco_file=coco_file, images_root=root)
     if dataset is None:
-        raise InputError("give a DATASET or --coco FILE", where="evaluate")
+        raise InputError("give a dataset or a coco_file", where="dataset")
     return CocoDetection(dataset, split, size=None)
 
 
