@@ -155,6 +155,59 @@ class Instance:
 
 
 @dataclass(frozen=True)
+class Prediction:
+    """One robot the two-stage localizer found in a frame (the counterpart of
+    :class:`Instance`, without mask).
+
+    ``bbox`` ``[x, y, w, h]`` in full-resolution frame pixels (pixel-corner frame,
+    CONVENTIONS.md); ``robot_type`` and its detector ``type_score`` (stage 1); ``identity``,
+    ``heading_deg`` (degrees in [0, 360), counter-clockwise on screen) and their scores from
+    the type's stage-2 network, all None for a type without one. ``score`` ranks the robot
+    for the two-stage mAP: ``type_score * identity_score``, or ``type_score`` alone.
+    """
+
+    bbox: Box
+    robot_type: str
+    type_score: float
+    identity: str | None = None
+    identity_score: float | None = None
+    heading_deg: float | None = None
+    heading_score: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_box("Prediction.bbox", self.bbox)
+        for name in ("type_score", "identity_score", "heading_score"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value <= 1.0:
+                raise ValueError(f"Prediction.{name} must be in [0, 1], got {value}")
+        if self.heading_deg is not None:
+            _check_heading("Prediction.heading_deg", self.heading_deg)
+        if (self.identity is None) != (self.identity_score is None):
+            raise ValueError("Prediction.identity and identity_score come together")
+
+    @property
+    def score(self) -> float:
+        if self.identity_score is None:
+            return self.type_score
+        return self.type_score * self.identity_score
+
+    def to_json(self) -> dict[str, Any]:
+        """The record of ``robcompose localize``'s results.jsonl (and of two-stage
+        evaluation): ``bbox``, ``type``, ``type_score``, ``identity``, ``identity_score``,
+        ``heading_deg``, ``heading_score``, ``score``."""
+        return {
+            "bbox": [float(v) for v in self.bbox],
+            "type": self.robot_type,
+            "type_score": self.type_score,
+            "identity": self.identity,
+            "identity_score": self.identity_score,
+            "heading_deg": self.heading_deg,
+            "heading_score": self.heading_score,
+            "score": self.score,
+        }
+
+
+@dataclass(frozen=True)
 class Sample:
     """One composited frame and its labels.
 

@@ -280,10 +280,12 @@ def test_localizer_maps_boxes_to_full_resolution_and_cuts_crops_there() -> None:
     assert detector.seen == [(3, 120, 160)]  # stage 1 ran at low resolution
     assert len(records) == 1
     r = records[0]
-    np.testing.assert_allclose(r["bbox"], [20.0, 20.0, 40.0, 20.0])
-    assert (r["type"], r["identity"]) == ("sphero", "b")
-    assert r["score"] == pytest.approx(0.8 * 0.75)
-    assert heading_difference(r["heading_deg"], 42.0) < 1e-3
+    np.testing.assert_allclose(r.bbox, [20.0, 20.0, 40.0, 20.0])
+    assert (r.robot_type, r.identity) == ("sphero", "b")
+    assert r.score == pytest.approx(0.8 * 0.75)
+    assert r.heading_deg is not None
+    assert heading_difference(r.heading_deg, 42.0) < 1e-3
+    assert r.to_json()["score"] == pytest.approx(0.8 * 0.75)
     assert set(latency) == {"stage1_ms", "stage2_ms", "total_ms"}
     # The crop: the 40x20 box centred on a black 40x40 square, resized to 32x32, RGB.
     crop = net.inputs[0][0].numpy().transpose(1, 2, 0)

@@ -165,7 +165,7 @@ def test_localizer_cuts_the_crops_of_the_export_its_network_was_trained_on(
     recording = _Recording(net)
     localizer.stage2["arrow"] = (recording, cfg)
     records, _ = localizer(np.ascontiguousarray(frame_bgr))
-    assert [r["bbox"] for r in records] == [a["bbox"] for a in arrows]
+    assert [list(r.bbox) for r in records] == [a["bbox"] for a in arrows]
     seen = (recording.inputs[0].numpy().transpose(0, 2, 3, 1) * 255).round().astype(np.uint8)
     stage2_rows = [
         json.loads(line)

@@ -431,11 +431,8 @@ def localize_command(
     """Two-stage inference: detect robots and types, then identity + heading at full
     resolution."""
     _require_train()
-    import json
-
-    from robcompose.images import read_image, write_bytes_atomic, write_image
     from robcompose.train.engine import pick_device
-    from robcompose.train.localize import Localizer, draw_records
+    from robcompose.train.localize import Localizer, localize_files
 
     localizer = Localizer.from_runs(
         stage1_run,
@@ -443,22 +440,9 @@ def localize_command(
         device=pick_device(device),
         score_threshold=score_threshold,
     )
-    frames = [read_image(p) for p in images]  # every input checked before any output
-    lines, totals = [], {"stage1_ms": 0.0, "stage2_ms": 0.0, "total_ms": 0.0}
-    for path, frame in zip(images, frames, strict=True):
-        robots, latency = localizer(frame)
-        lines.append(
-            json.dumps(
-                {"image": str(path), "robots": robots, "latency_ms": latency}, sort_keys=True
-            )
-        )
-        totals = {k: totals[k] + latency[k] for k in totals}
-        if draw_dir is not None:
-            draw_dir.mkdir(parents=True, exist_ok=True)
-            write_image(draw_dir / (path.stem + ".png"), draw_records(frame, robots))
-    write_bytes_atomic(out_path, ("\n".join(lines) + "\n").encode())
-    n = len(images)
+    run = localize_files(localizer, list(images), out_path, draw_dir=draw_dir)
+    ms = run.mean_ms
     click.echo(
-        f"{n} frames -> {out_path}; mean ms per frame: stage 1 {totals['stage1_ms'] / n:.1f}, "
-        f"stage 2 {totals['stage2_ms'] / n:.1f}, total {totals['total_ms'] / n:.1f}"
+        f"{run.frames} frames -> {run.out}; mean ms per frame: stage 1 {ms['stage1_ms']:.1f}, "
+        f"stage 2 {ms['stage2_ms']:.1f}, total {ms['total_ms']:.1f}"
     )

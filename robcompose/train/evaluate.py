@@ -384,7 +384,9 @@ def localize_split(
     for i in range(len(source)):
         path = source.image_path(i)
         robots, latency = localizer(read_image(path))
-        frames.append({"image": str(path), "robots": robots, "latency_ms": latency})
+        frames.append(
+            {"image": str(path), "robots": [r.to_json() for r in robots], "latency_ms": latency}
+        )
     return frames
 
 

@@ -18,17 +18,20 @@
 3. The type's stage-2 network gives identity and heading; the results merge into one record
    per robot.
 
-Record: ``{"bbox": [x, y, w, h] full-res pixels, "type", "type_score", "identity",
-"identity_score", "heading_deg", "heading_score", "score"}`` with ``score = type_score *
-identity_score`` (the ranking used for the two-stage mAP). A type without a stage-2 network
-gets ``identity``/``heading_deg`` null.
+Each robot is a :class:`~robcompose.records.Prediction`; its JSON form (``bbox``
+``[x, y, w, h]`` full-res pixels, ``type``, ``type_score``, ``identity``,
+``identity_score``, ``heading_deg``, ``heading_score``, ``score = type_score *
+identity_score``) is a robot of ``robcompose localize``'s results.jsonl
+(:func:`localize_files`). A type without a stage-2 network gets ``identity``/``heading_deg``
+null.
 """
 
 from __future__ import annotations
 
+import json
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +43,9 @@ from torch import nn
 
 from robcompose.errors import InputError
 from robcompose.export.stage2 import cut_square_crop, jitter_window
-from robcompose.geometry import heading_to_vector
+from robcompose.geometry import heading_to_vector, normalize_heading
+from robcompose.images import read_image, write_bytes_atomic, write_image
+from robcompose.records import Prediction
 from robcompose.train.datasets import to_tensor
 from robcompose.train.engine import detect, predict_stage2, stage1_tensor
 from robcompose.train.models import Stage1Config, Stage2Config, load_checkpoint
@@ -121,9 +126,7 @@ class Localizer:
         return cls(model.to(device), config, nets, **kwargs)
 
     @torch.no_grad()
-    def __call__(
-        self, frame_bgr: NDArray[np.uint8]
-    ) -> tuple[list[dict[str, Any]], dict[str, float]]:
+    def __call__(self, frame_bgr: NDArray[np.uint8]) -> tuple[list[Prediction], dict[str, float]]:
         """Robots of one BGR frame ``(H, W, 3)`` uint8 and the latency per stage (ms)."""
         rgb = np.ascontiguousarray(frame_bgr[..., ::-1])
         t0 = time.perf_counter()
@@ -131,61 +134,92 @@ class Localizer:
         det = detect(self.stage1, self.stage1_config, [tensor.to(self.device)], [scale])[0]
         t1 = time.perf_counter()
         keep = det["scores"] >= self.score_threshold
-        records: list[dict[str, Any]] = []
+        found: list[Prediction] = []
         by_type: dict[str, list[int]] = {}
         for box, label, score in zip(
             det["boxes"][keep], det["labels"][keep], det["scores"][keep], strict=True
         ):
             x0, y0, x1, y1 = (float(v) for v in box)
             robot_type = self.stage1_config.categories[int(label) - 1]
-            records.append(
-                {
-                    "bbox": [x0, y0, x1 - x0, y1 - y0],
-                    "type": robot_type,
-                    "type_score": float(score),
-                    "identity": None,
-                    "identity_score": None,
-                    "heading_deg": None,
-                    "heading_score": None,
-                    "score": float(score),
-                }
-            )
-            by_type.setdefault(robot_type, []).append(len(records) - 1)
+            found.append(Prediction((x0, y0, x1 - x0, y1 - y0), robot_type, min(1.0, float(score))))
+            by_type.setdefault(robot_type, []).append(len(found) - 1)
         for robot_type, idx in by_type.items():
             if robot_type not in self.stage2:
                 continue
             net, cfg = self.stage2[robot_type]
-            crops = [to_tensor(stage2_input(rgb, tuple(records[i]["bbox"]), cfg)) for i in idx]
+            crops = [to_tensor(stage2_input(rgb, found[i].bbox, cfg)) for i in idx]
             ident, iscore, heading, hconf = predict_stage2(
                 net, cfg, torch.stack(crops).to(self.device)
             )
             for j, i in enumerate(idx):
-                r = records[i]
-                r["identity"] = cfg.identities[int(ident[j])]
-                r["identity_score"] = float(iscore[j])
-                r["heading_deg"] = float(heading[j])
-                r["heading_score"] = float(hconf[j])
-                r["score"] = r["type_score"] * r["identity_score"]
+                found[i] = replace(
+                    found[i],
+                    identity=cfg.identities[int(ident[j])],
+                    identity_score=min(1.0, float(iscore[j])),
+                    heading_deg=float(normalize_heading(float(heading[j]))),
+                    heading_score=min(1.0, float(hconf[j])),
+                )
         t2 = time.perf_counter()
         latency = {
             "stage1_ms": 1000 * (t1 - t0),
             "stage2_ms": 1000 * (t2 - t1),
             "total_ms": 1000 * (t2 - t0),
         }
-        return records, latency
+        return found, latency
 
 
-def draw_records(frame_bgr: NDArray[np.uint8], records: list[dict[str, Any]]) -> NDArray[np.uint8]:
+@dataclass(frozen=True)
+class LocalizeRun:
+    """What :func:`localize_files` did: ``frames`` localized, results written to ``out``,
+    mean milliseconds per frame of stage 1, stage 2 and both."""
+
+    frames: int
+    out: Path
+    mean_ms: dict[str, float]
+
+
+def localize_files(
+    localizer: Localizer,
+    images: Sequence[Path],
+    out: Path,
+    *,
+    draw_dir: Path | None = None,
+) -> LocalizeRun:
+    """Localize every image file and write ``out`` (results.jsonl): one line per frame,
+    ``{"image", "robots": [Prediction JSON, ...], "latency_ms": {"stage1_ms", "stage2_ms",
+    "total_ms"}}``, written whole at the end (atomically). Every image is read before any
+    output is made, so a bad file stops the run with nothing written. ``draw_dir``: also
+    ``<stem>.png`` per frame with the robots drawn (:func:`draw_records`)."""
+    frames = [read_image(p) for p in images]
+    lines, totals = [], {"stage1_ms": 0.0, "stage2_ms": 0.0, "total_ms": 0.0}
+    for path, frame in zip(images, frames, strict=True):
+        robots, latency = localizer(frame)
+        record = {
+            "image": str(path),
+            "robots": [r.to_json() for r in robots],
+            "latency_ms": latency,
+        }
+        lines.append(json.dumps(record, sort_keys=True))
+        totals = {k: totals[k] + latency[k] for k in totals}
+        if draw_dir is not None:
+            draw_dir.mkdir(parents=True, exist_ok=True)
+            write_image(draw_dir / (path.stem + ".png"), draw_records(frame, robots))
+    write_bytes_atomic(out, ("\n".join(lines) + "\n").encode())
+    n = max(1, len(images))
+    return LocalizeRun(len(images), out, {k: v / n for k, v in totals.items()})
+
+
+def draw_records(frame_bgr: NDArray[np.uint8], robots: Sequence[Prediction]) -> NDArray[np.uint8]:
     """A copy of the frame with boxes, ``type/identity`` and a heading arrow per robot."""
     out = frame_bgr.copy()
-    for r in records:
-        x, y, w, h = r["bbox"]
+    for r in robots:
+        x, y, w, h = r.bbox
         p0, p1 = (round(x), round(y)), (round(x + w), round(y + h))
         cv2.rectangle(out, p0, p1, (0, 255, 0), 2)
-        label = r["type"] if r["identity"] is None else f"{r['type']}/{r['identity']}"
+        label = r.robot_type if r.identity is None else f"{r.robot_type}/{r.identity}"
         cv2.putText(
             out,
-            f"{label} {r['score']:.2f}",
+            f"{label} {r.score:.2f}",
             (p0[0], max(p0[1] - 4, 10)),
             cv2.FONT_HERSHEY_SIMPLEX,
             0.45,
@@ -193,9 +227,9 @@ def draw_records(frame_bgr: NDArray[np.uint8], records: list[dict[str, Any]]) ->
             1,
             cv2.LINE_AA,
         )
-        if r["heading_deg"] is not None:
+        if r.heading_deg is not None:
             c = np.array([x + w / 2, y + h / 2])
-            tip = c + heading_to_vector(r["heading_deg"]) * max(w, h) * 0.6
+            tip = c + heading_to_vector(r.heading_deg) * max(w, h) * 0.6
             cv2.arrowedLine(
                 out,
                 (round(c[0]), round(c[1])),
