@@ -421,3 +421,21 @@ def test_centre_errors_measure_shift_and_size_bias_of_true_positives() -> None:
     empty = centre_errors(coco, dets[:1], evaluate_detections(coco, dets[:1]))["sphero"]
     assert empty["count"] == 0
     assert empty["median_px"] is None
+
+
+def test_seeded_torch_leaves_the_global_generators_as_they_were() -> None:
+    """Draws inside are the seed's; the caller's generator state comes back unchanged (CPU
+    here; CUDA devices are forked the same way when present)."""
+    from robcompose.train.engine import seeded_torch
+
+    torch.manual_seed(123)
+    before = torch.get_rng_state().clone()
+    with seeded_torch(7):
+        a = torch.rand(3)
+    with seeded_torch(7):
+        b = torch.rand(3)
+    assert torch.equal(a, b)
+    assert torch.equal(torch.get_rng_state(), before)
+    after = torch.rand(3)
+    torch.manual_seed(123)
+    assert torch.equal(after, torch.rand(3))  # the caller's stream goes on where it was

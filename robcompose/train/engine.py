@@ -95,6 +95,18 @@ class TrainOptions:
     used / ``max_minutes``."""
 
 
+@contextlib.contextmanager
+def seeded_torch(seed: int) -> Iterator[None]:
+    """Seed torch's global generators for the block and put them back after it: the CPU
+    generator and every CUDA device's (``torch.manual_seed`` seeds all of them, so forking
+    only the CPU one, as before, left a GPU run's caller with its CUDA generator reseeded).
+    torchvision's detectors initialise from the global generators, hence the block."""
+    devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
+    with torch.random.fork_rng(devices=devices):
+        torch.manual_seed(seed)
+        yield
+
+
 def pick_device(name: str | None) -> str:
     """``name`` or CUDA when present, else CPU."""
     if name:
@@ -470,8 +482,7 @@ def train_stage2(
             "scale_jitter": scale_jitter,
         },
     )
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(opts.seed)  # scoped: init + dropout of this run only
+    with seeded_torch(opts.seed):  # scoped: init + dropout of this run only
         model = build_stage2(config, weights).to(opts.device)
         optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
         loader = _loader(train_set, opts)
@@ -785,8 +796,7 @@ def train_stage1(
         return _run_stage1(
             model, config, optimizer, loader, opts, out, batch_loss, val_set, on_epoch
         )
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(opts.seed)  # scoped: torchvision's SSD initialises from it
+    with seeded_torch(opts.seed):  # scoped: torchvision's SSD initialises from it
         model = build_stage1(config, weights).to(opts.device)
         optimizer = torch.optim.RMSprop(
             model.parameters(), lr=opts.lr, alpha=0.9, momentum=0.9, eps=1.0
