@@ -5,23 +5,29 @@ Layout::
     LIBRARY/
       index.jsonl            one CropRecord per line, sorted by id
       crops/<id>.png         BGRA crops, aligned (front along +x), cut to the robot's box
+      edits.jsonl            append-only edit log: tombstones, reviewed marks, undo
+      history/<id>.<n>.png   the PNG a crop had before edit n changed it (for undo)
 
 The croppers only append: :meth:`CropLibrary.add` never touches an existing crop. Changing
-or removing crops (``crop align``, ``--replace``) are separate, explicit calls.
+or removing crops (``crop align``, ``--replace``) are separate, explicit calls. Deleting
+from the workbench is a tombstone (:meth:`CropLibrary.delete`, :mod:`robcompose.crops.edits`):
+the record and PNG stay, every reader (``records``, ``select``, ``get``) skips the crop.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from collections import Counter
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from robcompose.crops.edits import EditLog, describe
 from robcompose.errors import LibraryError
 from robcompose.images import Image, encode_image, read_image, write_bytes_atomic
 from robcompose.records import Box, CropMethod, CropRecord
@@ -48,6 +54,9 @@ class NewCrop:
 
 class CropLibrary:
     """A crop library folder. Construct with :meth:`open` or :func:`load_library`."""
+
+    _edit_log: EditLog | None = None  # read on first use (robcompose.crops.edits)
+    _group: dict[str, Any] | None = None  # the open change_group's before records, backups
 
     def __init__(self, root: Path, records: Sequence[CropRecord]) -> None:
         self.root = root
@@ -80,13 +89,16 @@ class CropLibrary:
 
     @property
     def records(self) -> tuple[CropRecord, ...]:
-        """All records, sorted by id."""
-        return tuple(self._records[k] for k in sorted(self._records))
+        """All records not deleted (tombstoned), sorted by id."""
+        deleted = self._state()[0]
+        return tuple(self._records[k] for k in sorted(self._records) if k not in deleted)
 
     def __len__(self) -> int:
-        return len(self._records)
+        return len(self.records)
 
     def get(self, crop_id: str) -> CropRecord:
+        if crop_id in self._state()[0]:
+            raise LibraryError(f"crop {crop_id!r} is deleted (undo or restore it)", where=self.root)
         try:
             return self._records[crop_id]
         except KeyError:
@@ -113,6 +125,19 @@ class CropLibrary:
             if (robot_type is None or r.robot_type == robot_type)
             and (identity is None or r.identity == identity)
         )
+
+    def same_robot(
+        self, source_frame: str, source_box: Box, *, min_iou: float = 0.7
+    ) -> CropRecord | None:
+        """A live crop of the same robot: cut from the same frame file (paths compared
+        resolved) with a box overlapping ``source_box`` by IoU >= ``min_iou``; else None.
+        Saving it again would count that frame twice."""
+        target = Path(source_frame).resolve()
+        for record in self.records:
+            same_frame = Path(record.source_frame).resolve() == target
+            if same_frame and _box_iou(record.source_box, source_box) >= min_iou:
+                return record
+        return None
 
     def summary(self) -> dict[str, Any]:
         """Counts per type, per (type, identity), per tag ``key=value`` and per method."""
@@ -178,10 +203,18 @@ class CropLibrary:
             changes.setdefault("width", int(rgba.shape[1]))
             changes.setdefault("height", int(rgba.shape[0]))
         new = replace(old, **changes)
-        if rgba is not None:
-            write_bytes_atomic(self.path_of(new), encode_image(np.ascontiguousarray(rgba), ".png"))
-        self._records[crop_id] = new
-        self._write_index()
+        with self.change_group("change") as group:
+            if crop_id not in group["before"]:
+                group["before"][crop_id] = old.to_json()
+            if rgba is not None and crop_id not in group["backups"]:
+                backup = self._edits().backup_name(crop_id)
+                write_bytes_atomic(self.root / backup, self.path_of(old).read_bytes())
+                group["backups"][crop_id] = backup
+            if rgba is not None:
+                data = encode_image(np.ascontiguousarray(rgba), ".png")
+                write_bytes_atomic(self.path_of(new), data)
+            self._records[crop_id] = new
+            self._write_index()
         return new
 
     def remove(self, crop_ids: Iterable[str]) -> None:
@@ -202,8 +235,121 @@ class CropLibrary:
         )
         return f"{stem}{n:05d}"
 
+    # -- edits: tombstones, reviewed marks, undo (robcompose.crops.edits) -------------------
+
+    def _edits(self) -> EditLog:
+        if self._edit_log is None:
+            self._edit_log = EditLog.read(self.root)
+        return self._edit_log
+
+    def _state(self) -> tuple[set[str], set[str]]:
+        return self._edits().state()
+
+    def deleted_records(self) -> tuple[CropRecord, ...]:
+        """The tombstoned crops, sorted by id (their records and PNGs are kept)."""
+        deleted = self._state()[0]
+        return tuple(self._records[k] for k in sorted(deleted) if k in self._records)
+
+    def reviewed_ids(self) -> set[str]:
+        """Ids of live crops whose heading the user marked as checked."""
+        return self._state()[1] & set(self._records)
+
+    def _live_ids(self, crop_ids: Iterable[str]) -> list[str]:
+        ids = sorted(set(crop_ids))
+        for i in ids:
+            self.get(i)
+        return ids
+
+    def delete(self, crop_ids: Iterable[str]) -> int:
+        """Tombstone crops (undoable; nothing is removed from disk). Returns how many."""
+        ids = self._live_ids(crop_ids)
+        if ids:
+            self._edits().append("delete", ids=ids)
+        return len(ids)
+
+    def restore(self, crop_ids: Iterable[str]) -> int:
+        """Bring tombstoned crops back. Returns how many."""
+        deleted = self._state()[0]
+        ids = sorted(set(crop_ids))
+        for i in ids:
+            if i not in deleted:
+                raise LibraryError(f"crop {i!r} is not deleted", where=self.root)
+        if ids:
+            self._edits().append("restore", ids=ids)
+        return len(ids)
+
+    def mark_reviewed(self, crop_ids: Iterable[str], reviewed: bool = True) -> int:
+        """Set or clear the reviewed mark of crops. Returns how many."""
+        ids = self._live_ids(crop_ids)
+        if ids:
+            self._edits().append("review", ids=ids, reviewed=bool(reviewed))
+        return len(ids)
+
+    def retag(
+        self,
+        crop_ids: Iterable[str],
+        add: Mapping[str, str] | None = None,
+        remove: Iterable[str] = (),
+    ) -> list[CropRecord]:
+        """Set the tags ``add`` and drop the tag keys ``remove`` on crops (one undo step)."""
+        drop = set(remove)
+        out = []
+        with self.change_group("retag"):
+            for i in self._live_ids(crop_ids):
+                tags = {k: v for k, v in self.get(i).tags.items() if k not in drop}
+                out.append(self.update(i, tags={**tags, **dict(add or {})}))
+        return out
+
+    @contextlib.contextmanager
+    def change_group(self, label: str) -> Iterator[dict[str, Any]]:
+        """Make every :meth:`update` inside one undo step (one ``update`` log line)."""
+        if self._group is not None:
+            yield self._group
+            return
+        self._group = {"label": label, "before": {}, "backups": {}}
+        try:
+            yield self._group
+        finally:
+            group, self._group = self._group, None
+            if group["before"]:
+                self._edits().append(
+                    "update",
+                    label=group["label"],
+                    before=[group["before"][k] for k in sorted(group["before"])],
+                    backups=dict(sorted(group["backups"].items())),
+                )
+
+    def undo_description(self) -> str | None:
+        """What :meth:`undo` would revert (None when nothing can be undone)."""
+        line = self._edits().last_undoable()
+        return None if line is None else describe(line)
+
+    def undo(self) -> str | None:
+        """Revert the newest edit not yet undone; returns its description (None: nothing).
+
+        Deletions, restores and reviewed marks revert by the ``undo`` line alone; a change
+        writes the records and PNGs it replaced back.
+        """
+        log = self._edits()
+        line = log.last_undoable()
+        if line is None:
+            return None
+        if line["op"] == "update":
+            for data in line["before"]:
+                record = CropRecord.from_json(data)
+                backup = line["backups"].get(record.id)
+                if backup is not None:
+                    write_bytes_atomic(self.path_of(record), (self.root / backup).read_bytes())
+                self._records[record.id] = record
+            self._write_index()
+        log.append("undo", edit=line["seq"])
+        return describe(line)
+
     def _write_index(self) -> None:
-        lines = [json.dumps(r.to_json(), sort_keys=True) for r in self.records]
+        # Every record, tombstoned ones included: deletion lives in the edit log.
+        lines = [
+            json.dumps(self._records[k].to_json(), sort_keys=True) for k in sorted(self._records)
+        ]
         write_bytes_atomic(self.root / INDEX_NAME, ("\n".join(lines) + "\n").encode("utf-8"))
 
 
@@ -220,6 +366,14 @@ def _read_index(index: Path) -> Iterable[CropRecord]:
             raise LibraryError(f"duplicate crop id {record.id!r}", where=f"{index}:{lineno}")
         seen.add(record.id)
         yield record
+
+
+def _box_iou(a: Box, b: Box) -> float:
+    """Intersection over union of two ``[x, y, w, h]`` boxes (0 when both are empty)."""
+    w = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    h = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    union = a[2] * a[3] + b[2] * b[3] - w * h
+    return w * h / union if union > 0 else 0.0
 
 
 def load_library(path: str | Path) -> CropLibrary:
