@@ -132,3 +132,18 @@ def test_bad_edit_log_names_the_line(tmp_path: Path) -> None:
     (root / "edits.jsonl").write_text('{"seq": 0, "op": "delete", "ids": []}\n{"seq": 5}\n')
     with pytest.raises(LibraryError, match=r"edits\.jsonl:2"):
         len(load_library(root))
+
+
+def test_one_step_realigns_and_marks_reviewed_and_is_undone_whole(tmp_path: Path) -> None:
+    root = make_library(tmp_path / "lib")
+    lib = load_library(root)
+    ids = [r.id for r in lib.select("arrow")]
+    with lib.change_group("align"):
+        for i in ids:
+            realign_crop(lib, i, 90.0)
+        lib.mark_reviewed(ids)
+    assert load_library(root).reviewed_ids() == set(ids)
+    assert load_library(root).undo() == "reviewed mark on 4 crops and align of 4 crops"
+    after = load_library(root)
+    assert after.reviewed_ids() == set()
+    assert all(after.get(i).source_heading_deg == 0.0 for i in ids)

@@ -11,6 +11,9 @@ its PNG; a tombstone line hides it. Every line has a ``seq`` (0, 1, ...) and an 
   those records and PNGs back;
 - ``undo`` with ``edit`` (the ``seq`` it reverts).
 
+Lines written together (a re-alignment that also marks the crops reviewed) carry the same
+``step`` (the ``seq`` of the step's first line); Undo reverts a whole step.
+
 The state (which crops are deleted, which reviewed) is the replay of the not-undone lines in
 order. This module only reads and writes the log; :class:`robcompose.crops.CropLibrary`
 applies it.
@@ -82,13 +85,15 @@ class EditLog:
                 reviewed -= ids
         return deleted, reviewed
 
-    def last_undoable(self) -> dict[str, Any] | None:
-        """The newest line that is neither an undo nor undone (what Undo reverts)."""
+    def last_step(self) -> list[dict[str, Any]]:
+        """The lines of the newest step with lines neither undos nor undone (what Undo
+        reverts), oldest first; empty when nothing can be undone."""
         undone = self.undone()
-        for line in reversed(self.lines):
-            if line["op"] != "undo" and line["seq"] not in undone:
-                return line
-        return None
+        live = [ln for ln in self.lines if ln["op"] != "undo" and ln["seq"] not in undone]
+        if not live:
+            return []
+        step = live[-1].get("step", live[-1]["seq"])
+        return [ln for ln in live if ln.get("step", ln["seq"]) == step]
 
     # -- writing ---------------------------------------------------------------------------
 

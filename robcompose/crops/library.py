@@ -264,7 +264,7 @@ class CropLibrary:
         """Tombstone crops (undoable; nothing is removed from disk). Returns how many."""
         ids = self._live_ids(crop_ids)
         if ids:
-            self._edits().append("delete", ids=ids)
+            self._append("delete", ids=ids)
         return len(ids)
 
     def restore(self, crop_ids: Iterable[str]) -> int:
@@ -275,14 +275,14 @@ class CropLibrary:
             if i not in deleted:
                 raise LibraryError(f"crop {i!r} is not deleted", where=self.root)
         if ids:
-            self._edits().append("restore", ids=ids)
+            self._append("restore", ids=ids)
         return len(ids)
 
     def mark_reviewed(self, crop_ids: Iterable[str], reviewed: bool = True) -> int:
         """Set or clear the reviewed mark of crops. Returns how many."""
         ids = self._live_ids(crop_ids)
         if ids:
-            self._edits().append("review", ids=ids, reviewed=bool(reviewed))
+            self._append("review", ids=ids, reviewed=bool(reviewed))
         return len(ids)
 
     def retag(
@@ -302,48 +302,63 @@ class CropLibrary:
 
     @contextlib.contextmanager
     def change_group(self, label: str) -> Iterator[dict[str, Any]]:
-        """Make every :meth:`update` inside one undo step (one ``update`` log line)."""
+        """Make every edit inside one undo step (the :meth:`update` calls one log line)."""
         if self._group is not None:
             yield self._group
             return
-        self._group = {"label": label, "before": {}, "backups": {}}
+        self._group = {
+            "label": label,
+            "before": {},
+            "backups": {},
+            "step": len(self._edits().lines),
+        }
         try:
             yield self._group
         finally:
             group, self._group = self._group, None
             if group["before"]:
-                self._edits().append(
+                self._append(
                     "update",
                     label=group["label"],
                     before=[group["before"][k] for k in sorted(group["before"])],
                     backups=dict(sorted(group["backups"].items())),
+                    step=group["step"],
                 )
+
+    def _append(self, op: str, **fields: Any) -> None:
+        """One edit-log line; inside :meth:`change_group` it joins the group's undo step."""
+        if self._group is not None:
+            fields["step"] = self._group["step"]
+        self._edits().append(op, **fields)
 
     def undo_description(self) -> str | None:
         """What :meth:`undo` would revert (None when nothing can be undone)."""
-        line = self._edits().last_undoable()
-        return None if line is None else describe(line)
+        lines = self._edits().last_step()
+        return " and ".join(describe(line) for line in lines) if lines else None
 
     def undo(self) -> str | None:
-        """Revert the newest edit not yet undone; returns its description (None: nothing).
+        """Revert the newest edit step not yet undone; returns its description (None:
+        nothing to undo).
 
-        Deletions, restores and reviewed marks revert by the ``undo`` line alone; a change
+        Deletions, restores and reviewed marks revert by ``undo`` lines alone; a change
         writes the records and PNGs it replaced back.
         """
         log = self._edits()
-        line = log.last_undoable()
-        if line is None:
+        lines = log.last_step()
+        if not lines:
             return None
-        if line["op"] == "update":
-            for data in line["before"]:
-                record = CropRecord.from_json(data)
-                backup = line["backups"].get(record.id)
-                if backup is not None:
-                    write_bytes_atomic(self.path_of(record), (self.root / backup).read_bytes())
-                self._records[record.id] = record
-            self._write_index()
-        log.append("undo", edit=line["seq"])
-        return describe(line)
+        for line in reversed(lines):
+            if line["op"] == "update":
+                for data in line["before"]:
+                    record = CropRecord.from_json(data)
+                    backup = line["backups"].get(record.id)
+                    if backup is not None:
+                        write_bytes_atomic(self.path_of(record), (self.root / backup).read_bytes())
+                    self._records[record.id] = record
+                self._write_index()
+        for line in reversed(lines):
+            log.append("undo", edit=line["seq"])
+        return " and ".join(describe(line) for line in lines)
 
     def _write_index(self) -> None:
         # Every record, tombstoned ones included: deletion lives in the edit log.

@@ -74,3 +74,35 @@ def fit_width(image: Image, max_width: int = 800) -> Image:
         return image
     size = (max_width, max(1, round(h * max_width / w)))
     return np.ascontiguousarray(cv2.resize(image, size, interpolation=cv2.INTER_AREA))
+
+
+def crop_tile(
+    rgba: Image,
+    heading_deg: float = 0.0,
+    size: int = 112,
+    border_bgr: tuple[int, int, int] | None = None,
+) -> Image:
+    """A ``size`` x ``size`` BGR tile of one crop for galleries: :func:`crop_with_arrow`
+    enlarged by a whole factor (or shrunk, area interpolation, if larger than the tile),
+    centred on grey; a 4-px ``border_bgr`` frame marks a selected crop."""
+    h, w = rgba.shape[:2]
+    scale = max(1, (size - 8) // max(h, w, 1))
+    shown = crop_with_arrow(rgba, heading_deg, scale)
+    sh, sw = shown.shape[:2]
+    if max(sh, sw) > size - 8:
+        f = (size - 8) / max(sh, sw)
+        shown = cv2.resize(
+            shown, (max(1, round(sw * f)), max(1, round(sh * f))), interpolation=cv2.INTER_AREA
+        )
+        sh, sw = shown.shape[:2]
+    tile = np.full((size, size, 3), 235, np.uint8)
+    y, x = (size - sh) // 2, (size - sw) // 2
+    tile[y : y + sh, x : x + sw] = shown
+    if border_bgr is not None:
+        cv2.rectangle(tile, (1, 1), (size - 2, size - 2), border_bgr, 4)
+    return tile
+
+
+def crop_tiles(crops: list[Image], size: int = 112) -> list[Image]:
+    """:func:`crop_tile` of every aligned crop (heading 0: the arrow points right)."""
+    return [crop_tile(c, 0.0, size) for c in crops]

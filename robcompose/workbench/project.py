@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robcompose.crops.library import CropLibrary
-from robcompose.errors import InputError
+from robcompose.errors import InputError, RobcomposeError
 from robcompose.images import IMAGE_SUFFIXES, read_image
 
 SUBFOLDERS = ("uploads", "masks", "library", "recipes", "previews", "datasets", ".cache")
@@ -158,7 +158,10 @@ class Project:
                     f"file is {size} bytes, over the upload limit of {self.max_upload_bytes}",
                     where=src.name,
                 )
-            read_image(src, opaque=True, recording=True)
+            try:
+                read_image(src, opaque=True, recording=True)
+            except RobcomposeError as exc:  # name the file as the user knows it, not its
+                raise InputError(exc.message, where=src.name) from None  # upload-folder path
             if name in names or (folder / name).exists():
                 raise InputError("a frame of this name is already in the set", where=name)
             names.append(name)

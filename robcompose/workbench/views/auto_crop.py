@@ -1,9 +1,12 @@
 """Auto crop: background subtraction on a sequence against empty-scene frames.
 
 Sliders recompute on release; every frame is shown with its mask tinted and its status
-(ok, no robot, several blobs). Saving writes the accepted crops into the project's library
-(:func:`robcompose.crops.save_crops`) and every frame's mask into ``masks/<set>/``
-(:func:`robcompose.crops.save_masks`), exactly as ``robcompose crop auto --save-masks``.
+(ok, no robot, several blobs) and every crop that would be saved is shown aligned with its
+heading arrow. Saving writes exactly the run Segment showed (kept in the page session; a
+changed field asks for Segment again): its accepted crops go into the project's library,
+except robots of frames already cut (:func:`robcompose.workbench.library_tools.save_run`),
+and every frame's mask into ``masks/<set>/`` (:func:`robcompose.crops.save_masks`), as
+``robcompose crop auto --save-masks``.
 """
 
 from __future__ import annotations
@@ -18,20 +21,18 @@ from robcompose.crops import (
     BackgroundModel,
     CropRun,
     HeadingPlan,
-    already_cropped,
     auto_crop,
-    check_heading,
     load_backgrounds,
     open_frames,
     parse_tags,
-    save_crops,
     save_masks,
 )
 from robcompose.errors import InputError
 from robcompose.images import read_image
-from robcompose.workbench.display import fit_width, tint_mask, to_rgb
+from robcompose.workbench.display import crop_tiles, fit_width, tint_mask, to_rgb
+from robcompose.workbench.library_tools import save_run
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import need, split_tags, user_errors
+from robcompose.workbench.views.common import LibraryHub, heading_field, need, reports, split_tags
 from robcompose.workbench.views.frames import FramesPanel
 
 
@@ -76,7 +77,7 @@ def run_auto(
     """``crop auto`` over the sets of the project (nothing is written)."""
     backgrounds = load_backgrounds(_frames(project, background_set, "empty-scene set"))
     frames = open_frames(_frames(project, frame_set, "sequence set"))
-    heading = check_heading(float(heading_deg or 0.0), option="heading")
+    heading = heading_field(heading_deg, "heading")
     return auto_crop(
         BackgroundModel.fit(backgrounds),
         frames,
@@ -102,17 +103,24 @@ def gallery(project: Project, run: CropRun) -> tuple[list[tuple[Any, str]], list
 
 
 def save(project: Project, frame_set: str, run: CropRun) -> str:
-    """Append the run's crops to the library, write every frame's mask; a status line."""
-    library = project.library()
-    before = already_cropped(library, run)
-    records = save_crops(library, run)
+    """Append the run's new crops to the library, write every frame's mask; a status line."""
+    saved = save_run(project.library(), run)
     mask_dir = project.mask_dir(frame_set)
     save_masks(mask_dir, run)
-    note = f" ({before} crops of these frames were already there)" if before else ""
     return (
-        f"Saved {len(records)} crops to `{project.relative(project.library_dir)}`{note} and "
+        f"{saved.message()} to `{project.relative(project.library_dir)}`; "
         f"{len(run.results)} masks to `{project.relative(mask_dir)}`."
     )
+
+
+def crops_to_save(run: CropRun) -> list[tuple[object, str]]:
+    """The aligned crops the run would save, enlarged with their arrow, captioned."""
+    ok = [r for r in run.results if r.crop is not None]
+    tiles = crop_tiles([r.crop.rgba for r in ok if r.crop is not None])
+    return [
+        (to_rgb(tile), f"{r.name}: {r.heading_deg:.0f}° in frame")
+        for tile, r in zip(tiles, ok, strict=True)
+    ]
 
 
 SLIDERS = (
@@ -125,7 +133,7 @@ SLIDERS = (
 )
 
 
-def build(project: Project, panel: FramesPanel) -> None:
+def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     sets = project.frame_sets()
     defaults = AutoCropParams()
     with gr.Row():
@@ -161,9 +169,19 @@ def build(project: Project, panel: FramesPanel) -> None:
     frames_out = gr.Gallery(
         label="Mask (magenta) on every frame",
         format="png",
-        columns=4,
-        height=360,
+        columns=3,
+        height=420,
+        object_fit="contain",  # the frames' own aspect, nothing cut off
         elem_id="auto-gallery",
+    )
+    crops_out = gr.Gallery(
+        label="Crops to be saved (aligned: front to the right, arrow = heading 0)",
+        format="png",
+        columns=8,
+        height=180,
+        object_fit="contain",
+        allow_preview=False,
+        elem_id="auto-crops",
     )
     table = gr.Dataframe(
         headers=["frame", "status", "message"],
@@ -173,22 +191,33 @@ def build(project: Project, panel: FramesPanel) -> None:
         elem_id="auto-table",
     )
     status = gr.Markdown(elem_classes=["wb-status"], elem_id="auto-status")
+    shown = gr.State(None)  # (the form values, the CropRun) of the last Segment
 
-    @user_errors
+    @reports(project.root, 5, status=3)
     def on_run(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: float) -> Any:
         run = run_auto(project, b, f, t, i, h, g, params_from(*values), k)
         items, rows = gallery(project, run)
         summary = run.summary()
         lines = [f"{summary['crops']} of {summary['frames']} frames ok (only those are saved)."]
-        return items, rows, "\n\n".join(lines + list(run.warnings))
+        text = "\n\n".join(lines + list(run.warnings))
+        return items, crops_to_save(run), rows, text, ((b, f, t, i, h, g, k, *values), run)
 
-    @user_errors
-    def on_save(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: float) -> str:
-        run = run_auto(project, b, f, t, i, h, g, params_from(*values), k)
+    @reports(project.root, 1)
+    def on_save(last: Any, b: str, f: str, t: str, i: str, h: float, g: str, k: bool,
+                *values: float) -> str:  # fmt: skip
+        if last is None:
+            raise InputError("press Segment first: Save writes what Segment showed", where="save")
+        key, run = last
+        if tuple(key) != (b, f, t, i, h, g, k, *values):
+            raise InputError(
+                "a field changed since Segment: press Segment again to see what will be saved",
+                where="save",
+            )
         return save(project, f, run)
 
     run_inputs = [background_set, frame_set, robot_type, identity, heading, tags, track, *sliders]
-    run_button.click(on_run, run_inputs, [frames_out, table, status], api_name="auto_segment")
+    run_outputs = [frames_out, crops_out, table, status, shown]
+    run_button.click(on_run, run_inputs, run_outputs, api_name="auto_segment")
     for slider in sliders:
-        slider.release(on_run, run_inputs, [frames_out, table, status])
-    save_button.click(on_save, run_inputs, [status], api_name="auto_save")
+        slider.release(on_run, run_inputs, run_outputs)
+    hub.saved(save_button.click(on_save, [shown, *run_inputs], [status], api_name="auto_save"))

@@ -11,7 +11,7 @@ from typing import Any
 import gradio as gr
 
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import need, user_errors
+from robcompose.workbench.views.common import need, reports
 
 
 @dataclass
@@ -47,7 +47,7 @@ class FramesPanel:
 
         demo.load(on_load, None, [self.listing, *self.dropdowns])
 
-        @user_errors
+        @reports(project.root, 3 + len(self.dropdowns), status=0)
         def on_import(name: str, paths: list[str] | None) -> tuple[Any, ...]:
             message = import_frames(project, name, paths)
             choices = project.frame_sets()

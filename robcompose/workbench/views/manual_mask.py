@@ -19,20 +19,18 @@ from numpy.typing import NDArray
 
 from robcompose.crops import (
     CropRun,
-    already_cropped,
-    check_heading,
     load_mask,
     manual_crop,
     open_frames,
     parse_tags,
-    save_crops,
     save_masks,
 )
 from robcompose.errors import InputError
 from robcompose.images import read_image, write_image
 from robcompose.workbench.display import fit_width, tint_mask, to_rgb
+from robcompose.workbench.library_tools import save_run
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import need, split_tags, user_errors
+from robcompose.workbench.views.common import LibraryHub, heading_field, need, reports, split_tags
 from robcompose.workbench.views.frames import FramesPanel
 
 ADD_RGB = (255, 0, 255)
@@ -130,7 +128,7 @@ def run_manual(
         open_frames(project.frames(str(set_name))),
         robot_type=need(robot_type, "type"),
         identity=need(identity, "identity"),
-        heading_deg=check_heading(float(heading_deg or 0.0), option="heading"),
+        heading_deg=heading_field(heading_deg, "heading"),
         tags=parse_tags(split_tags(tags), option="tags"),
         mask_name=project.relative(mask_path),
     )
@@ -149,16 +147,13 @@ def results(run: CropRun) -> tuple[list[tuple[Any, str]], list[list[str]]]:
 
 
 def save(project: Project, set_name: str, run: CropRun) -> str:
-    """Append the run's crops; masks of every frame go to ``masks/<set>/manual/``."""
-    library = project.library()
-    before = already_cropped(library, run)
-    records = save_crops(library, run)
+    """Append the run's new crops; masks of every frame go to ``masks/<set>/manual/``."""
+    saved = save_run(project.library(), run)
     save_masks(project.mask_dir(set_name) / "manual", run)
-    note = f" ({before} crops of these frames were already there)" if before else ""
-    return f"Saved {len(records)} crops to `{project.relative(project.library_dir)}`{note}."
+    return f"{saved.message()} to `{project.relative(project.library_dir)}`."
 
 
-def build(project: Project, panel: FramesPanel) -> None:
+def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     sets = project.frame_sets()
     with gr.Row():
         frame_set = panel.register(
@@ -208,11 +203,11 @@ def build(project: Project, panel: FramesPanel) -> None:
     )
     status = gr.Markdown(elem_classes=["wb-status"], elem_id="manual-status")
 
-    @user_errors
-    def on_load(s: str, a: bool) -> dict[str, Any]:
-        return editor_value(project, s, a)
+    @reports(project.root, 2)
+    def on_load(s: str, a: bool) -> tuple[dict[str, Any], str]:
+        return editor_value(project, s, a), "Paint the robot, then Apply to all frames."
 
-    @user_errors
+    @reports(project.root, 3)
     def on_apply(
         s: str, value: dict[str, Any], a: bool, t: str, i: str, h: float, g: str
     ) -> tuple[Any, Any, str]:
@@ -225,17 +220,22 @@ def build(project: Project, panel: FramesPanel) -> None:
             (f"Mask written to `{project.relative(out)}`; {moved} of {len(rows)} frames flagged."),
         )
 
-    @user_errors
+    @reports(project.root, 1)
     def on_save(s: str, t: str, i: str, h: float, g: str) -> str:
         return save(project, s, run_manual(project, s, t, i, h, g))
 
-    load_button.click(on_load, [frame_set, use_auto], [editor], api_name="manual_load")
+    load_button.click(on_load, [frame_set, use_auto], [editor, status], api_name="manual_load")
     apply_button.click(
         on_apply,
         [frame_set, editor, use_auto, robot_type, identity, heading, tags],
         [frames_out, table, status],
         api_name="manual_apply",
     )
-    save_button.click(
-        on_save, [frame_set, robot_type, identity, heading, tags], [status], api_name="manual_save"
+    hub.saved(
+        save_button.click(
+            on_save,
+            [frame_set, robot_type, identity, heading, tags],
+            [status],
+            api_name="manual_save",
+        )
     )
