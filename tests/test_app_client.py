@@ -29,7 +29,6 @@ from robcompose.geometry import heading_difference, mask_to_box  # noqa: E402
 
 Client = gradio_client.Client
 handle_file = gradio_client.handle_file
-AppError = gradio_client.exceptions.AppError
 
 
 @pytest.fixture(scope="module")
@@ -80,10 +79,12 @@ def test_upload_rejects_non_images_traversal_and_size(
     client, project, frames = served
     fake = tmp_path / "fake.png"
     fake.write_bytes(b"<html>not an image</html>")
-    with pytest.raises(AppError, match=r"fake\.png: cannot decode"):
-        _upload(client, "bad", [fake])
-    with pytest.raises(AppError, match="plain name"):
-        _upload(client, "../outside", frames["empty"][:1])
+    # Refused in the status line (no error badge over the controls), no internal path.
+    message = _upload(client, "bad", [fake])
+    assert message.startswith("**Problem:** fake.png: cannot decode"), message
+    assert ".cache" not in message
+    assert str(project) not in message
+    assert "plain name" in _upload(client, "../outside", frames["empty"][:1])
     big = tmp_path / "big.png"
     noise = np.random.default_rng(np.random.SeedSequence(1)).integers(0, 255, (900, 900, 3))
     cv2.imwrite(str(big), noise.astype(np.uint8))  # ~2.4 MB of noise: over the 2 MiB limit
@@ -111,7 +112,7 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     client, project, frames = served
     _upload(client, "auto-bg", frames["empty"])
     _upload(client, "auto-seq", frames["moving"])
-    items, table, status = client.predict(
+    items, crops, table, status = client.predict(
         "auto-bg",
         "auto-seq",
         "sphero",
@@ -142,6 +143,10 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     assert (tinted & truth).sum() / (tinted | truth).sum() > 0.85
     assert not _magenta(shown[2][0], cv2.imread(str(frames["moving"][2]))).any()
     assert not list((project / "library").glob("crops/*.png"))  # preview writes nothing
+    # The crops to be saved: two tiles, each the aligned crop with its arrow to the right.
+    tiles = _gallery(crops)
+    assert [c for _, c in tiles] == ["frame_000.png: 30° in frame", "frame_001.png: 30° in frame"]
+    assert heading_difference(_arrow_heading(tiles[0][0]), 0.0) < 5.0
 
     message = client.predict(
         "auto-bg",
@@ -155,6 +160,12 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     )
     assert "Saved 2 crops" in message
     assert "4 masks" in message
+    again = client.predict(
+        "auto-bg", "auto-seq", "sphero", "red", 30.0, "lighting=lab", *SETTINGS,
+        api_name="/auto_save",
+    )  # fmt: skip
+    assert "Saved 0 crops; 2 not saved again, already in the library" in again
+    assert len(CropLibrary.open(project / "library").select("sphero", "red")) == 2
     library = CropLibrary.open(project / "library")
     records = library.select("sphero", "red")
     assert len(records) == 2
@@ -174,24 +185,27 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     assert (saved0 & truth).sum() / (saved0 | truth).sum() > 0.85
 
 
+def _status(client: Any, *args: Any, api_name: str) -> str:
+    """The status line an auto-crop Segment shows (its fourth output)."""
+    return str(client.predict(*args, api_name=api_name)[3])
+
+
 def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dict]) -> None:
     client, _, frames = served
     _upload(client, "auto-bg2", frames["empty"])
-    with pytest.raises(AppError, match="identity: must not be empty"):
-        client.predict(
-            "auto-bg2", "auto-bg2", "sphero", "", 0.0, "", *SETTINGS, api_name="/auto_segment"
-        )
-    with pytest.raises(AppError, match="tags: expected key=value"):
-        client.predict(
-            "auto-bg2",
-            "auto-bg2",
-            "sphero",
-            "red",
-            0.0,
-            "lighting",
-            *SETTINGS,
-            api_name="/auto_segment",
-        )
+    run = ("auto-bg2", "auto-bg2", "sphero")
+    assert "identity: must not be empty" in _status(
+        client, *run, "", 0.0, "", *SETTINGS, api_name="/auto_segment"
+    )
+    assert "tags: expected key=value" in _status(
+        client, *run, "red", 0.0, "lighting", *SETTINGS, api_name="/auto_segment"
+    )
+    assert "heading: must be in [0, 360) degrees, got 400" in _status(
+        client, *run, "red", 400.0, "", *SETTINGS, api_name="/auto_segment"
+    )
+    assert "sequence set: must not be empty" in _status(
+        client, "auto-bg2", None, "sphero", "red", 0.0, "", *SETTINGS, api_name="/auto_segment"
+    )
 
 
 # -- manual mask ---------------------------------------------------------------------------
@@ -211,7 +225,7 @@ def test_manual_mask_applies_to_all_frames_and_flags_movement(
 ) -> None:
     client, project, frames = served
     _upload(client, "still", frames["still"])
-    value = client.predict("still", False, api_name="/manual_load")
+    value, _ = client.predict("still", False, api_name="/manual_load")
     background = cv2.imread(
         str(
             value["background"]["path"]
@@ -261,11 +275,14 @@ def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict], tmp_pat
     client, project, frames = served
     _upload(client, "still-bg", frames["empty"])
     _upload(client, "still2", frames["still"])
-    client.predict(
-        "still-bg", "still2", "sphero", "green", 120.0, "", *SETTINGS, api_name="/auto_save"
-    )
+    run = ("still-bg", "still2", "sphero", "green", 120.0, "", *SETTINGS)
+    refused = client.predict(*run, api_name="/auto_save")  # not what Segment showed last
+    assert refused.startswith("**Problem:**")
+    assert "Segment" in refused
+    client.predict(*run, api_name="/auto_segment")
+    assert "Saved" in client.predict(*run, api_name="/auto_save")
     auto = cv2.imread(str(project / "masks" / "still2" / "still_000.png"), 0) > 0
-    value = client.predict("still2", True, api_name="/manual_load")
+    value, _ = client.predict("still2", True, api_name="/manual_load")
     path = (
         value["background"]["path"]
         if isinstance(value["background"], dict)
@@ -329,13 +346,18 @@ def test_align_suggests_draws_and_realigns(served: tuple[Any, Path, dict]) -> No
         ]
     )
     assert heading_difference(marker_heading(library.load_rgba(record), "small"), 90) < 6
-    suggested = client.predict(record.id, api_name="/align_suggest")
+    suggested, text = client.predict(record.id, api_name="/align_suggest")
     assert heading_difference(suggested % 360, 90.0) < 10.0
+    assert "other end" in text
+    assert "Not saved" in text
+    assert CropLibrary.open(project / "library").get(record.id).source_heading_deg == 10.0
     shown = client.predict(record.id, 45.0, api_name="/align_preview")
     image = cv2.imread(str(shown["path"] if isinstance(shown, dict) else shown))
     assert heading_difference(_arrow_heading(image), 45.0) < 5.0
 
-    message, _, reset = client.predict(record.id, 90.0, api_name="/align_save")
+    message, _, reset, _ = client.predict(
+        record.id, 90.0, "this crop", True, api_name="/align_save"
+    )
     assert "10.0° -> 100.0°" in message
     assert reset == 0
     after = CropLibrary.open(project / "library").get(record.id)
@@ -381,7 +403,7 @@ def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> N
 
     bad = RECIPE.replace("seed: 1", "seed: 1\nbogus: 2").replace("[24, 30]", "[30, 24]")
     status, errors, _ = client.predict("bad", bad, api_name="/recipe_save")
-    assert "has errors" in status
+    assert "has 2 errors" in status
     rows = _rows(errors)
     assert rows
     assert rows[0][0] in {"bogus", "robot_types.recipebot.size_px"}
@@ -391,12 +413,12 @@ def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> N
     status, errors, _ = client.predict("good", RECIPE, api_name="/recipe_save")
     assert "valid" in status
     assert _rows(errors) == []
-    status, sheet = client.predict("good", 2, api_name="/recipe_preview")
+    status, sheet, _ = client.predict("good", RECIPE, 2, api_name="/recipe_preview")
     written = cv2.imread(str(project / "previews" / "good.png"))
     returned = cv2.imread(str(sheet["path"] if isinstance(sheet, dict) else sheet))
     assert np.array_equal(written, returned)
 
-    status = client.predict("good", False, api_name="/recipe_generate")
+    status = client.predict("good", RECIPE, False, api_name="/recipe_generate")
     assert "datasets/good" in status
     coco = json.loads(
         (project / "datasets" / "good" / "annotations" / "instances_train.json").read_text()
@@ -404,8 +426,10 @@ def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> N
     assert len(coco["images"]) == 3
     assert [c["name"] for c in coco["categories"]] == ["recipebot"]
     assert all(a["attributes"]["identity"] == "x" for a in coco["annotations"])
-    with pytest.raises(AppError, match="exists"):
-        client.predict("good", False, api_name="/recipe_generate")
+    again = client.predict("good", RECIPE, False, api_name="/recipe_generate")
+    assert "exists" in again
+    assert "tick 'Replace an existing dataset'" in again
+    assert "--overwrite" not in again
 
 
 def test_serves_files_only_from_the_project(served: tuple[Any, Path, dict]) -> None:
@@ -443,9 +467,9 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
     _upload(client, "turn-bg", frames["empty"])
     _upload(client, "turn", paths)
     settings = (True, *SETTINGS[1:])
-    message = client.predict(
-        "turn-bg", "turn", "sphero", "turning", 30.0, "", *settings, api_name="/auto_save"
-    )
+    run = ("turn-bg", "turn", "sphero", "turning", 30.0, "", *settings)
+    client.predict(*run, api_name="/auto_segment")
+    message = client.predict(*run, api_name="/auto_save")
     assert "Saved 3 crops" in message
     library = CropLibrary.open(project / "library")
     records = library.select("sphero", "turning")

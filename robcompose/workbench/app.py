@@ -1,4 +1,4 @@
-"""The workbench: one ``gr.Blocks`` with a frames panel and four views, served on loopback.
+"""The workbench: one ``gr.Blocks`` with a frames panel and six views, served on loopback.
 
 ``build_app(project)`` makes the Blocks; ``launch(project, host, port)`` serves it with the
 safety settings (no share link, files only from the project folder, an upload size limit).
@@ -37,22 +37,40 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
     """The workbench Blocks for ``project`` (nothing is launched)."""
     import gradio as gr
 
-    from robcompose.workbench.views import align, auto_crop, calibrate, frames, manual_mask, recipe
+    from robcompose.workbench.views import (
+        align,
+        auto_crop,
+        calibrate,
+        frames,
+        library,
+        manual_mask,
+        recipe,
+    )
+    from robcompose.workbench.views.common import LibraryHub
 
+    hub = LibraryHub()
     with gr.Blocks(title="robcompose workbench", analytics_enabled=False) as demo:
         gr.Markdown(f"# robcompose workbench\nProject folder: `{project.root}`")
         frame_panel = frames.build(project)
         with gr.Tabs():
             with gr.Tab("Auto crop", id="auto"):
-                auto_crop.build(project, frame_panel)
+                auto_crop.build(project, frame_panel, hub)
             with gr.Tab("Manual mask", id="manual"):
-                manual_mask.build(project, frame_panel)
-            with gr.Tab("Align headings", id="align"):
-                align.build(project, demo)
+                manual_mask.build(project, frame_panel, hub)
+            with gr.Tab("Library", id="library") as library_tab:
+                library_refresh = library.build(project, frame_panel, hub)
+            with gr.Tab("Align headings", id="align") as align_tab:
+                align_refresh = align.build(project, demo, hub)
             with gr.Tab("Recipe and preview", id="recipe"):
                 recipe.build(project, demo)
             with gr.Tab("Calibrate camera", id="calibrate"):
                 calibrate.build(project, frame_panel, demo)
+        # A tab shows the library as it is on disk when opened (the CLI may have changed it)
+        # and after every save in any view.
+        library_tab.select(*library_refresh)
+        align_tab.select(*align_refresh)
+        demo.load(*library_refresh)
+        hub.wire()
         frame_panel.wire(demo)
     return demo
 

@@ -91,9 +91,8 @@ def crop_tile(
     sh, sw = shown.shape[:2]
     if max(sh, sw) > size - 8:
         f = (size - 8) / max(sh, sw)
-        shown = cv2.resize(
-            shown, (max(1, round(sw * f)), max(1, round(sh * f))), interpolation=cv2.INTER_AREA
-        )
+        size_wh = (max(1, round(sw * f)), max(1, round(sh * f)))
+        shown = np.asarray(cv2.resize(shown, size_wh, interpolation=cv2.INTER_AREA), np.uint8)
         sh, sw = shown.shape[:2]
     tile = np.full((size, size, 3), 235, np.uint8)
     y, x = (size - sh) // 2, (size - sw) // 2

@@ -31,8 +31,7 @@ class Saved:
             names = ", ".join(f"{frame} (as {cid})" for frame, cid in self.duplicates[:3])
             more = f" and {len(self.duplicates) - 3} more" if len(self.duplicates) > 3 else ""
             text += (
-                f"; {len(self.duplicates)} not saved again, already in the library: "
-                f"{names}{more}"
+                f"; {len(self.duplicates)} not saved again, already in the library: {names}{more}"
             )
         return text
 

@@ -9,16 +9,20 @@ behind ``robcompose crop align``, which re-rotates the crop so the front is alon
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import cv2
 import gradio as gr
+import numpy as np
 
-from robcompose.crops import realign_crop, suggest_heading
-from robcompose.errors import InputError
+from robcompose.crops import realign_crop, rotate_bgra, rotation_between, suggest_heading
+from robcompose.errors import InputError, RobcomposeError
 from robcompose.geometry import normalize_heading, vector_to_heading
 from robcompose.workbench.display import crop_with_arrow, to_rgb
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import user_errors
+from robcompose.workbench.views.common import LibraryHub, problem, reports
 
 DISPLAY_PX = 240  # crops are small (tens of pixels): show them enlarged to about this size
 
@@ -57,7 +61,10 @@ def render(project: Project, crop_id: str | None, heading_deg: float) -> Any:
     """The crop ``crop_id`` enlarged with the heading arrow, RGB; None without a crop."""
     if not crop_id:
         return None
-    rgba = project.library().load_rgba(crop_id)
+    try:
+        rgba = project.library().load_rgba(crop_id)
+    except RobcomposeError:
+        return None
     scale = display_scale(rgba.shape[1], rgba.shape[0])
     return to_rgb(crop_with_arrow(rgba, heading_deg, scale))
 
@@ -65,11 +72,16 @@ def render(project: Project, crop_id: str | None, heading_deg: float) -> Any:
 def describe(project: Project, crop_id: str | None) -> str:
     if not crop_id:
         return "No crop selected (the library is empty or the filter matches none)."
-    r = project.library().get(crop_id)
+    library = project.library()
+    try:
+        r = library.get(crop_id)
+    except RobcomposeError as exc:
+        return problem(exc, project.root)
     tags = ", ".join(f"{k}={v}" for k, v in r.tags.items()) or "none"
+    mark = "reviewed" if r.id in library.reviewed_ids() else "not reviewed"
     return (
         f"`{r.id}`: {r.robot_type}/{r.identity}, {r.width}x{r.height} px, {r.method}, "
-        f"source heading {r.source_heading_deg:.1f}°, tags {tags}"
+        f"source heading {r.source_heading_deg:.1f}°, tags {tags}, **{mark}**"
     )
 
 
@@ -89,27 +101,132 @@ def heading_from_click(crop_id: str | None, x: float, y: float, project: Project
     return signed(float(vector_to_heading(dx, dy)))
 
 
-def save(project: Project, crop_id: str | None, offset_deg: float) -> str:
-    """Re-align ``crop_id`` whose front points along ``offset_deg`` in the stored crop."""
+SCOPES = ("this crop", "its sequence", "its identity")
+
+
+def targets(project: Project, crop_id: str, scope: str) -> list[str]:
+    """The crops an alignment applies to: the crop, every crop of the same type and
+    identity cut from the same folder of frames (its sequence), or every crop of that
+    type and identity."""
+    library = project.library()
+    record = library.get(crop_id)
+    if scope == "this crop":
+        return [crop_id]
+    same = library.select(record.robot_type, record.identity)
+    if scope == "its identity":
+        return [r.id for r in same]
+    folder = Path(record.source_frame).resolve().parent
+    return [r.id for r in same if Path(r.source_frame).resolve().parent == folder]
+
+
+def save(
+    project: Project,
+    crop_id: str | None,
+    offset_deg: float,
+    scope: str = "this crop",
+    reviewed: bool = True,
+) -> str:
+    """Re-align ``crop_id`` (and with ``scope`` its sequence or identity), whose front
+    points along ``offset_deg`` in the stored crops: each crop's source heading becomes
+    ``its own + offset``. One undo step, the reviewed mark included."""
     if not crop_id:
         raise InputError("select a crop first", where="crop")
     library = project.library()
+    ids = targets(project, crop_id, scope)
     old = library.get(crop_id).source_heading_deg
-    new = float(normalize_heading(old + float(offset_deg)))
-    record = realign_crop(library, crop_id, new)
+    with library.change_group("align"):
+        if float(offset_deg) % 360.0 != 0.0:
+            for i in ids:
+                new = float(normalize_heading(library.get(i).source_heading_deg + offset_deg))
+                realign_crop(library, i, new)
+        if reviewed:
+            library.mark_reviewed(ids)
+    record = library.get(crop_id)
+    others = f" and {len(ids) - 1} more crops of {scope}" if len(ids) > 1 else ""
+    mark = "; marked reviewed" if reviewed else ""
+    if float(offset_deg) % 360.0 == 0.0:
+        return f"`{record.id}`{others} unchanged (already aligned){mark}."
     return (
-        f"Saved `{record.id}`: source heading {old:.1f}° -> {record.source_heading_deg:.1f}°;"
-        " the crop is re-rotated so its front is along +x."
+        f"Saved `{record.id}`{others}: source heading {old:.1f}° -> "
+        f"{record.source_heading_deg:.1f}° (each crop turned by {signed(offset_deg):+.1f}°)"
+        f"{mark}. Undo reverts it."
     )
 
 
-def suggest(project: Project, crop_id: str | None) -> float:
+@dataclass(frozen=True)
+class Suggestion:
+    """A guess of the front direction in a stored crop (slider degrees) and what it rests
+    on, for the user to check; never saved by itself."""
+
+    heading_deg: float
+    text: str
+
+
+def _pm_canvas(bgra: Any, size: int) -> Any:
+    """Premultiplied float BGRA of a crop, its alpha centroid moved to the centre of a
+    ``size`` x ``size`` canvas (for comparing two crops)."""
+    a = bgra[..., 3:4].astype(np.float32) / 255.0
+    pm = np.concatenate([bgra[..., :3].astype(np.float32) * a, a * 255.0], axis=2)
+    total = float(a.sum())
+    ys, xs = np.mgrid[0 : bgra.shape[0], 0 : bgra.shape[1]] + 0.5
+    cx = float((a[..., 0] * xs).sum() / total)
+    cy = float((a[..., 0] * ys).sum() / total)
+    m = np.array([[1.0, 0.0, size / 2 - cx], [0.0, 1.0, size / 2 - cy]])
+    return cv2.warpAffine(pm, m, (size, size), flags=cv2.INTER_LINEAR)
+
+
+def match_score(reference: Any, moving: Any, angle_deg: float) -> float:
+    """Normalised cross-correlation (1 = same) of ``reference`` with ``moving`` turned back
+    by ``angle_deg`` (both BGRA crops, compared premultiplied, centroids on each other)."""
+    back = rotate_bgra(moving, -angle_deg)
+    size = int(max(*reference.shape[:2], *back.shape[:2]) * 1.5) + 4
+    ra, ma = _pm_canvas(reference, size).ravel(), _pm_canvas(back, size).ravel()
+    ra, ma = ra - ra.mean(), ma - ma.mean()
+    return float(ra @ ma / max(float(np.sqrt((ra @ ra) * (ma @ ma))), 1e-9))
+
+
+def suggest(project: Project, crop_id: str | None) -> Suggestion:
+    """Register the crop against reviewed crops of its type (front along +x, checked by
+    the user): :func:`robcompose.crops.rotation_between` gives the turn, the match score
+    at it and at the other end says how sure. Without a reviewed crop of the type, the
+    principal-axis guess (:func:`robcompose.crops.suggest_heading`) with both ends."""
     if not crop_id:
         raise InputError("select a crop first", where="crop")
-    return signed(float(suggest_heading(project.library().load_rgba(crop_id))))
+    library = project.library()
+    record = library.get(crop_id)
+    moving = library.load_rgba(record)
+    marked = library.reviewed_ids()
+    refs = [r for r in library.select(record.robot_type) if r.id in marked and r.id != crop_id]
+    area = record.width * record.height
+    refs.sort(key=lambda r: abs(np.log((r.width * r.height) / area)))
+    best: tuple[float, float, float, str] | None = None
+    for ref in refs[:3]:
+        reference = library.load_rgba(ref)
+        angle = float(rotation_between(reference, moving))
+        score = match_score(reference, moving, angle)
+        if best is None or score > best[1]:
+            other = match_score(reference, moving, angle + 180.0)
+            best = (angle, score, other, ref.id)
+    if best is not None:
+        angle, score, other, ref_id = best
+        sure = "sure" if score - other > 0.2 else "unsure: check the arrow"
+        return Suggestion(
+            signed(angle),
+            f"Suggested {signed(angle):.1f}° by registration against reviewed `{ref_id}`: "
+            f"match {score:.2f}, the other end {other:.2f} ({sure}). Not saved: press Save.",
+        )
+    h = signed(float(suggest_heading(moving)))
+    return Suggestion(
+        h,
+        f"Suggested {h:.1f}° from the shape's long axis and its brightest colour (no reviewed "
+        f"{record.robot_type} crop to register against); the front may be the other end, "
+        f"{signed(h + 180):.1f}° (flip 180°). Low confidence: check the arrow. Not saved.",
+    )
 
 
-def build(project: Project, demo: gr.Blocks) -> None:
+def build(project: Project, demo: gr.Blocks, hub: LibraryHub) -> tuple[Any, list[Any], list[Any]]:
+    """The view; returns its refresh ``(fn, inputs, outputs)`` (re-read the library, keep
+    the crop shown) for the tab's select event."""
     types, identities = filters(project)
     ids = crop_ids(project, None, None)
     with gr.Row():
@@ -117,7 +234,10 @@ def build(project: Project, demo: gr.Blocks) -> None:
         identity_filter = gr.Dropdown(
             identities, value=ALL, label="Identity", elem_id="align-identity"
         )
-        refresh = gr.Button("Reload library", elem_id="align-reload", size="sm")
+        unreviewed = gr.Checkbox(
+            False, label="Only crops not reviewed", elem_id="align-unreviewed", scale=0
+        )
+        refresh = gr.Button("Reload library", elem_id="align-reload", size="sm", scale=0)
     with gr.Row():
         prev_button = gr.Button("◀ Previous  [", elem_id="align-prev", size="sm")
         # Custom values: the library may change under the page (CLI, other views); the
@@ -158,41 +278,66 @@ def build(project: Project, demo: gr.Blocks) -> None:
                     for label in ("−15°", "−1°", "+1°", "+15°")
                 ]
                 flip = gr.Button("flip 180°", size="sm", elem_id="align-flip")
+                suggest_button = gr.Button("Suggest", size="sm", elem_id="align-suggest")
             with gr.Row():
-                suggest_button = gr.Button("Suggest (principal axis)", elem_id="align-suggest")
+                scope = gr.Radio(
+                    list(SCOPES),
+                    value=SCOPES[0],
+                    label="Apply the turn to",
+                    elem_id="align-scope",
+                )
+                mark = gr.Checkbox(True, label="Mark reviewed", elem_id="align-mark")
+            with gr.Row():
                 save_button = gr.Button("Save alignment", variant="primary", elem_id="align-save")
+                reviewed_button = gr.Button(
+                    "Mark reviewed, no change", size="sm", elem_id="align-reviewed"
+                )
+                undo_button = gr.Button("Undo last change", size="sm", elem_id="align-undo")
             status = gr.Markdown(elem_classes=["wb-status"], elem_id="align-status")
 
-    def on_filter(t: str, i: str) -> tuple[Any, Any, Any, Any]:
-        choices = crop_ids(project, t, i)
-        first = choices[0] if choices else None
+    def choices(t: str, i: str, u: bool) -> list[str]:
+        ids = crop_ids(project, t, i)
+        if u:
+            marked = project.library().reviewed_ids()
+            ids = [c for c in ids if c not in marked]
+        return ids
+
+    def on_filter(t: str, i: str, u: bool) -> tuple[Any, Any, Any, Any, str]:
+        options = choices(t, i, u)
+        first = options[0] if options else None
         return (
-            gr.update(choices=choices, value=first),
+            gr.update(choices=options, value=first),
             render(project, first, 0.0),
             0.0,
             describe(project, first),
+            "",
         )
 
-    def on_reload(t: str, i: str) -> tuple[Any, ...]:
+    def on_reload(t: str, i: str, u: bool, current: str | None) -> tuple[Any, ...]:
         types, identities = filters(project)
         t = t if t in types else ALL
         i = i if i in identities else ALL
+        options = choices(t, i, u)
+        keep = current if current in options else (options[0] if options else None)
         return (
             gr.update(choices=types, value=t),
             gr.update(choices=identities, value=i),
-            *on_filter(t, i),
+            gr.update(choices=options, value=keep),
+            render(project, keep, 0.0),
+            0.0,
+            describe(project, keep),
         )
 
-    def on_pick(crop_id: str | None) -> tuple[Any, float, str]:
-        return render(project, crop_id, 0.0), 0.0, describe(project, crop_id)
+    def on_pick(crop_id: str | None) -> tuple[Any, float, str, str]:
+        return render(project, crop_id, 0.0), 0.0, describe(project, crop_id), ""
 
     def step(offset: int):  # type: ignore[no-untyped-def]
-        def move(t: str, i: str, crop_id: str | None) -> Any:
-            choices = crop_ids(project, t, i)
-            if not choices:
+        def move(t: str, i: str, u: bool, crop_id: str | None) -> Any:
+            options = choices(t, i, u)
+            if not options:
                 return gr.update(choices=[], value=None)
-            k = choices.index(crop_id) if crop_id in choices else -offset
-            return gr.update(choices=choices, value=choices[(k + offset) % len(choices)])
+            k = options.index(crop_id) if crop_id in options else -offset
+            return gr.update(choices=options, value=options[(k + offset) % len(options)])
 
         return move
 
@@ -202,42 +347,65 @@ def build(project: Project, demo: gr.Blocks) -> None:
 
         return apply
 
-    @user_errors
-    def on_click(crop_id: str | None, evt: gr.SelectData) -> float:
+    @reports(project.root, 2)
+    def on_click(crop_id: str | None, evt: gr.SelectData) -> tuple[float, str]:
         x, y = evt.index
-        return heading_from_click(crop_id, float(x), float(y), project)
+        h = heading_from_click(crop_id, float(x), float(y), project)
+        return h, f"Front at {h:.1f}° (not saved: press Save alignment)."
 
-    @user_errors
-    def on_suggest(crop_id: str | None) -> float:
-        return suggest(project, crop_id)
+    @reports(project.root, 2)
+    def on_suggest(crop_id: str | None) -> tuple[float, str]:
+        guess = suggest(project, crop_id)
+        return guess.heading_deg, guess.text
 
-    @user_errors
-    def on_save(crop_id: str | None, h: float) -> tuple[str, Any, float]:
-        message = save(project, crop_id, h)
-        return message, render(project, crop_id, 0.0), 0.0
+    @reports(project.root, 4, status=0)
+    def on_save(crop_id: str | None, h: float, sc: str, m: bool) -> tuple[str, Any, float, str]:
+        message = save(project, crop_id, h, sc, m)
+        return message, render(project, crop_id, 0.0), 0.0, describe(project, crop_id)
 
-    type_filter.change(on_filter, [type_filter, identity_filter], [crop, image, heading, info])
-    identity_filter.change(on_filter, [type_filter, identity_filter], [crop, image, heading, info])
-    refresh.click(
-        on_reload,
-        [type_filter, identity_filter],
-        [type_filter, identity_filter, crop, image, heading, info],
-        api_name="align_reload",
-    )
-    demo.load(
-        on_reload,
-        [type_filter, identity_filter],
-        [type_filter, identity_filter, crop, image, heading, info],
-    )
-    crop.change(on_pick, [crop], [image, heading, info])
-    prev_button.click(step(-1), [type_filter, identity_filter, crop], [crop])
-    next_button.click(step(+1), [type_filter, identity_filter, crop], [crop])
+    @reports(project.root, 2, status=0)
+    def on_mark(crop_id: str | None, sc: str) -> tuple[str, str]:
+        if not crop_id:
+            raise InputError("select a crop first", where="crop")
+        n = project.library().mark_reviewed(targets(project, crop_id, sc))
+        return f"Marked {n} crops reviewed ({sc}).", describe(project, crop_id)
+
+    @reports(project.root, 4, status=0)
+    def on_undo(crop_id: str | None) -> tuple[str, Any, float, str]:
+        undone = project.library().undo()
+        message = f"Undone: {undone}." if undone else "Nothing to undo."
+        return message, render(project, crop_id, 0.0), 0.0, describe(project, crop_id)
+
+    filter_inputs: list[Any] = [type_filter, identity_filter, unreviewed]
+    for control in filter_inputs:
+        control.change(on_filter, filter_inputs, [crop, image, heading, info, status])
+    reload_outputs = [type_filter, identity_filter, crop, image, heading, info]
+    refresh.click(on_reload, [*filter_inputs, crop], reload_outputs, api_name="align_reload")
+    demo.load(on_reload, [*filter_inputs, crop], reload_outputs)
+    hub.refresh(on_reload, [*filter_inputs, crop], reload_outputs)
+    crop.change(on_pick, [crop], [image, heading, info, status])
+    prev_button.click(step(-1), [*filter_inputs, crop], [crop])
+    next_button.click(step(+1), [*filter_inputs, crop], [crop])
     for button, delta in zip(steps, (-15.0, -1.0, 1.0, 15.0), strict=True):
         button.click(nudge(delta), [heading], [heading])
     flip.click(nudge(180.0), [heading], [heading])
     heading.change(
         lambda c, h: render(project, c, h), [crop, heading], [image], api_name="align_preview"
     )
-    image.select(on_click, [crop], [heading])
-    suggest_button.click(on_suggest, [crop], [heading], api_name="align_suggest")
-    save_button.click(on_save, [crop, heading], [status, image, heading], api_name="align_save")
+    image.select(on_click, [crop], [heading, status])
+    suggest_button.click(on_suggest, [crop], [heading, status], api_name="align_suggest")
+    hub.saved(
+        save_button.click(
+            on_save,
+            [crop, heading, scope, mark],
+            [status, image, heading, info],
+            api_name="align_save",
+        )
+    )
+    hub.saved(
+        reviewed_button.click(on_mark, [crop, scope], [status, info], api_name="align_reviewed")
+    )
+    hub.saved(
+        undo_button.click(on_undo, [crop], [status, image, heading, info], api_name="align_undo")
+    )
+    return on_reload, [*filter_inputs, crop], reload_outputs

@@ -1,47 +1,88 @@
 """Recipe and preview: edit a recipe's YAML, validate it per field, preview, generate.
 
-The YAML lives in ``recipes/<name>.yaml`` of the project (written on every save, so a
-refresh keeps it); validation is :func:`robcompose.recipe.load_recipe`, the preview is the
-renderer behind ``robcompose preview`` and the run is :func:`robcompose.pipeline.generate`.
+The YAML lives in ``recipes/<name>.yaml`` of the project (written on Save, so a refresh
+keeps it). Validate, Preview and Generate all use the editor's text as it is now, saved or
+not; its relative paths resolve from ``recipes/`` as the saved file's would. Validation is
+:func:`robcompose.recipe.parse_recipe` plus :func:`robcompose.recipe.check_recipe_assets`
+run per robot type and per background, so every wrong field is listed at once; the
+preview is the renderer behind ``robcompose preview`` and the run is
+:func:`robcompose.pipeline.generate`.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
 import gradio as gr
+import yaml
 from pydantic import ValidationError
 
-from robcompose.errors import RobcomposeError
+from robcompose.errors import RecipeError, RobcomposeError
 from robcompose.images import read_image, write_bytes_atomic, write_image
 from robcompose.pipeline import generate
 from robcompose.preview import contact_sheet
-from robcompose.recipe import load_recipe
+from robcompose.recipe import Recipe, check_recipe_assets, parse_recipe, resolve_paths
 from robcompose.workbench.display import to_rgb
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import need, user_errors
+from robcompose.workbench.views.common import clean, need, reports
+
+# Command-line words in library messages -> the control of this view that does the same.
+UI_WORDS = (
+    ("use --overwrite", "tick 'Replace an existing dataset'"),
+    ("with --overwrite", "with 'Replace an existing dataset' ticked"),
+    ("--resume", "the command line's --resume"),
+)
+TEMPLATE_WIDTH = 640
+
+
+def ui_words(text: str) -> str:
+    """A library message with the CLI flags named by this view's controls."""
+    for flag, words in UI_WORDS:
+        text = text.replace(flag, words)
+    return text
+
+
+def empty_sets(project: Project) -> list[str]:
+    """The empty-scene sets: those named like one (``empty``, ``background``, ``bg``), else
+    every set no library crop was cut from."""
+    sets = project.frame_sets()
+    named = [s for s in sets if re.search(r"empty|background|(^|[-_.])bg([-_.]|$)", s)]
+    if named:
+        return named
+    used = {Path(r.source_frame).resolve().parent for r in project.library().records}
+    return [s for s in sets if (project.uploads / s).resolve() not in used]
 
 
 def template(project: Project) -> str:
-    """A starting recipe on the project's own assets: every robot type of its library, its
-    empty-scene set as backgrounds (recipes/ sits beside library/ and uploads/)."""
-    types = sorted({r.robot_type for r in project.library().records}) or ["robot"]
-    sets = project.frame_sets()
-    empty = next((s for s in sets if "empty" in s), sets[0] if sets else "empty")
+    """A starting recipe on the project's own assets: every robot type of its library with
+    the sizes its crops have (longest side, scaled like the frames to the image size), and
+    every empty-scene set as a background (recipes/ sits beside library/ and uploads/)."""
+    records = project.library().records
+    types = sorted({r.robot_type for r in records}) or ["robot"]
+    empties = empty_sets(project) or ["empty"]
+    size, scale = (TEMPLATE_WIDTH, 480), 1.0
+    frames = project.frames(empties[0]) if project.frame_sets() else []
+    if frames:
+        h, w = read_image(frames[0]).shape[:2]
+        scale = min(1.0, TEMPLATE_WIDTH / w)
+        size = (round(w * scale), round(h * scale))
     lines = [
         "seed: 0",
         "count: 20",
-        "image_size: [640, 480]",
+        f"image_size: [{size[0]}, {size[1]}]",
         "library: ../library",
         "backgrounds:",
-        f"  - {{name: project, path: ../uploads/{empty}, weight: 1}}",
+        *[f"  - {{name: {s}, path: ../uploads/{s}, weight: 1}}" for s in empties],
         "robots_per_image: [1, 3]",
         "robot_types:",
-        *[f"  {t}: {{size_px: [40, 60]}}" for t in types],
-        "splits: {train: 0.9, val: 0.1}",
-        "exports: [coco]",
     ]
+    for t in types:
+        sides = [max(r.width, r.height) * scale for r in records if r.robot_type == t]
+        lo, hi = (int(min(sides) * 0.9), round(max(sides) * 1.1 + 0.5)) if sides else (40, 60)
+        lines.append(f"  {t}: {{size_px: [{max(4, lo)}, {max(5, hi)}]}}")
+    lines += ["splits: {train: 0.9, val: 0.1}", "exports: [coco]"]
     return "\n".join(lines) + "\n"
 
 
@@ -53,16 +94,79 @@ def read_text(project: Project, name: str | None) -> str:
     return path.read_text(encoding="utf-8") if path.is_file() else template(project)
 
 
-def field_errors(exc: RobcomposeError) -> list[list[str]]:
-    """``[[field, message], ...]``: the error robcompose reports first, then pydantic's
-    other errors of the same validation (so several wrong fields show at once)."""
-    rows = [[exc.where or "", exc.message]]
-    cause = exc.__cause__
-    if isinstance(cause, ValidationError):
-        for err in cause.errors()[1:]:
-            loc = ".".join(str(p) for p in err["loc"])
-            rows.append([loc, str(err["msg"]).removeprefix("Value error, ")])
+def _pydantic_rows(exc: ValidationError) -> list[list[str]]:
+    """``[field, message]`` for every error of one validation (pydantic's own list)."""
+    rows = []
+    for err in exc.errors():
+        loc, msg = ".".join(str(p) for p in err["loc"]), str(err["msg"])
+        if "@" in msg and "@ " in msg:  # a cross-field check naming its own field
+            start = msg.index("@")
+            end = msg.index("@ ", start + 1)
+            loc, msg = msg[start + 1 : end], msg[end + 2 :]
+        elif err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif err["type"] == "missing":
+            msg = "required key is missing"
+        rows.append([loc, msg.removeprefix("Value error, ")])
     return rows
+
+
+def parse_text(project: Project, name: str, text: str) -> Recipe:
+    """The editor's text as a recipe with paths resolved from ``recipes/`` (assets not
+    checked). Raises :class:`RecipeError` naming the field (or the YAML line)."""
+    where = f"recipe {name}"
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise RecipeError(f"cannot read YAML{at}: {problem}", where=where) from exc
+    return resolve_paths(parse_recipe(data, source=where), project.recipes)
+
+
+def validate(project: Project, name: str, text: str) -> tuple[Recipe | None, list[list[str]]]:
+    """The recipe and every error of the editor's text: all field errors of the schema, or
+    (when the schema is met) the asset check of each robot type and each background."""
+    try:
+        recipe = parse_text(project, name, text)
+    except RobcomposeError as exc:
+        cause = exc.__cause__
+        if isinstance(cause, ValidationError):
+            return None, _pydantic_rows(cause)
+        return None, [[exc.where or "", clean(exc.message, project.root)]]
+    rows: list[list[str]] = []
+    first_bg = recipe.backgrounds[:1]
+    pieces: list[tuple[Recipe, str | None]] = [
+        (recipe.model_copy(update={"robot_types": {t: spec}, "backgrounds": first_bg}), None)
+        for t, spec in recipe.robot_types.items()
+    ]
+    first_type = dict(list(recipe.robot_types.items())[:1])
+    pieces += [
+        (recipe.model_copy(update={"robot_types": first_type, "backgrounds": [bg]}), f"{i}")
+        for i, bg in enumerate(recipe.backgrounds)
+    ]
+    for piece, bg_index in pieces:
+        try:
+            check_recipe_assets(piece)
+        except RobcomposeError as exc:
+            where = exc.where or ""
+            if bg_index is not None:
+                where = where.replace("backgrounds.0", f"backgrounds.{bg_index}")
+            row = [clean(where, project.root), clean(exc.message, project.root)]
+            if row not in rows:
+                rows.append(row)
+    return (None if rows else recipe), rows
+
+
+def checked(project: Project, name: str, text: str) -> Recipe:
+    """The valid recipe of the editor's text, else a RecipeError listing how many errors."""
+    recipe, rows = validate(project, name, text)
+    if recipe is None:
+        first = f"{rows[0][0]}: {rows[0][1]}" if rows[0][0] else rows[0][1]
+        more = f" (and {len(rows) - 1} more in the table)" if len(rows) > 1 else ""
+        raise RecipeError(f"the recipe has errors: {first}{more}", where="editor")
+    return recipe
 
 
 def save_and_validate(project: Project, name: str, text: str) -> tuple[str, list[list[str]]]:
@@ -73,10 +177,10 @@ def save_and_validate(project: Project, name: str, text: str) -> tuple[str, list
     """
     path = project.recipe_path(need(name, "recipe name"))
     write_bytes_atomic(path, text.encode("utf-8"))
-    try:
-        recipe = load_recipe(path)
-    except RobcomposeError as exc:
-        return f"`{project.relative(path)}` saved; it has errors:", field_errors(exc)
+    recipe, rows = validate(project, name, text)
+    if recipe is None:
+        n = len(rows)
+        return f"`{project.relative(path)}` saved; it has {n} error{'s' * (n != 1)}:", rows
     return (
         f"`{project.relative(path)}` saved and valid: {recipe.count} images of "
         f"{recipe.image_size[0]}x{recipe.image_size[1]}, types {', '.join(recipe.robot_types)}.",
@@ -84,22 +188,27 @@ def save_and_validate(project: Project, name: str, text: str) -> tuple[str, list
     )
 
 
-def preview(project: Project, name: str, count: int) -> tuple[Path, Any]:
-    """Render the contact sheet of ``count`` composites to ``previews/<name>.png``."""
-    recipe = load_recipe(project.recipe_path(need(name, "recipe name")))
+def preview(project: Project, name: str, text: str, count: int) -> tuple[Path, Any]:
+    """Render the contact sheet of ``count`` composites of the editor's recipe to
+    ``previews/<name>.png``."""
+    recipe = checked(project, need(name, "recipe name"), text)
     sheet = contact_sheet(recipe, int(count), columns=min(int(count), 4), tile_width=320)
-    out = project.previews / f"{name}.png"
+    out = project.previews / f"{project.recipe_path(name).stem}.png"
     write_image(out, sheet)
     return out, to_rgb(read_image(out))
 
 
-def run_generate(project: Project, name: str, overwrite: bool) -> str:
-    """Generate the recipe's dataset into ``datasets/<name>/``; a status line.
+def run_generate(project: Project, name: str, text: str, overwrite: bool) -> str:
+    """Generate the editor's recipe's dataset into ``datasets/<name>/``; a status line.
 
     ``generate`` reports progress through tqdm, which the web page's progress bar follows.
     """
-    recipe = load_recipe(project.recipe_path(need(name, "recipe name")))
-    result = generate(recipe, project.datasets / name, overwrite=overwrite, progress=True)
+    recipe = checked(project, need(name, "recipe name"), text)
+    out = project.datasets / project.recipe_path(name).stem
+    try:
+        result = generate(recipe, out, overwrite=overwrite, progress=True)
+    except RobcomposeError as exc:
+        raise type(exc)(ui_words(exc.message), where=exc.where) from None
     return f"Dataset of {recipe.count} images written to `{project.relative(result.out_dir)}`."
 
 
@@ -123,6 +232,7 @@ def build(project: Project, demo: gr.Blocks) -> None:
     with gr.Row():
         template_button = gr.Button("Template from project", elem_id="recipe-template")
         save_button = gr.Button("Save and validate", variant="primary", elem_id="recipe-save")
+        validate_button = gr.Button("Validate", elem_id="recipe-validate")
         count = gr.Slider(1, 16, value=4, step=1, label="Preview images", elem_id="recipe-count")
         preview_button = gr.Button("Preview", elem_id="recipe-preview")
         overwrite = gr.Checkbox(
@@ -145,23 +255,34 @@ def build(project: Project, demo: gr.Blocks) -> None:
         elem_id="recipe-sheet",
     )
 
-    @user_errors
+    @reports(project.root, 3, status=0)
     def on_save(n: str, text: str) -> tuple[str, list[list[str]], Any]:
         message, rows = save_and_validate(project, n, text)
         return message, rows, gr.update(choices=project.recipe_names(), value=n)
 
-    @user_errors
-    def on_preview(n: str, k: int) -> tuple[str, Any]:
-        out, image = preview(project, n, k)
-        return f"Preview written to `{project.relative(out)}`.", image
+    @reports(project.root, 2, status=0)
+    def on_validate(n: str, text: str) -> tuple[str, list[list[str]]]:
+        recipe, rows = validate(project, need(n, "recipe name"), text)
+        if recipe is None:
+            return f"The editor's recipe has {len(rows)} error(s) (not saved):", rows
+        return f"The editor's recipe is valid ({recipe.count} images; not saved).", []
 
-    @user_errors
+    @reports(project.root, 3, status=0)
+    def on_preview(n: str, text: str, k: int) -> tuple[str, Any, list[list[str]]]:
+        recipe, rows = validate(project, need(n, "recipe name"), text)
+        if recipe is None:
+            return f"Cannot preview: the recipe has {len(rows)} error(s):", gr.skip(), rows
+        out, image = preview(project, n, text, k)
+        return f"Preview of the editor's recipe written to `{project.relative(out)}`.", image, []
+
+    @reports(project.root, 1)
     def on_generate(
         n: str,
+        text: str,
         overwrite: bool,
         progress: gr.Progress = gr.Progress(track_tqdm=True),  # noqa: B008
     ) -> str:
-        return run_generate(project, n, overwrite)
+        return run_generate(project, n, text, overwrite)
 
     def on_load(n: str) -> tuple[Any, str]:
         names = project.recipe_names()
@@ -171,5 +292,10 @@ def build(project: Project, demo: gr.Blocks) -> None:
     name.change(lambda n: read_text(project, n), [name], [editor])
     template_button.click(lambda: template(project), None, [editor])
     save_button.click(on_save, [name, editor], [status, errors, name], api_name="recipe_save")
-    preview_button.click(on_preview, [name, count], [status, sheet], api_name="recipe_preview")
-    generate_button.click(on_generate, [name, overwrite], [status], api_name="recipe_generate")
+    validate_button.click(on_validate, [name, editor], [status, errors], api_name="recipe_validate")
+    preview_button.click(
+        on_preview, [name, editor, count], [status, sheet, errors], api_name="recipe_preview"
+    )
+    generate_button.click(
+        on_generate, [name, editor, overwrite], [status], api_name="recipe_generate"
+    )
