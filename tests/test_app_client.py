@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
@@ -476,3 +477,139 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
     for record, truth in zip(records, (30.0, 75.0, 140.0), strict=True):
         assert heading_difference(record.source_heading_deg, truth) < 6.0
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
+
+
+# -- library and alignment at scale ------------------------------------------------------------
+
+
+def _library_crops(project: Path, robot_type: str, spec: dict[str, int], folder: str) -> list[str]:
+    """Crops of ``robot_type`` (identity -> count) whose frames sit in ``folder``, each a
+    crop of the small robot turned to 90 degrees (front up in the stored crop)."""
+    library = CropLibrary.open(project / "library", create=True)
+    crops = [
+        NewCrop(
+            rgba=_misaligned_crop(90.0),
+            robot_type=robot_type,
+            identity=identity,
+            method="manual",
+            source_frame=f"{folder}/{identity}_{k}.png",
+            source_box=(10.0 * k, 0, 27, 27),
+            source_heading_deg=10.0,
+            tags={"light": "on"} if k == 0 else {},
+        )
+        for identity, n in spec.items()
+        for k in range(n)
+    ]
+    return [r.id for r in library.add(crops)]
+
+
+def test_library_filters_deletes_retags_and_undoes(served: tuple[Any, Path, dict]) -> None:
+    client, project, _ = served
+    ids = _library_crops(project, "libtest", {"p": 3, "q": 2}, "seq")
+    view = ("libtest", "(all)", "(all)", "(all)", "(all)", False)
+    shown, _, count, status = client.predict(
+        *view, [ids[0], ids[3]], "", "", api_name="/library_delete"
+    )
+    assert "Deleted 2 crops" in status
+    assert count.startswith("3 crops match")
+    assert [c for _, c in _gallery(shown)] == [ids[1], ids[2], ids[4]]
+    library = CropLibrary.open(project / "library")
+    assert [r.id for r in library.select("libtest")] == [ids[1], ids[2], ids[4]]
+    assert (project / "library" / "crops" / f"{ids[0]}.png").is_file()  # a tombstone only
+
+    shown, _, count, status = client.predict(*view, [], "", "", api_name="/library_undo")
+    assert status == "Undone: delete of 2 crops."
+    assert count.startswith("5 crops match")
+
+    shown, _, _, status = client.predict(
+        *view, ids[:2], "floor=grey", "light", api_name="/library_retag"
+    )
+    assert "Retagged 2 crops" in status
+    library = CropLibrary.open(project / "library")
+    assert dict(library.get(ids[0]).tags) == {"floor": "grey"}
+    by_tag = ("libtest", "(all)", "floor=grey", "(all)", "(all)", False)
+    shown, _, count, status = client.predict(*by_tag, ids[:1], "", "", api_name="/library_reviewed")
+    assert status == "Marked 1 crops reviewed."
+    assert count.startswith("2 crops match")
+    assert [c for _, c in _gallery(shown)] == [f"{ids[0]} ✓", ids[1]]
+    _, _, _, status = client.predict(*view, [], "", "", api_name="/library_delete")
+    assert status == "**Problem:** selection: select crops first (click their tiles)"
+
+
+def test_align_a_whole_sequence_and_undo(served: tuple[Any, Path, dict]) -> None:
+    client, project, _ = served
+    seq = _library_crops(project, "bulk", {"r": 3}, "seq-a")
+    other = _library_crops(project, "bulk", {"r": 1}, "seq-b")
+    before = {i: (project / "library" / "crops" / f"{i}.png").read_bytes() for i in seq}
+    message, _, _, info = client.predict(seq[1], 90.0, "its sequence", True, api_name="/align_save")
+    assert "and 2 more crops of its sequence" in message
+    assert "reviewed" in info
+    library = CropLibrary.open(project / "library")
+    for i in seq:  # every crop of the sequence turned, measured from its pixels
+        assert library.get(i).source_heading_deg == pytest.approx(100.0)
+        assert heading_difference(marker_heading(library.load_rgba(i), "small"), 0.0) < 6.0
+    assert library.get(other[0]).source_heading_deg == 10.0  # another sequence untouched
+    assert library.reviewed_ids() >= set(seq)
+
+    # Registration against the reviewed crops: the other sequence's crop, front up (90).
+    suggested, text = client.predict(other[0], api_name="/align_suggest")
+    assert heading_difference(suggested % 360, 90.0) < 3.0
+    assert "registration against reviewed" in text
+
+    message, *_ = client.predict(seq[0], api_name="/align_undo")
+    assert message == "Undone: reviewed mark on 3 crops and align of 3 crops."
+    for i in seq:
+        assert (project / "library" / "crops" / f"{i}.png").read_bytes() == before[i]
+    assert not CropLibrary.open(project / "library").reviewed_ids() & set(seq)
+
+
+def test_recipe_previews_the_unsaved_text_and_lists_every_error(
+    served: tuple[Any, Path, dict],
+) -> None:
+    client, project, frames = served
+    _upload(client, "recipe-bg2", frames["empty"][:1])
+    text = RECIPE.replace("recipe-bg", "recipe-bg2").replace("seed: 1", "seed: 4")
+    _library_crops(project, "recipebot", {"x": 1}, "rb")
+    status, _, errors = client.predict("unsaved", text, 2, api_name="/recipe_preview")
+    assert "Preview of the editor's recipe" in status
+    assert not (project / "recipes" / "unsaved.yaml").exists()
+    assert cv2.imread(str(project / "previews" / "unsaved.png")) is not None
+    bad = text.replace("recipebot:", "nobot:").replace("recipe-bg2", "missing-set")
+    bad += "robot_types2: 1\n"
+    status, _, errors = client.predict("unsaved", bad, 2, api_name="/recipe_preview")
+    assert "1 error" in status  # the schema error first ...
+    assert [r[0] for r in _rows(errors)] == ["robot_types2"]
+    bad = bad.replace("robot_types2: 1\n", "")
+    status, _, errors = client.predict("unsaved", bad, 2, api_name="/recipe_preview")
+    fields = [r[0] for r in _rows(errors)]  # ... then every asset error at once
+    assert fields == ["robot_types.nobot", "backgrounds.0.path"], _rows(errors)
+
+
+def test_recipe_template_takes_the_crops_sizes_and_every_empty_set(tmp_path: Path) -> None:
+    from robcompose.workbench.project import Project
+    from robcompose.workbench.views.recipe import template
+
+    project = Project.open(tmp_path / "project")
+    frame = np.zeros((240, 320, 3), np.uint8)
+    for name in ("empty-a", "empty-b", "seq"):
+        (project.uploads / name).mkdir()
+        cv2.imwrite(str(project.uploads / name / "f0.png"), frame)
+    library = project.library()
+    for robot_type, (w, h) in (("small", (27, 20)), ("big", (265, 100))):
+        library.add(
+            [
+                NewCrop(
+                    rgba=np.full((h, w, 4), 255, np.uint8),
+                    robot_type=robot_type,
+                    identity="a",
+                    method="manual",
+                    source_frame=str(project.uploads / "seq" / "f0.png"),
+                    source_box=(0, 0, w, h),
+                    source_heading_deg=0.0,
+                )
+            ]
+        )
+    data = yaml.safe_load(template(project))
+    assert [b["path"] for b in data["backgrounds"]] == ["../uploads/empty-a", "../uploads/empty-b"]
+    assert data["image_size"] == [320, 240]
+    assert data["robot_types"] == {"big": {"size_px": [238, 292]}, "small": {"size_px": [24, 30]}}

@@ -67,7 +67,14 @@ def build(
     choices = filter_choices(project.library())
     with gr.Row():
         filters = [
-            gr.Dropdown(choices[key], value=ALL, label=label, elem_id=f"library-{key}")
+            # Custom values: the library changes under the page; handlers read it anew.
+            gr.Dropdown(
+                choices[key],
+                value=ALL,
+                label=label,
+                allow_custom_value=True,
+                elem_id=f"library-{key}",
+            )
             for key, label in (
                 ("robot_type", "Type"),
                 ("identity", "Identity"),
@@ -87,7 +94,14 @@ def build(
         allow_preview=False,
         elem_id="library-gallery",
     )
-    selected = gr.CheckboxGroup([], value=[], label="Selected crops", elem_id="library-selected")
+    selected = gr.Dropdown(
+        [],
+        value=[],
+        multiselect=True,
+        allow_custom_value=True,
+        label="Selected crops (click tiles, or pick here)",
+        elem_id="library-selected",
+    )
     with gr.Row():
         all_button = gr.Button("Select all shown", size="sm", elem_id="library-all")
         none_button = gr.Button("Select none", size="sm", elem_id="library-none")

@@ -136,24 +136,27 @@ def validate(project: Project, name: str, text: str) -> tuple[Recipe | None, lis
             return None, _pydantic_rows(cause)
         return None, [[exc.where or "", clean(exc.message, project.root)]]
     rows: list[list[str]] = []
-    first_bg = recipe.backgrounds[:1]
+    # One check per robot type (no backgrounds) and per background (no types): each stops
+    # at its own first error, so together they name every wrong type and background.
     pieces: list[tuple[Recipe, str | None]] = [
-        (recipe.model_copy(update={"robot_types": {t: spec}, "backgrounds": first_bg}), None)
+        (recipe.model_copy(update={"robot_types": {t: spec}, "backgrounds": []}), None)
         for t, spec in recipe.robot_types.items()
     ]
-    first_type = dict(list(recipe.robot_types.items())[:1])
     pieces += [
-        (recipe.model_copy(update={"robot_types": first_type, "backgrounds": [bg]}), f"{i}")
+        (recipe.model_copy(update={"robot_types": {}, "backgrounds": [bg]}), f"{i}")
         for i, bg in enumerate(recipe.backgrounds)
     ]
     for piece, bg_index in pieces:
         try:
             check_recipe_assets(piece)
         except RobcomposeError as exc:
-            where = exc.where or ""
-            if bg_index is not None:
-                where = where.replace("backgrounds.0", f"backgrounds.{bg_index}")
-            row = [clean(where, project.root), clean(exc.message, project.root)]
+            where, message = clean(exc.where or "", project.root), exc.message
+            if bg_index is not None:  # name the field; a file goes into the message
+                if where.startswith("backgrounds.0"):
+                    where = where.replace("backgrounds.0", f"backgrounds.{bg_index}", 1)
+                else:
+                    where, message = f"backgrounds.{bg_index}.path", f"{where}: {message}"
+            row = [where, clean(message, project.root)]
             if row not in rows:
                 rows.append(row)
     return (None if rows else recipe), rows
