@@ -17,6 +17,7 @@ import contextlib
 import os
 import re
 import shutil
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -207,7 +208,7 @@ def test_workbench_in_a_browser(page: Any, tmp_path: Path) -> None:
         status = _wait_text(page, "#recipe-status", "saved")
         assert "valid" in status, page.locator("#recipe-errors").inner_text()
         page.locator("#recipe-preview").click()
-        _wait_text(page, "#recipe-status", "Preview written")
+        _wait_text(page, "#recipe-status", "Preview of the editor's recipe written")
         assert (project / "previews" / "recipe.png").is_file()
         page.locator("#recipe-sheet img").first.wait_for()
         _shot(page, tmp_path, "workbench-recipe")
@@ -349,3 +350,122 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
         else:
             raise AssertionError("second.png never joined the calibrate frame list")
         _wait_text(page, "#calibrate-info", "400x300 px")
+
+
+def _timed(page: Any, label: str, click: str, selector: str, text: str) -> float:
+    """Click ``click``, wait until ``selector`` shows ``text``; print and return the time
+    from the click to the result in seconds."""
+    start = time.perf_counter()
+    page.locator(click).click()
+    _wait_text(page, selector, text)
+    elapsed = time.perf_counter() - start
+    print(f"[browser] {label}: {elapsed:.2f} s from click to result")
+    return elapsed
+
+
+def _no_error_badges(page: Any) -> None:
+    """No component covered by the framework's red error status (what a raised error shows)."""
+    assert page.get_by_text("Error", exact=True).count() == 0
+    assert page.locator(".toast-body").count() == 0
+
+
+def _tiles(page: Any, count: int) -> None:
+    page.wait_for_function(
+        "(n) => document.querySelectorAll('#library-gallery .thumbnail-item').length === n",
+        arg=count,
+    )
+
+
+def test_errors_library_and_bulk_align_in_a_browser(page: Any, tmp_path: Path) -> None:
+    """Error then recovery (a rejected upload, Segment with no set, heading 400), Save of
+    what Segment showed, duplicates refused, the Library's select + delete + undo by clicks,
+    Align seeing the new crops without a reload and turning a whole sequence, then undo;
+    recipe preview of the editor's unsaved text. Prints the click-to-result times."""
+    frames = recording(tmp_path / "recording")
+    project = tmp_path / "project"
+    fake = tmp_path / "fake.png"
+    fake.write_bytes(b"<html>not an image</html>")
+    with served_app(project) as url:
+        page.goto(url)
+        page.locator("#frames-add").wait_for()
+
+        # A rejected upload: one line in the status, no internal path, no error badge.
+        _fill(page, "frames-set-name", "bad")
+        page.locator("#frames-files input[type=file]").set_input_files([str(fake)])
+        page.locator("#frames-files").get_by_text("fake", exact=True).first.wait_for()
+        _timed(page, "rejected upload", "#frames-add", "#frames-status", "cannot decode")
+        message = page.locator("#frames-status").inner_text()
+        assert "fake.png: cannot decode" in message
+        assert ".cache" not in message
+        _no_error_badges(page)
+        _upload(page, "empty", frames["empty"])  # recovery: the next action replaces it
+        assert "cannot decode" not in page.locator("#frames-status").inner_text()
+        _upload(page, "moving", frames["moving"])
+
+        # Segment with no set chosen, then a heading out of range, then the real run.
+        _timed(page, "segment without sets", "#auto-run", "#auto-status", "must not be empty")
+        _no_error_badges(page)
+        _pick(page, "auto-background", "empty")
+        _pick(page, "auto-frames", "moving")
+        _fill(page, "auto-type", "sphero")
+        _fill(page, "auto-identity", "red")
+        _fill(page, "auto-heading", "400")
+        _timed(page, "heading 400", "#auto-run", "#auto-status", "must be in [0, 360)")
+        _fill(page, "auto-heading", "30")
+        _timed(page, "segment", "#auto-run", "#auto-status", "2 of 4 frames ok")
+        page.wait_for_function(
+            "document.querySelectorAll('#auto-crops .thumbnail-item').length === 2"
+        )
+        _shot(page, tmp_path, "workbench-auto-crop")
+        _timed(page, "save crops", "#auto-save", "#auto-status", "Saved 2 crops")
+        _timed(page, "save again", "#auto-save", "#auto-status", "2 not saved again")
+        ids = [r.id for r in CropLibrary.open(project / "library").records]
+        assert len(ids) == 2
+
+        # Library: the new crops are there; click a tile, delete it, undo.
+        start = time.perf_counter()
+        page.get_by_role("tab", name="Library").click()
+        _tiles(page, 2)
+        print(f"[browser] library tab shows the saved crops: {time.perf_counter() - start:.2f} s")
+        start = time.perf_counter()
+        page.locator("#library-gallery .thumbnail-item").first.click()
+        _wait_text(page, "#library-count", "1 selected")
+        print(f"[browser] select a tile: {time.perf_counter() - start:.2f} s")
+        _shot(page, tmp_path, "workbench-library")
+        _timed(page, "delete selected", "#library-delete", "#library-status", "Deleted 1 crops")
+        _tiles(page, 1)
+        assert [r.id for r in CropLibrary.open(project / "library").records] == ids[1:]
+        _timed(page, "undo delete", "#library-undo", "#library-status", "Undone: delete of 1")
+        _tiles(page, 2)
+        assert [r.id for r in CropLibrary.open(project / "library").records] == ids
+
+        # Align: no reload needed; turn the whole sequence by +15 degrees, then undo.
+        page.get_by_role("tab", name="Align headings").click()
+        # The view kept the crop it showed while ids[0] was deleted (ids[1]); pick ids[0].
+        _wait_text(page, "#align-info", ids[1])
+        _pick(page, "align-crop", ids[0])
+        _wait_text(page, "#align-info", ids[0])
+        page.locator("#align-heading").get_by_role("button").first.wait_for(state="attached")
+        page.get_by_role("button", name="+15°").click()
+        page.wait_for_function(
+            "Number(document.querySelector('#align-heading input[type=number]').value) === 15"
+        )
+        page.locator("#align-scope").get_by_text("its sequence").click()
+        _timed(page, "align a sequence", "#align-save", "#align-status", "1 more crops")
+        library = CropLibrary.open(project / "library")
+        assert [library.get(i).source_heading_deg for i in ids] == [45.0, 45.0]
+        assert library.reviewed_ids() == set(ids)
+        _shot(page, tmp_path, "workbench-align")
+        _timed(page, "undo align", "#align-undo", "#align-status", "Undone: reviewed mark")
+        library = CropLibrary.open(project / "library")
+        assert [library.get(i).source_heading_deg for i in ids] == [30.0, 30.0]
+
+        # Recipe: the template, previewed before any Save.
+        page.get_by_role("tab", name="Recipe and preview").click()
+        page.locator("#recipe-template").click()
+        page.locator("#recipe-yaml").get_by_text("sphero").first.wait_for()
+        _timed(page, "preview unsaved recipe", "#recipe-preview", "#recipe-status", "written")
+        assert not list((project / "recipes").glob("*.yaml"))
+        page.locator("#recipe-sheet img").first.wait_for()
+        _shot(page, tmp_path, "workbench-recipe")
+        _no_error_badges(page)

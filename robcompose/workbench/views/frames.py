@@ -6,12 +6,14 @@ Every view that picks frames registers its dropdowns here, so an import refreshe
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gradio as gr
 
+from robcompose.errors import RobcomposeError
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import need, reports
+from robcompose.workbench.views.common import need, problem, reports
 
 
 @dataclass
@@ -49,7 +51,17 @@ class FramesPanel:
 
         @reports(project.root, 3 + len(self.dropdowns), status=0)
         def on_import(name: str, paths: list[str] | None) -> tuple[Any, ...]:
-            message = import_frames(project, name, paths)
+            try:
+                message = import_frames(project, name, paths)
+            except RobcomposeError as exc:
+                # Nothing was copied. The refused file leaves the list (a new drop would be
+                # added to it, refused again); the others stay for the next Add.
+                kept = [p for p in paths or [] if Path(p).name != exc.where]
+                if len(kept) == len(paths or []):
+                    raise
+                skip = [gr.skip()] * (1 + len(self.dropdowns))
+                note = " Nothing imported; the file left the list: press Add again for the others."
+                return (problem(exc, project.root) + note, skip[0], kept or None, *skip[1:])
             choices = project.frame_sets()
             updates = [gr.update(choices=choices) for _ in self.dropdowns]
             return (message, summary(project), None, *updates)

@@ -148,8 +148,12 @@ def build(
         rows = frames_cut(project, set_name) if set_name else []
         return (*updates, *gallery(project, (*kept, values[5]), sel), rows)
 
-    def on_tile(*args: Any, evt: gr.SelectData) -> tuple[Any, ...]:
-        *values, sel = args
+    # Gradio passes the select event only to a named parameter annotated gr.SelectData
+    # (not a keyword-only one after *args): the six view values are spelled out.
+    def on_tile(
+        t: str, i: str, g: str, m: str, r: str, d: bool, sel: list[str], evt: gr.SelectData
+    ) -> tuple[Any, ...]:
+        values = [t, i, g, m, r, d]
         ids = [r.id for r in shown_records(project, tuple(values))[:MAX_SHOWN]]
         index = evt.index if isinstance(evt.index, int) else evt.index[0]
         sel = list(sel or [])
