@@ -13,7 +13,9 @@ browser comes from ``apt-get install chromium``).
 
 from __future__ import annotations
 
+import base64
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -30,8 +32,9 @@ import yaml
 pytest.importorskip("gradio")
 sync_api = pytest.importorskip("playwright.sync_api")
 
-from app_harness import recording, served_app  # noqa: E402
+from app_harness import recording, scene, served_app  # noqa: E402
 from calib_board import H_TRUE, draw_board, map_h  # noqa: E402
+from scenes import RobotSpec  # noqa: E402
 
 from robcompose.crops.library import CropLibrary  # noqa: E402
 from robcompose.geometry import heading_difference  # noqa: E402
@@ -129,22 +132,11 @@ def test_workbench_in_a_browser(page: Any, tmp_path: Path) -> None:
         assert "several blobs" in page.locator("#auto-table").inner_text()
         _shot(page, tmp_path, "workbench-auto-crop")
 
-        # Manual mask: paint one stroke over the robot of the still sequence, apply, save.
+        # Manual mask: the painter (tests/test_app_browser.py::test_paint_* covers zoom,
+        # lasso and GrabCut); here one stroke over the still robot, apply, save.
         page.get_by_role("tab", name="Manual mask").click()
-        _pick(page, "manual-frames", "still")
-        page.locator("#manual-load").click()
-        canvas = page.locator("#manual-editor canvas").first
-        canvas.wait_for()
-        page.wait_for_timeout(2000)  # the editor draws the background after it loads
-        canvas.scroll_into_view_if_needed()
-        box = canvas.bounding_box()
-        # The frame is shown centred in the canvas; the robot sits at the frame's centre.
-        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-        page.mouse.move(cx - 12, cy - 6)
-        page.mouse.down()
-        for dx, dy in ((-4, 0), (4, 4), (12, 6), (0, 10), (-10, 8)):
-            page.mouse.move(cx + dx, cy + dy, steps=3)
-        page.mouse.up()
+        _load_painter(page, "still")
+        _stroke(page, [(72.0, 60.0), (88.0, 60.0), (80.0, 52.0), (80.0, 68.0)])
         _fill(page, "manual-type", "sphero")
         _fill(page, "manual-identity", "blue")
         _fill(page, "manual-heading", "120")
@@ -153,11 +145,10 @@ def test_workbench_in_a_browser(page: Any, tmp_path: Path) -> None:
         mask = cv2.imread(str(project / "masks" / "still" / "manual_mask.png"), 0) > 0
         assert mask.shape == (120, 160)
         ys, xs = np.nonzero(mask)
-        # The stroke covered the robot's middle (the robot is a 25 px disc at (80, 60)).
+        # The strokes crossed the robot's middle (the robot is a 25 px disc at (80, 60)).
         assert mask.sum() > 100
-        assert abs(xs.mean() + 0.5 - 80) < 8
-        assert abs(ys.mean() + 0.5 - 62) < 8
-        _shot(page, tmp_path, "workbench-manual-mask")
+        assert abs(xs.mean() + 0.5 - 80) < 3
+        assert abs(ys.mean() + 0.5 - 60) < 3
         page.locator("#manual-save").click()
         _wait_text(page, "#manual-status", "Saved 2 crops")
         library = CropLibrary.open(project / "library")
@@ -468,4 +459,189 @@ def test_errors_library_and_bulk_align_in_a_browser(page: Any, tmp_path: Path) -
         assert not list((project / "recipes").glob("*.yaml"))
         page.locator("#recipe-sheet img").first.wait_for()
         _shot(page, tmp_path, "workbench-recipe")
+        _no_error_badges(page)
+
+
+# -- the Manual mask painter -----------------------------------------------------------------
+
+
+def _view(page: Any) -> dict[str, float]:
+    return dict(page.evaluate("window.robcomposePainter.view()"))
+
+
+def _screen(page: Any, fx: float, fy: float) -> tuple[float, float]:
+    """Page coordinates of frame point (fx, fy) (pixel-corner frame) in the painter now."""
+    v = _view(page)
+    box = page.locator("#manual-painter canvas").bounding_box()
+    return box["x"] + (fx - v["ox"]) * v["s"], box["y"] + (fy - v["oy"]) * v["s"]
+
+
+def _shown_rgb(page: Any, fx: float, fy: float) -> tuple[int, int, int]:
+    """The colour the canvas shows at frame point (fx, fy) (read from the canvas itself)."""
+    v = _view(page)
+    rgb = page.evaluate(
+        "([u, v]) => { const c = document.querySelector('#manual-painter canvas');"
+        " const k = c.width / c.clientWidth;"
+        " return Array.from(c.getContext('2d').getImageData(Math.floor(u * k),"
+        " Math.floor(v * k), 1, 1).data.slice(0, 3)); }",
+        [(fx - v["ox"]) * v["s"], (fy - v["oy"]) * v["s"]],
+    )
+    return int(rgb[0]), int(rgb[1]), int(rgb[2])
+
+
+def _load_painter(page: Any, set_name: str) -> float:
+    _pick(page, "manual-frames", set_name)
+    start = time.perf_counter()
+    page.locator("#manual-load").click()
+    page.wait_for_function(
+        "(t) => document.querySelector('#manual-painter .rp-root')?.dataset.token === t",
+        arg=f"{set_name}/{set_name}_000.png",
+    )
+    elapsed = time.perf_counter() - start
+    print(f"[browser] load the frame into the painter: {elapsed:.2f} s")
+    page.locator("#manual-painter canvas").scroll_into_view_if_needed()
+    return elapsed
+
+
+def _strokes(page: Any) -> int:
+    return int(_view(page)["strokes"])
+
+
+def _stroke(page: Any, points: list[tuple[float, float]]) -> tuple[float, float]:
+    """Drag through frame points ``points``. Returns the seconds from the press, and from
+    the release, to the canvas showing the finished stroke (the drag itself is as slow as
+    the test driver sends pointer moves: about 4 per segment)."""
+    before = _strokes(page)
+    screen = [_screen(page, x, y) for x, y in points]
+    start = time.perf_counter()
+    page.mouse.move(*screen[0])
+    page.mouse.down()
+    for u, v in screen[1:]:
+        page.mouse.move(u, v, steps=4)
+    released = time.perf_counter()
+    page.mouse.up()
+    page.wait_for_function("(n) => window.robcomposePainter.view().strokes > n", arg=before)
+    end = time.perf_counter()
+    return end - start, end - released
+
+
+def _painted(page: Any) -> np.ndarray:
+    """The painter's mask as the server gets it (payload(): an RGBA PNG data URL)."""
+    payload = json.loads(page.evaluate("window.robcomposePainter.payload()"))
+    raw = base64.b64decode(payload["mask"].split(",", 1)[1])
+    return cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)[..., 2] > 127
+
+
+def _capsule(shape: tuple[int, int], a: tuple[float, float], b: tuple[float, float], r: float):
+    """Pixels whose centre lies within ``r`` of the segment a-b (what a brush drag paints)."""
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]] + 0.5
+    p = np.stack([xx, yy], -1)
+    d = np.subtract(b, a)
+    t = np.clip(((p - a) @ d) / float(d @ d), 0.0, 1.0)
+    return np.linalg.norm(p - (np.asarray(a) + t[..., None] * d), axis=-1) <= r
+
+
+def test_paint_with_zoom_lasso_and_grabcut_in_a_browser(page: Any, tmp_path: Path) -> None:
+    """The painter on a 160x120 frame whose robot is a 25 px disc at (80, 60): wheel zoom
+    about the cursor, pan past the frame's edge, a brush stroke shown within a second and
+    landing on the frame pixels under the pointer, a lasso fill, undo, GrabCut from the
+    rough strokes, apply and save. Prints the click-to-result times."""
+    frames = recording(tmp_path / "recording")
+    project = tmp_path / "project"
+    truth = (
+        scene()
+        .render([RobotSpec("small", 120.0, (80.0, 60.0))], np.random.default_rng(0))
+        .silhouette
+    )
+    with served_app(project) as url:
+        page.goto(url)
+        page.locator("#frames-add").wait_for()
+        _upload(page, "still", frames["still"])
+        page.get_by_role("tab", name="Manual mask").click()
+        _load_painter(page, "still")
+        v0 = _view(page)
+        assert (v0["W"], v0["H"]) == (160, 120)
+        # The canvas shows the frame itself: the robot's blue at its centre, floor beside it.
+        r, g, b = _shown_rgb(page, 80.5, 60.5)
+        assert b > r + 60, (r, g, b)
+
+        # Wheel zoom at the robot: the frame point under the cursor stays under it.
+        u, v = _screen(page, 80.0, 60.0)
+        page.mouse.move(u, v)
+        start = time.perf_counter()
+        page.mouse.wheel(0, -400)
+        page.wait_for_function("(s) => window.robcomposePainter.view().s > s * 1.5", arg=v0["s"])
+        print(f"[browser] wheel zoom: {time.perf_counter() - start:.2f} s")
+        v1 = _view(page)
+        box = page.locator("#manual-painter canvas").bounding_box()
+        assert abs(v1["ox"] + (u - box["x"]) / v1["s"] - 80.0) < 0.05
+        assert abs(v1["oy"] + (v - box["y"]) / v1["s"] - 60.0) < 0.05
+        assert _shown_rgb(page, 80.5, 60.5) == (r, g, b)  # the same pixel, now larger
+        print(f"[browser] zoom {v0['s'] * 100:.0f} % -> {v1['s'] * 100:.0f} %")
+
+        # A brush stroke across the robot: shown within a second, on the pixels aimed at.
+        floor_rgb = _shown_rgb(page, 80.5, 60.5)
+        elapsed, after_release = _stroke(page, [(74.0, 60.0), (86.0, 60.0)])
+        print(
+            f"[browser] brush stroke shown: {elapsed:.2f} s from press to result,"
+            f" {after_release:.2f} s from release"
+        )
+        assert elapsed < 1.0
+        tinted = _shown_rgb(page, 80.5, 60.5)
+        assert tinted[0] > floor_rgb[0] + 40, (floor_rgb, tinted)  # magenta over blue
+        radius = float(page.locator("#manual-painter .rp-size").input_value()) / 2
+        expected = _capsule((120, 160), (74.0, 60.0), (86.0, 60.0), radius)
+        stroke = _painted(page)
+        overlap = (stroke & expected).sum() / (stroke | expected).sum()
+        assert overlap > 0.85, overlap
+        _shot(page, tmp_path, "workbench-manual-mask")
+
+        # Pan with the right button, past the frame's left edge (not clamped).
+        before = _view(page)
+        u, v = _screen(page, 80.0, 60.0)
+        page.mouse.move(u, v)
+        page.mouse.down(button="right")
+        page.mouse.move(u + 450, v, steps=5)
+        page.mouse.up(button="right")
+        after = _view(page)
+        assert abs((before["ox"] - after["ox"]) * after["s"] - 450) < 1.0
+        assert after["ox"] < 0  # the frame's left edge is now inside the canvas
+        page.locator("#manual-painter [data-act=robot]").click()
+
+        # Lasso round the robot (a 16 px circle): everything inside is added.
+        page.locator("#manual-painter [data-tool=lasso]").click()
+        ring = [(80 + 16 * np.cos(t), 60 + 16 * np.sin(t)) for t in np.linspace(0, 2 * np.pi, 25)]
+        elapsed, after_release = _stroke(page, ring)
+        print(
+            f"[browser] lasso fill shown: {after_release:.2f} s from release to result"
+            f" (the 24-segment drag: {elapsed:.2f} s from press)"
+        )
+        assert after_release < 1.0
+        lasso = _painted(page)
+        assert lasso[truth].all()
+        assert abs(lasso.sum() - np.pi * 16**2) < 0.08 * np.pi * 16**2
+        page.locator("#manual-painter [data-act=undo]").click()
+        assert np.array_equal(_painted(page), stroke)
+        page.locator("#manual-painter [data-act=redo]").click()
+        assert np.array_equal(_painted(page), lasso)
+
+        # GrabCut from the rough lasso (a floor ring around the robot).
+        rough_iou = (lasso & truth).sum() / (lasso | truth).sum()
+        strokes = _strokes(page)
+        _timed(page, "refine edges (GrabCut)", "#manual-refine", "#manual-status", "Refined")
+        page.wait_for_function("(n) => window.robcomposePainter.view().strokes > n", arg=strokes)
+        refined = _painted(page)
+        refined_iou = (refined & truth).sum() / (refined | truth).sum()
+        print(f"[browser] GrabCut IoU with the truth {rough_iou:.3f} -> {refined_iou:.3f}")
+        assert rough_iou < 0.7
+        assert refined_iou > 0.9
+        _shot(page, tmp_path, "workbench-manual-refined")
+
+        _fill(page, "manual-type", "sphero")
+        _fill(page, "manual-identity", "blue")
+        _fill(page, "manual-heading", "120")
+        _timed(page, "apply to all frames", "#manual-apply", "#manual-status", "1 of 3 frames")
+        written = cv2.imread(str(project / "masks" / "still" / "manual_mask.png"), 0) > 0
+        assert np.array_equal(written, refined)
+        _timed(page, "save crops", "#manual-save", "#manual-status", "Saved 2 crops")
         _no_error_badges(page)

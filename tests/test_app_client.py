@@ -7,6 +7,7 @@ previews, datasets) and at the images it returned, measured from their pixels.
 
 from __future__ import annotations
 
+import base64
 import json
 import urllib.error
 import urllib.request
@@ -27,6 +28,7 @@ from scenes import RobotSpec, marker_heading  # noqa: E402
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
 from robcompose.geometry import heading_difference, mask_to_box  # noqa: E402
+from robcompose.workbench.mask_tools import iou  # noqa: E402
 
 Client = gradio_client.Client
 handle_file = gradio_client.handle_file
@@ -212,13 +214,30 @@ def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dic
 # -- manual mask ---------------------------------------------------------------------------
 
 
-def _layer(path: Path, painted: dict[tuple[int, int, int], np.ndarray]) -> Path:
-    """An RGBA layer PNG as the editor sends it: strokes opaque in their colour."""
-    rgba = np.zeros((120, 160, 4), np.uint8)
-    for rgb, where in painted.items():
-        rgba[where] = (*rgb, 255)
-    cv2.imwrite(str(path), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
-    return path
+def _decode(data_url: str) -> np.ndarray:
+    """A data URL the painter gets (PNG or JPEG) -> the image as OpenCV reads it."""
+    raw = base64.b64decode(data_url.split(",", 1)[1])
+    return cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def _payload(mask: np.ndarray, box: list[float] | None = None) -> str:
+    """What painter.js's payload() sends: the mask as an RGBA PNG data URL (canvas
+    toDataURL: white opaque on robot pixels, black opaque elsewhere) and the box."""
+    rgba = np.zeros((*mask.shape, 4), np.uint8)
+    rgba[..., 3] = 255
+    rgba[mask, :3] = 255
+    ok, png = cv2.imencode(".png", rgba)
+    assert ok
+    url = "data:image/png;base64," + base64.b64encode(png.tobytes()).decode()
+    return json.dumps({"mask": url, "box": box, "width": mask.shape[1], "height": mask.shape[0]})
+
+
+def _still_truth() -> np.ndarray:
+    return (
+        scene()
+        .render([RobotSpec("small", 120.0, (80.0, 60.0))], np.random.default_rng(0))
+        .silhouette
+    )
 
 
 def test_manual_mask_applies_to_all_frames_and_flags_movement(
@@ -227,30 +246,15 @@ def test_manual_mask_applies_to_all_frames_and_flags_movement(
     client, project, frames = served
     _upload(client, "still", frames["still"])
     value, _ = client.predict("still", False, api_name="/manual_load")
-    background = cv2.imread(
-        str(
-            value["background"]["path"]
-            if isinstance(value["background"], dict)
-            else value["background"]
-        )
-    )
-    assert np.array_equal(background, cv2.imread(str(frames["still"][0])))
+    loaded = json.loads(value)
+    # The painter gets the frame at native resolution, lossless (PNG below 640x480).
+    assert np.array_equal(_decode(loaded["frame"]), cv2.imread(str(frames["still"][0])))
+    assert loaded["mask"] is None
+    assert loaded["focus"] == [0, 0, 160, 120]
 
-    truth = (
-        scene()
-        .render([RobotSpec("small", 120.0, (80.0, 60.0))], np.random.default_rng(0))
-        .silhouette
-    )
-    painted = cv2.dilate(truth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    layer = _layer(tmp_path / "layer.png", {(255, 0, 255): painted})
-    editor = {
-        "background": handle_file(frames["still"][0]),
-        "layers": [handle_file(layer)],
-        "composite": None,
-        "id": None,
-    }
+    painted = cv2.dilate(_still_truth().astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     items, table, status = client.predict(
-        "still", editor, False, "sphero", "blue", 120.0, "", api_name="/manual_apply"
+        "still", _payload(painted), "sphero", "blue", 120.0, "", api_name="/manual_apply"
     )
     written = cv2.imread(str(project / "masks" / "still" / "manual_mask.png"), cv2.IMREAD_UNCHANGED)
     assert np.array_equal(written > 0, painted)
@@ -272,7 +276,30 @@ def test_manual_mask_applies_to_all_frames_and_flags_movement(
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
 
 
-def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict], tmp_path: Path) -> None:
+def test_manual_refine_snaps_a_rough_stroke_and_a_box_to_the_robot(
+    served: tuple[Any, Path, dict],
+) -> None:
+    client, _project, frames = served
+    _upload(client, "still-refine", frames["still"])
+    truth = _still_truth()
+    rough = cv2.dilate(truth.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0  # a floor ring
+    value, status = client.predict("still-refine", _payload(rough), api_name="/manual_refine")
+    refined = _decode(json.loads(value)["mask"]) > 127
+    before, after = iou(rough, truth), iou(refined, truth)
+    assert before < 0.7 and after > 0.9, (before, after)
+    assert "Refined from the painted mask" in status
+    empty = np.zeros_like(truth)
+    boxed, status = client.predict(
+        "still-refine", _payload(empty, [62.0, 42.0, 36.0, 36.0]), api_name="/manual_refine"
+    )
+    assert iou(_decode(json.loads(boxed)["mask"]) > 127, truth) > 0.9
+    assert "Refined from the box" in status
+    # Nothing painted and no box: one line, the painter keeps its mask.
+    _kept, status = client.predict("still-refine", _payload(empty), api_name="/manual_refine")
+    assert status.startswith("**Problem:** mask canvas: paint over the robot or draw a box")
+
+
+def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict]) -> None:
     client, project, frames = served
     _upload(client, "still-bg", frames["empty"])
     _upload(client, "still2", frames["still"])
@@ -284,28 +311,24 @@ def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict], tmp_pat
     assert "Saved" in client.predict(*run, api_name="/auto_save")
     auto = cv2.imread(str(project / "masks" / "still2" / "still_000.png"), 0) > 0
     value, _ = client.predict("still2", True, api_name="/manual_load")
-    path = (
-        value["background"]["path"]
-        if isinstance(value["background"], dict)
-        else value["background"]
-    )
-    tinted = _magenta(cv2.imread(str(path)), cv2.imread(str(frames["still"][0])))
-    assert (tinted & auto).sum() / (tinted | auto).sum() > 0.9
+    loaded = json.loads(value)
+    assert np.array_equal(_decode(loaded["mask"]) > 127, auto)
+    x, y, w, h = loaded["focus"]  # zoomed to the robot: its box inside, three times as large
+    ys, xs = np.nonzero(auto)
+    assert x <= xs.min()
+    assert xs.max() < x + w
+    assert y <= ys.min()
+    assert ys.max() < y + h
+    assert w <= 3 * (np.ptp(xs) + 1) + 1 or w == 64
 
-    remove = np.zeros_like(auto)
-    remove[:, :80] = True  # cyan over the left half of the robot
-    add = np.zeros_like(auto)
-    add[5:10, 5:10] = True  # a magenta patch elsewhere
-    layer = _layer(tmp_path / "edit.png", {(0, 255, 255): remove & auto, (255, 0, 255): add})
-    editor = {
-        "background": handle_file(path),
-        "layers": [handle_file(layer)],
-        "composite": None,
-        "id": None,
-    }
-    client.predict("still2", editor, True, "sphero", "green", 120.0, "", api_name="/manual_apply")
+    edited = auto.copy()
+    edited[:, :80] = False  # the left half taken out
+    edited[5:10, 5:10] = True  # a patch added elsewhere
+    client.predict(
+        "still2", _payload(edited), "sphero", "green", 120.0, "", api_name="/manual_apply"
+    )
     written = cv2.imread(str(project / "masks" / "still2" / "manual_mask.png"), 0) > 0
-    assert np.array_equal(written, (auto & ~remove) | add)
+    assert np.array_equal(written, edited)
 
 
 # -- align headings ------------------------------------------------------------------------

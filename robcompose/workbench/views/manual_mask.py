@@ -1,15 +1,20 @@
 """Manual mask: paint one mask on the first frame of a still sequence, apply it to all.
 
-The editor's background is the first frame (optionally with a saved auto mask baked in as
-a magenta tint); the user paints on one layer with two fixed colours: ADD (magenta) marks
-robot pixels, REMOVE (cyan) takes pixels out of the tinted auto mask. The mask is read from
-the layer's alpha (painted = alpha > 0) and its colour. Apply writes the mask to
-``masks/<set>/manual_mask.png`` and runs :func:`robcompose.crops.manual_crop` over the
-set, flagging frames where the robot moved; Save writes the crops like ``crop manual``.
+The painter (``static/painter.js`` in a ``gr.HTML``) shows the frame at native resolution on
+a plain canvas: wheel zoom around the cursor, pan (right or middle drag, or the Pan tool),
+brush and eraser, lasso fill and lasso remove, a box, undo/redo. Strokes are drawn into a
+mask held in the page and shown at once; the server sees the mask only on Apply or Refine
+(a PNG data URL of the frame's size, :func:`robcompose.workbench.mask_tools.mask_from_data_url`).
+**Refine edges** runs GrabCut (:func:`robcompose.workbench.mask_tools.grabcut_refine`) from
+the rough mask, the box, or both and loads the result back for more editing. Apply writes the
+mask to ``masks/<set>/manual_mask.png`` and runs :func:`robcompose.crops.manual_crop` over
+the set, flagging frames where the robot moved; Save writes the crops like ``crop manual``.
 """
 
 from __future__ import annotations
 
+import json
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -29,13 +34,55 @@ from robcompose.errors import InputError
 from robcompose.images import read_image, write_image
 from robcompose.workbench.display import fit_width, tint_mask, to_rgb
 from robcompose.workbench.library_tools import save_run
+from robcompose.workbench.mask_tools import (
+    focus_box,
+    grabcut_refine,
+    image_to_data_url,
+    mask_from_data_url,
+    mask_to_data_url,
+)
 from robcompose.workbench.project import Project
 from robcompose.workbench.views.common import LibraryHub, heading_field, need, reports, split_tags
 from robcompose.workbench.views.frames import FramesPanel
 
-ADD_RGB = (255, 0, 255)
-REMOVE_RGB = (0, 255, 255)
 MASK_NAME = "manual_mask.png"
+
+PAINTER_HTML = """
+<div class="rp-root">
+  <div class="rp-bar">
+    <button type="button" data-tool="brush" title="paint robot pixels">Brush</button>
+    <button type="button" data-tool="erase" title="take pixels out">Erase</button>
+    <button type="button" data-tool="lasso" title="drag round the robot">Lasso add</button>
+    <button type="button" data-tool="lasso-erase">Lasso remove</button>
+    <button type="button" data-tool="box" title="a box for Refine edges">Box</button>
+    <button type="button" data-tool="pan" title="or drag with the right button">Pan</button>
+    <label>Brush size <input class="rp-size" type="range" min="1" max="80" value="8"></label>
+    <button type="button" data-act="zoom-in">Zoom +</button>
+    <button type="button" data-act="zoom-out">Zoom −</button>
+    <button type="button" data-act="robot">Zoom to robot</button>
+    <button type="button" data-act="fit">Whole frame</button>
+    <button type="button" data-act="undo">Undo</button>
+    <button type="button" data-act="redo">Redo</button>
+    <button type="button" data-act="clear">Clear</button>
+  </div>
+  <div class="rp-stage"><canvas class="rp-canvas"></canvas></div>
+  <div class="rp-info">Load a frame to paint on.</div>
+</div>
+"""
+
+PAINTER_CSS = """
+.rp-bar {display: flex; flex-wrap: wrap; gap: 4px; align-items: center; margin-bottom: 4px;}
+.rp-bar button {padding: 2px 8px; border: 1px solid #999; border-radius: 4px; background: #f4f4f4;}
+.rp-bar button.rp-on {background: #ffd6ff; border-color: #c000c0; font-weight: bold;}
+.rp-stage {width: 100%;}
+.rp-canvas {display: block; touch-action: none; border: 1px solid #666;}
+.rp-info {font-family: monospace; font-size: 90%;}
+"""
+
+
+def painter_js() -> str:
+    """The painter's script (``robcompose/workbench/static/painter.js``)."""
+    return (resources.files("robcompose.workbench") / "static" / "painter.js").read_text("utf-8")
 
 
 def first_frame(project: Project, set_name: str | None) -> Path:
@@ -51,10 +98,14 @@ def auto_mask_of(project: Project, set_name: str, frame: Path) -> NDArray[np.boo
     return read_image(path, mode="gray") > 127 if path.is_file() else None
 
 
-def editor_value(project: Project, set_name: str | None, use_auto: bool) -> dict[str, Any]:
-    """The editor's start value: first frame as background (RGB), one empty layer."""
+def painter_value(project: Project, set_name: str | None, use_auto: bool) -> str:
+    """What the painter loads (JSON): the first frame as a data URL at native resolution,
+    the start mask (the saved auto mask with ``use_auto``, else none), the box to zoom to
+    first (around the start mask, else the whole frame) and a brush size in frame px."""
     frame_path = first_frame(project, set_name)
     frame = read_image(frame_path)
+    h, w = frame.shape[:2]
+    mask = None
     if use_auto:
         mask = auto_mask_of(project, str(set_name), frame_path)
         if mask is None:
@@ -62,48 +113,47 @@ def editor_value(project: Project, set_name: str | None, use_auto: bool) -> dict
                 "no auto mask saved for this frame: run and save Auto crop first",
                 where=project.relative(frame_path),
             )
-        frame = tint_mask(frame, mask)
-    return {"background": to_rgb(frame), "layers": [], "composite": None}
+    focus = focus_box(mask, (h, w))
+    return json.dumps(
+        {
+            "frame": image_to_data_url(frame),
+            "mask": None if mask is None else mask_to_data_url(mask),
+            "focus": focus,
+            "brush_px": max(2, round(min(focus[2], focus[3]) / 16)),
+            "token": f"{set_name}/{frame_path.name}",
+        }
+    )
 
 
-def mask_from_editor(
-    value: dict[str, Any] | None, shape: tuple[int, int], start: NDArray[np.bool_] | None
-) -> NDArray[np.bool_]:
-    """Bool ``(H, W)`` mask: ``start`` (or empty) plus ADD strokes minus REMOVE strokes.
-
-    A layer pixel counts as painted when its alpha is above 0; its colour picks ADD or
-    REMOVE by the nearer of the two (anti-aliased stroke edges blend towards transparent).
-    """
-    mask = np.zeros(shape, bool) if start is None else start.copy()
-    layers = [] if value is None else [np.asarray(v) for v in value.get("layers") or []]
-    if not layers:
-        raise InputError("paint the robot on the mask layer first", where="mask canvas")
-    for layer in layers:
-        if layer.ndim != 3 or layer.shape[2] != 4:
-            raise InputError("the mask layer has no alpha channel", where="mask canvas")
-        if layer.shape[:2] != shape:
-            raise InputError(
-                f"the mask layer is {layer.shape[1]}x{layer.shape[0]}, the frame "
-                f"{shape[1]}x{shape[0]}",
-                where="mask canvas",
-            )
-        painted = layer[..., 3] > 0
-        rgb = layer[..., :3].astype(np.int32)
-        d_add = np.abs(rgb - np.array(ADD_RGB)).sum(axis=-1)
-        d_remove = np.abs(rgb - np.array(REMOVE_RGB)).sum(axis=-1)
-        mask |= painted & (d_add <= d_remove)
-        mask &= ~(painted & (d_remove < d_add))
-    return mask
+def painted(payload: str | None, shape: tuple[int, int]) -> tuple[NDArray[np.bool_], Any]:
+    """The painter's payload (JSON from ``payload()`` in painter.js) -> (mask, box or None)."""
+    if not payload:
+        raise InputError("load a frame and paint the robot first", where="mask canvas")
+    try:
+        data = json.loads(payload)
+    except ValueError as exc:
+        raise InputError("the painted mask could not be read", where="mask canvas") from exc
+    return mask_from_data_url(data.get("mask"), shape), data.get("box")
 
 
-def apply(
-    project: Project, set_name: str | None, value: dict[str, Any] | None, use_auto: bool
-) -> Path:
+def refine(project: Project, set_name: str | None, payload: str | None) -> tuple[str, str]:
+    """GrabCut from what is painted (and the box, if drawn): the painter's mask update
+    (JSON) and a status line."""
+    frame = read_image(first_frame(project, set_name))
+    mask, box = painted(payload, frame.shape[:2])
+    out = grabcut_refine(frame, mask if mask.any() else None, box)
+    source = " and ".join(
+        name for name, used in (("the painted mask", mask.any()), ("the box", box)) if used
+    )
+    value = json.dumps({"mask": mask_to_data_url(out), "box": None})
+    return value, f"Refined from {source}: {int(out.sum())} px (Undo in the painter goes back)."
+
+
+def apply(project: Project, set_name: str | None, payload: str | None) -> Path:
     """Write the painted mask to ``masks/<set>/manual_mask.png`` (0/255, frame size)."""
     frame_path = first_frame(project, set_name)
     frame = read_image(frame_path)
-    start = auto_mask_of(project, str(set_name), frame_path) if use_auto else None
-    mask = mask_from_editor(value, frame.shape[:2], start)
+    mask, _ = painted(payload, frame.shape[:2])
     if not mask.any():
         raise InputError("the painted mask is empty", where="mask canvas")
     out = project.mask_dir(str(set_name)) / MASK_NAME
@@ -160,27 +210,23 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
             gr.Dropdown(sets, label="Still sequence set", elem_id="manual-frames")
         )
         use_auto = gr.Checkbox(
-            False, label="Start from the saved auto mask (tint)", elem_id="manual-use-auto"
+            False, label="Start from the saved auto mask", elem_id="manual-use-auto"
         )
         load_button = gr.Button("Load first frame", elem_id="manual-load")
-    editor = gr.ImageEditor(
-        label="Paint the robot: magenta adds, cyan removes; eraser and undo in the toolbar",
-        type="numpy",
-        image_mode="RGBA",
-        format="png",
-        sources=["upload"],
-        brush=gr.Brush(
-            colors=["#ff00ff", "#00ffff"],
-            default_color="#ff00ff",
-            color_mode="fixed",
-            default_size=6,
-        ),
-        eraser=gr.Eraser(default_size=6),
-        layers=gr.LayerOptions(allow_additional_layers=False, layers=["mask"]),
-        transforms=(),
-        canvas_size=(320, 240),
-        elem_id="manual-editor",
+    gr.Markdown(
+        "Wheel: zoom at the cursor; right or middle drag (or Shift + drag): pan. "
+        "**Refine edges** snaps a rough stroke, lasso or box to the robot's outline (GrabCut)."
     )
+    gr.HTML(
+        "",
+        html_template=PAINTER_HTML,
+        css_template=PAINTER_CSS,
+        js_on_load=painter_js(),
+        elem_id="manual-painter",
+    )
+    # Server -> painter: a JSON string handed to painter.js's load(); painter -> server: the
+    # button events' js replaces this box's value with payload() before the call.
+    wire = gr.Textbox(visible="hidden", elem_id="manual-wire")
     with gr.Row():
         robot_type = gr.Textbox(label="Type", elem_id="manual-type")
         identity = gr.Textbox(label="Identity", elem_id="manual-identity")
@@ -189,10 +235,16 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         )
         tags = gr.Textbox(label="Tags", placeholder="lighting=dim", elem_id="manual-tags")
     with gr.Row():
+        refine_button = gr.Button("Refine edges (GrabCut)", elem_id="manual-refine")
         apply_button = gr.Button("Apply to all frames", variant="primary", elem_id="manual-apply")
         save_button = gr.Button("Save crops", elem_id="manual-save")
     frames_out = gr.Gallery(
-        label="Mask on every frame", format="png", columns=4, height=320, elem_id="manual-gallery"
+        label="Mask on every frame",
+        format="png",
+        columns=4,
+        height=320,
+        object_fit="contain",
+        elem_id="manual-gallery",
     )
     table = gr.Dataframe(
         headers=["frame", "status", "message"],
@@ -202,16 +254,23 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         elem_id="manual-table",
     )
     status = gr.Markdown(elem_classes=["wb-status"], elem_id="manual-status")
+    to_painter = "(text) => { window.robcomposePainter?.load(text); }"
+    # The payload replaces the wire's value (2nd input) just before the call.
+    from_painter = (
+        "(...args) => { args[1] = window.robcomposePainter?.payload() ?? ''; return args; }"
+    )
 
     @reports(project.root, 2)
-    def on_load(s: str, a: bool) -> tuple[dict[str, Any], str]:
-        return editor_value(project, s, a), "Paint the robot, then Apply to all frames."
+    def on_load(s: str, a: bool) -> tuple[str, str]:
+        return painter_value(project, s, a), "Paint the robot, then Apply to all frames."
+
+    @reports(project.root, 2)
+    def on_refine(s: str, payload: str) -> tuple[str, str]:
+        return refine(project, s, payload)
 
     @reports(project.root, 3)
-    def on_apply(
-        s: str, value: dict[str, Any], a: bool, t: str, i: str, h: float, g: str
-    ) -> tuple[Any, Any, str]:
-        out = apply(project, s, value, a)
+    def on_apply(s: str, payload: str, t: str, i: str, h: float, g: str) -> tuple[Any, Any, str]:
+        out = apply(project, s, payload)
         items, rows = results(run_manual(project, s, t, i, h, g))
         moved = sum(r[1] != "ok" for r in rows)
         return (
@@ -224,11 +283,17 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     def on_save(s: str, t: str, i: str, h: float, g: str) -> str:
         return save(project, s, run_manual(project, s, t, i, h, g))
 
-    load_button.click(on_load, [frame_set, use_auto], [editor, status], api_name="manual_load")
+    load_button.click(on_load, [frame_set, use_auto], [wire, status], api_name="manual_load").then(
+        None, [wire], None, js=to_painter
+    )
+    refine_button.click(
+        on_refine, [frame_set, wire], [wire, status], js=from_painter, api_name="manual_refine"
+    ).then(None, [wire], None, js=to_painter)
     apply_button.click(
         on_apply,
-        [frame_set, editor, use_auto, robot_type, identity, heading, tags],
+        [frame_set, wire, robot_type, identity, heading, tags],
         [frames_out, table, status],
+        js=from_painter,
         api_name="manual_apply",
     )
     hub.saved(
