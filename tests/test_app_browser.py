@@ -34,7 +34,7 @@ sync_api = pytest.importorskip("playwright.sync_api")
 
 from app_harness import recording, scene, served_app  # noqa: E402
 from calib_board import H_TRUE, draw_board, map_h  # noqa: E402
-from scenes import RobotSpec  # noqa: E402
+from scenes import RobotSpec, Scene  # noqa: E402
 
 from robcompose.crops.library import CropLibrary  # noqa: E402
 from robcompose.geometry import heading_difference  # noqa: E402
@@ -491,11 +491,16 @@ def _shown_rgb(page: Any, fx: float, fy: float) -> tuple[int, int, int]:
 
 def _load_painter(page: Any, set_name: str) -> float:
     _pick(page, "manual-frames", set_name)
+    page.evaluate(
+        "() => { const r = document.querySelector('#manual-painter .rp-root');"
+        " if (r) delete r.dataset.token; }"
+    )
     start = time.perf_counter()
     page.locator("#manual-load").click()
     page.wait_for_function(
-        "(t) => document.querySelector('#manual-painter .rp-root')?.dataset.token === t",
-        arg=f"{set_name}/{set_name}_000.png",
+        "(t) => (document.querySelector('#manual-painter .rp-root')?.dataset.token || '')"
+        ".startsWith(t)",
+        arg=f"{set_name}/",
     )
     elapsed = time.perf_counter() - start
     print(f"[browser] load the frame into the painter: {elapsed:.2f} s")
@@ -645,3 +650,54 @@ def test_paint_with_zoom_lasso_and_grabcut_in_a_browser(page: Any, tmp_path: Pat
         assert np.array_equal(written, refined)
         _timed(page, "save crops", "#manual-save", "#manual-status", "Saved 2 crops")
         _no_error_badges(page)
+
+
+def test_paint_on_a_full_size_frame_in_a_browser(page: Any, tmp_path: Path) -> None:
+    """A 1600x1200 frame with a 25 px robot at (800, 600): wheel-zoom onto it, one brush
+    stroke shown within a second, Refine and Apply at full size. Prints the times."""
+    big = Scene(size=(1600, 1200), seed=5, noise_sigma=1.5)
+    shot = big.render([RobotSpec("small", 0.0, (800.0, 600.0))], np.random.default_rng(1))
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    paths = []
+    for k in range(2):
+        path = folder / f"big_{k:03d}.jpg"
+        cv2.imwrite(str(path), shot.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        paths.append(path)
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        page.goto(url)
+        page.locator("#frames-add").wait_for()
+        _upload(page, "big", paths)
+        page.get_by_role("tab", name="Manual mask").click()
+        _load_painter(page, "big")
+        assert (_view(page)["W"], _view(page)["H"]) == (1600, 1200)
+        start = time.perf_counter()
+        steps = 0
+        while _view(page)["s"] < 6 and steps < 12:  # the robot is 15 screen px: wheel in
+            page.mouse.move(*_screen(page, 800.0, 600.0))
+            page.mouse.wheel(0, -300)
+            page.wait_for_timeout(50)
+            steps += 1
+        print(f"[browser] {steps} wheel steps onto the robot: {time.perf_counter() - start:.2f} s")
+        v = _view(page)
+        print(f"[browser] full-size frame shown at {v['s'] * 100:.0f} %")
+        assert v["s"] >= 6
+        elapsed, after_release = _stroke(page, [(792.0, 600.0), (808.0, 600.0)])
+        print(
+            f"[browser] brush stroke on a 1600x1200 frame shown: {elapsed:.2f} s from press,"
+            f" {after_release:.2f} s from release"
+        )
+        assert elapsed < 1.0
+        _shot(page, tmp_path, "workbench-manual-full-size")
+        _timed(page, "refine edges, 1600x1200", "#manual-refine", "#manual-status", "Refined")
+        refined = _painted(page)
+        truth = shot.silhouette
+        overlap = (refined & truth).sum() / (refined | truth).sum()
+        print(f"[browser] GrabCut IoU at full size: {overlap:.3f}")
+        assert overlap > 0.85
+        _fill(page, "manual-type", "sphero")
+        _fill(page, "manual-identity", "red")
+        _timed(page, "apply, 1600x1200", "#manual-apply", "#manual-status", "0 of 2 frames")
+        written = cv2.imread(str(project / "masks" / "big" / "manual_mask.png"), 0) > 0
+        assert np.array_equal(written, refined)

@@ -115,7 +115,7 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     client, project, frames = served
     _upload(client, "auto-bg", frames["empty"])
     _upload(client, "auto-seq", frames["moving"])
-    items, crops, table, status = client.predict(
+    items, zooms, crops, table, status = client.predict(
         "auto-bg",
         "auto-seq",
         "sphero",
@@ -146,6 +146,23 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     assert (tinted & truth).sum() / (tinted | truth).sum() > 0.85
     assert not _magenta(shown[2][0], cv2.imread(str(frames["moving"][2]))).any()
     assert not list((project / "library").glob("crops/*.png"))  # preview writes nothing
+    # Close-ups: the three frames with blobs, enlarged by a whole factor; the close-up of
+    # frame 0 is a window of the frame (found by matching) centred on the robot.
+    close = _gallery(zooms)
+    assert [c for _, c in close] == [
+        "frame_000.png: ok (x3)",
+        "frame_001.png: ok (x3)",
+        "frame_003.png: several blobs (x1)",
+    ]
+    big = close[0][0]
+    small = big[1::3, 1::3]  # one sample per enlarged pixel
+    assert np.array_equal(cv2.resize(small, big.shape[1::-1], interpolation=cv2.INTER_NEAREST), big)
+    scores = cv2.matchTemplate(frame0, small, cv2.TM_SQDIFF)
+    x, y = cv2.minMaxLoc(scores)[2]
+    window = frame0[y : y + small.shape[0], x : x + small.shape[1]]
+    ys, xs = np.nonzero(_magenta(small, window))
+    assert abs(xs.mean() + 0.5 + x - 60.0) < 2.0
+    assert abs(ys.mean() + 0.5 + y - 50.0) < 2.0
     # The crops to be saved: two tiles, each the aligned crop with its arrow to the right.
     tiles = _gallery(crops)
     assert [c for _, c in tiles] == ["frame_000.png: 30° in frame", "frame_001.png: 30° in frame"]
@@ -189,8 +206,8 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
 
 
 def _status(client: Any, *args: Any, api_name: str) -> str:
-    """The status line an auto-crop Segment shows (its fourth output)."""
-    return str(client.predict(*args, api_name=api_name)[3])
+    """The status line an auto-crop Segment shows (its fifth output)."""
+    return str(client.predict(*args, api_name=api_name)[4])
 
 
 def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dict]) -> None:

@@ -40,12 +40,16 @@ def shots() -> dict[str, object]:
 CASES = [
     ("small", "fat", 0.9),
     ("small", "thin", 0.9),
+    ("small", "line", 0.9),
     ("small", "box", 0.9),
     ("medium", "fat", 0.75),
+    ("medium", "over", 0.75),
     ("medium", "thin", 0.93),
+    ("medium", "line", 0.93),
     ("medium", "box", 0.75),
     ("large", "fat", 0.88),
     ("large", "thin", 0.95),
+    ("large", "line", 0.95),
     ("large", "box", 0.88),
 ]
 
@@ -60,6 +64,16 @@ def test_grabcut_snaps_a_rough_mask_or_box_to_the_silhouette(
     rough, box = None, None
     if how == "fat":  # a quick stroke past the rim: a floor ring (the IoU 0.68 case)
         rough = cv2.dilate(truth.astype(np.uint8), _disc(r)).astype(bool)
+    elif how == "over":  # a disc 1.8 times the robot's size: mostly floor
+        ys, xs = np.nonzero(truth)
+        yy, xx = np.mgrid[0 : truth.shape[0], 0 : truth.shape[1]] + 0.5
+        reach = 0.9 * max(np.ptp(xs), np.ptp(ys))
+        rough = (xx - xs.mean()) ** 2 + (yy - ys.mean()) ** 2 <= reach**2
+    elif how == "line":  # one brush stroke across the middle, a third of the robot wide
+        ys, xs = np.nonzero(truth)
+        yy, xx = np.mgrid[0 : truth.shape[0], 0 : truth.shape[1]] + 0.5
+        span = max(np.ptp(xs), np.ptp(ys))
+        rough = (np.abs(yy - ys.mean()) <= 0.16 * span) & (np.abs(xx - xs.mean()) <= 0.33 * span)
     elif how == "thin":  # a stroke well inside the outline
         rough = cv2.erode(truth.astype(np.uint8), _disc(r)).astype(bool)
     else:

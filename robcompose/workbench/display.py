@@ -105,3 +105,16 @@ def crop_tile(
 def crop_tiles(crops: list[Image], size: int = 112) -> list[Image]:
     """:func:`crop_tile` of every aligned crop (heading 0: the arrow points right)."""
     return [crop_tile(c, 0.0, size) for c in crops]
+
+
+def closeup(
+    frame: Image, mask: NDArray[np.bool_], window: list[int], size: int = 240
+) -> tuple[Image, int]:
+    """The ``window`` ``[x, y, w, h]`` px of ``frame`` (BGR) with ``mask`` tinted, enlarged
+    by the largest whole factor (nearest: every frame pixel a square) that keeps the longer
+    side within ``size`` px (at least 1). Returns the BGR close-up and the factor."""
+    x, y, w, h = window
+    part = tint_mask(frame[y : y + h, x : x + w], mask[y : y + h, x : x + w])
+    k = max(1, size // max(w, h, 1))
+    big = cv2.resize(part, (w * k, h * k), interpolation=cv2.INTER_NEAREST)
+    return np.ascontiguousarray(big), k

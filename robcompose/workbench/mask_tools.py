@@ -61,9 +61,13 @@ def grabcut_refine(
     ``[x, y, w, h]`` px around the robot. At least one is needed.
 
     - With ``rough``: pixels farther than ``band_px`` from it are sure floor, the rough
-      pixels probable robot, the band around them probable floor, and the rough mask eroded
-      by ``band_px`` (where it is not empty) sure robot. ``band_px`` defaults to a quarter of
-      the rough mask's equivalent diameter, at least 3 px.
+      pixels probable robot, the band around them probable floor. Nothing is marked sure
+      robot: a stroke well past the rim would make floor sure robot (measured: a copter
+      over-painted to 1.8 times its size gave IoU 0.19 with an eroded core as sure robot,
+      0.80 without). ``band_px`` defaults to half the longer side of the rough mask's
+      (or box's) bounding box, at least 3 px: a stroke along the middle of a robot reaches
+      its rim (a quarter gave IoU 0.09 on a 25-px robot from a bar across it, half 0.97;
+      three quarters let the floor in: 0.69 from a floor ring).
     - With ``box`` only: GrabCut's rectangle mode (outside the box is sure floor).
     - With both: outside the box is sure floor too.
 
@@ -93,8 +97,9 @@ def grabcut_refine(
             raise InputError(f"the box {list(box)} holds no pixels of the frame", where="box")
         region[y0:y1, x0:x1] = True
     if band_px is None:
-        area = float(rough.sum()) if rough is not None else float(region.sum())
-        band_px = max(3, round(0.25 * 2.0 * math.sqrt(area / math.pi)))
+        ys, xs = np.nonzero(rough if rough is not None else region)
+        side = max(np.ptp(xs), np.ptp(ys)) + 1
+        band_px = max(3, round(0.5 * side))
     band = int(band_px)
 
     gc = np.full((h, w), cv2.GC_BGD, np.uint8)
@@ -104,8 +109,6 @@ def grabcut_refine(
             near &= region
         gc[near] = cv2.GC_PR_BGD
         gc[rough & near] = cv2.GC_PR_FGD
-        core = cv2.erode(rough.astype(np.uint8), _disc(band)).astype(bool) & near
-        gc[core] = cv2.GC_FGD
         seed = rough
     else:
         gc[region] = cv2.GC_PR_FGD
@@ -120,7 +123,8 @@ def grabcut_refine(
     if not (gc_window == cv2.GC_BGD).any() or not (gc_window != cv2.GC_BGD).any():
         # GrabCut needs floor samples: a box as large as the frame has none.
         raise InputError(
-            "leave some floor around the robot: the region covers the frame", where="box"
+            "leave some floor around the robot: the region covers the frame",
+            where="box" if rough is None else "mask canvas",
         )
     bgd = np.zeros((1, 65), np.float64)
     fgd = np.zeros((1, 65), np.float64)

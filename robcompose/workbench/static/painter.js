@@ -62,8 +62,17 @@
     const k = dpr * st.s;
     ctx.setTransform(k, 0, 0, k, -st.ox * k, -st.oy * k);
     ctx.imageSmoothingEnabled = false;
-    ctx.drawImage(st.img, 0, 0);
-    if (st.overlay) ctx.drawImage(st.overlay, 0, 0);
+    // Only the frame pixels in view are drawn: at 800 % a 1600x1200 frame shows a few
+    // thousand of its two million pixels, and software rendering pays for every one.
+    const [cw, ch] = cssSize();
+    const x0 = Math.max(0, Math.floor(st.ox)), y0 = Math.max(0, Math.floor(st.oy));
+    const x1 = Math.min(st.W, Math.ceil(st.ox + cw / st.s) + 1);
+    const y1 = Math.min(st.H, Math.ceil(st.oy + ch / st.s) + 1);
+    if (x1 > x0 && y1 > y0) {
+      const [w, h] = [x1 - x0, y1 - y0];
+      ctx.drawImage(st.img, x0, y0, w, h, x0, y0, w, h);
+      if (st.overlay) ctx.drawImage(st.overlay, x0, y0, w, h, x0, y0, w, h);
+    }
     ctx.lineWidth = 2 / st.s;
     if (st.box) {
       ctx.strokeStyle = "#ffd400";
@@ -91,8 +100,9 @@
     }
     const z = Math.round(st.s * 100);
     info.textContent = `${st.W}x${st.H} px · zoom ${z} % · brush ${st.radius} px · ` +
-      `${st.count()} px painted` + (st.box ? ` · box ${st.box.map(Math.round).join(", ")}` : "");
+      `${st.painted} px painted` + (st.box ? ` · box ${st.box.map(Math.round).join(", ")}` : "");
   }
+  st.painted = 0;  // counted when a stroke ends (not per pointer move)
   st.count = () => { let n = 0; if (st.mask) for (const v of st.mask) n += v; return n; };
 
   let pending = false;
@@ -184,6 +194,7 @@
   }
 
   function done() {
+    st.painted = st.count();
     st.strokes += 1;
     root.dataset.strokes = String(st.strokes);
     draw();
@@ -354,7 +365,7 @@
   window.robcomposePainter = {
     load, payload, setTool,
     view: () => ({ s: st.s, ox: st.ox, oy: st.oy, W: st.W, H: st.H, strokes: st.strokes,
-                   painted: st.count(), box: st.box }),
+                   painted: st.painted, box: st.box }),
   };
   new ResizeObserver(resize).observe(root.querySelector(".rp-stage"));
   setTool("brush");

@@ -29,8 +29,9 @@ from robcompose.crops import (
 )
 from robcompose.errors import InputError
 from robcompose.images import read_image
-from robcompose.workbench.display import crop_tiles, fit_width, tint_mask, to_rgb
+from robcompose.workbench.display import closeup, crop_tiles, fit_width, tint_mask, to_rgb
 from robcompose.workbench.library_tools import save_run
+from robcompose.workbench.mask_tools import focus_box
 from robcompose.workbench.project import Project
 from robcompose.workbench.views.common import LibraryHub, heading_field, need, reports, split_tags
 from robcompose.workbench.views.frames import FramesPanel
@@ -100,6 +101,22 @@ def gallery(project: Project, run: CropRun) -> tuple[list[tuple[Any, str]], list
         items.append((to_rgb(fit_width(tint_mask(frame, result.mask))), f"{result.name}: {status}"))
         rows.append([result.name, status, result.message])
     return items, rows
+
+
+def closeups(run: CropRun) -> list[tuple[Any, str]]:
+    """Every frame with a blob, zoomed to its mask (three times the blobs' box, at least
+    64 px; :func:`robcompose.workbench.mask_tools.focus_box`) and enlarged by a whole
+    factor: a 25-px robot fills the tile, so a floor ring or a cut rotor shows."""
+    items = []
+    for result in run.results:
+        if not result.mask.any():
+            continue
+        frame = read_image(result.source)
+        window = focus_box(result.mask, result.mask.shape)
+        big, k = closeup(frame, result.mask, window)
+        status = result.status.replace("_", " ")
+        items.append((to_rgb(big), f"{result.name}: {status} (x{k})"))
+    return items
 
 
 def save(project: Project, frame_set: str, run: CropRun) -> str:
@@ -174,6 +191,14 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         object_fit="contain",  # the frames' own aspect, nothing cut off
         elem_id="auto-gallery",
     )
+    zoom_out = gr.Gallery(
+        label="Close-up of each robot (magenta: its mask; x k = enlargement)",
+        format="png",
+        columns=6,
+        height=260,
+        object_fit="contain",
+        elem_id="auto-zoom",
+    )
     crops_out = gr.Gallery(
         label="Crops to be saved (aligned: front to the right, arrow = heading 0)",
         format="png",
@@ -193,14 +218,15 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     status = gr.Markdown(elem_classes=["wb-status"], elem_id="auto-status")
     shown = gr.State(None)  # (the form values, the CropRun) of the last Segment
 
-    @reports(project.root, 5, status=3)
+    @reports(project.root, 6, status=4)
     def on_run(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: float) -> Any:
         run = run_auto(project, b, f, t, i, h, g, params_from(*values), k)
         items, rows = gallery(project, run)
         summary = run.summary()
         lines = [f"{summary['crops']} of {summary['frames']} frames ok (only those are saved)."]
         text = "\n\n".join(lines + list(run.warnings))
-        return items, crops_to_save(run), rows, text, ((b, f, t, i, h, g, k, *values), run)
+        key = (b, f, t, i, h, g, k, *values)
+        return items, closeups(run), crops_to_save(run), rows, text, (key, run)
 
     @reports(project.root, 1)
     def on_save(last: Any, b: str, f: str, t: str, i: str, h: float, g: str, k: bool,
@@ -216,7 +242,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         return save(project, f, run)
 
     run_inputs = [background_set, frame_set, robot_type, identity, heading, tags, track, *sliders]
-    run_outputs = [frames_out, crops_out, table, status, shown]
+    run_outputs = [frames_out, zoom_out, crops_out, table, status, shown]
     run_button.click(on_run, run_inputs, run_outputs, api_name="auto_segment")
     for slider in sliders:
         slider.release(on_run, run_inputs, run_outputs)

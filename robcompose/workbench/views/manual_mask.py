@@ -101,7 +101,7 @@ def auto_mask_of(project: Project, set_name: str, frame: Path) -> NDArray[np.boo
 def painter_value(project: Project, set_name: str | None, use_auto: bool) -> str:
     """What the painter loads (JSON): the first frame as a data URL at native resolution,
     the start mask (the saved auto mask with ``use_auto``, else none), the box to zoom to
-    first (around the start mask, else the whole frame) and a brush size in frame px."""
+    first (around the start mask, else the whole frame) and a brush diameter in frame px."""
     frame_path = first_frame(project, set_name)
     frame = read_image(frame_path)
     h, w = frame.shape[:2]
@@ -119,7 +119,8 @@ def painter_value(project: Project, set_name: str | None, use_auto: bool) -> str
             "frame": image_to_data_url(frame),
             "mask": None if mask is None else mask_to_data_url(mask),
             "focus": focus,
-            "brush_px": max(2, round(min(focus[2], focus[3]) / 16)),
+            # A sixteenth of the robot's window; 8 px without a mask to size it by.
+            "brush_px": 8 if mask is None else max(2, round(min(focus[2], focus[3]) / 16)),
             "token": f"{set_name}/{frame_path.name}",
         }
     )
