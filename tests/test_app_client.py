@@ -134,6 +134,9 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     ]
     assert [r[1] for r in _rows(table)] == ["ok", "ok", "no robot", "several blobs"]
     assert "2 of 4 frames ok" in status
+    # The cropper's warning that the robot moved, in the view's words (no CLI flags).
+    assert "tick “Robot turns” if it also turned" in status
+    assert "--" not in status
     # The tint sits on the robot: compare with the renderer's silhouette of frame 0.
     truth = (
         scene()
@@ -303,7 +306,8 @@ def test_manual_refine_snaps_a_rough_stroke_and_a_box_to_the_robot(
     value, status = client.predict("still-refine", _payload(rough), api_name="/manual_refine")
     refined = _decode(json.loads(value)["mask"]) > 127
     before, after = iou(rough, truth), iou(refined, truth)
-    assert before < 0.7 and after > 0.9, (before, after)
+    assert before < 0.7
+    assert after > 0.9, (before, after)
     assert "Refined from the painted mask" in status
     empty = np.zeros_like(truth)
     boxed, status = client.predict(

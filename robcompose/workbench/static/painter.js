@@ -271,6 +271,25 @@
   canvas.addEventListener("pointercancel", finish);
   canvas.addEventListener("pointerleave", () => { st.cursor = null; redraw(); });
 
+  // Three times the painted pixels' box (at least 48 px), else the box the server sent.
+  function robotBox() {
+    let x0 = st.W, y0 = st.H, x1 = -1, y1 = -1;
+    for (let y = 0; y < st.H; y++) {
+      const row = y * st.W;
+      for (let x = 0; x < st.W; x++) {
+        if (st.mask[row + x]) {
+          if (x < x0) x0 = x;
+          if (x > x1) x1 = x;
+          if (y < y0) y0 = y;
+          y1 = y;
+        }
+      }
+    }
+    if (x1 < 0) return st.focus || [0, 0, st.W, st.H];
+    const side = Math.max(48, 3 * Math.max(x1 + 1 - x0, y1 + 1 - y0));
+    return [(x0 + x1 + 1 - side) / 2, (y0 + y1 + 1 - side) / 2, side, side];
+  }
+
   // ---- toolbar ------------------------------------------------------------------------
   function setTool(tool) {
     st.tool = tool;
@@ -282,7 +301,7 @@
     "zoom-in": () => { const [w, h] = cssSize(); zoomAt(1.5, w / 2, h / 2); },
     "zoom-out": () => { const [w, h] = cssSize(); zoomAt(1 / 1.5, w / 2, h / 2); },
     "fit": () => fitTo(0, 0, st.W, st.H),
-    "robot": () => { if (st.focus) fitTo(...st.focus); },
+    "robot": () => fitTo(...robotBox()),
     "undo": () => {
       if (!st.undo.length) return;
       st.redo.push(st.mask); st.mask = st.undo.pop(); paintOverlay(0, 0, st.W, st.H); done();

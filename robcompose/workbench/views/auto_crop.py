@@ -33,7 +33,14 @@ from robcompose.workbench.display import closeup, crop_tiles, fit_width, tint_ma
 from robcompose.workbench.library_tools import save_run
 from robcompose.workbench.mask_tools import focus_box
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import LibraryHub, heading_field, need, reports, split_tags
+from robcompose.workbench.views.common import (
+    LibraryHub,
+    heading_field,
+    need,
+    reports,
+    split_tags,
+    ui_words,
+)
 from robcompose.workbench.views.frames import FramesPanel
 
 
@@ -101,6 +108,13 @@ def gallery(project: Project, run: CropRun) -> tuple[list[tuple[Any, str]], list
         items.append((to_rgb(fit_width(tint_mask(frame, result.mask))), f"{result.name}: {status}"))
         rows.append([result.name, status, result.message])
     return items, rows
+
+
+# The cropper's warnings name its command-line options; the view names its own controls.
+UI_WORDS = (
+    ("use --track or --headings if it also turned", "tick “Robot turns” if it also turned"),
+    ("--track", "“Robot turns”"),
+)
 
 
 def closeups(run: CropRun) -> list[tuple[Any, str]]:
@@ -186,8 +200,9 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     frames_out = gr.Gallery(
         label="Mask (magenta) on every frame",
         format="png",
-        columns=3,
-        height=420,
+        columns=4,
+        fit_columns=False,
+        height=440,
         object_fit="contain",  # the frames' own aspect, nothing cut off
         elem_id="auto-gallery",
     )
@@ -195,7 +210,8 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         label="Close-up of each robot (magenta: its mask; x k = enlargement)",
         format="png",
         columns=6,
-        height=260,
+        fit_columns=False,  # a few close-ups stay tile-sized, not stretched to the width
+        height=330,
         object_fit="contain",
         elem_id="auto-zoom",
     )
@@ -203,7 +219,8 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         label="Crops to be saved (aligned: front to the right, arrow = heading 0)",
         format="png",
         columns=8,
-        height=180,
+        fit_columns=False,
+        height=200,
         object_fit="contain",
         allow_preview=False,
         elem_id="auto-crops",
@@ -224,7 +241,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         items, rows = gallery(project, run)
         summary = run.summary()
         lines = [f"{summary['crops']} of {summary['frames']} frames ok (only those are saved)."]
-        text = "\n\n".join(lines + list(run.warnings))
+        text = "\n\n".join(lines + [ui_words(w, UI_WORDS) for w in run.warnings])
         key = (b, f, t, i, h, g, k, *values)
         return items, closeups(run), crops_to_save(run), rows, text, (key, run)
 

@@ -68,6 +68,15 @@ def reports(root: Path, outputs: int, status: int = -1) -> Callable[[F], F]:
     return decorate
 
 
+def ui_words(text: str, words: tuple[tuple[str, str], ...]) -> str:
+    """``text`` (a library message) with each command-line phrase of ``words`` replaced by
+    the view's own control for it: ``(("use --overwrite", "tick 'Replace ...'"), ...)``,
+    longer phrases first."""
+    for flag, replacement in words:
+        text = text.replace(flag, replacement)
+    return text
+
+
 def split_tags(text: str | None) -> list[str]:
     """``"lighting=dim, floor=grey"`` -> ``["lighting=dim", "floor=grey"]``, the items
     :func:`robcompose.crops.parse_tags` (the CLI's ``--tag`` parser) checks."""

@@ -89,6 +89,7 @@ def build(
         label="Crops (aligned: front to the right; ✓ reviewed). Click to select.",
         format="png",
         columns=8,
+        fit_columns=False,
         height=430,
         object_fit="contain",
         allow_preview=False,

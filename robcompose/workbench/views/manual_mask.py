@@ -243,6 +243,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         label="Mask on every frame",
         format="png",
         columns=4,
+        fit_columns=False,
         height=320,
         object_fit="contain",
         elem_id="manual-gallery",

@@ -26,7 +26,7 @@ from robcompose.preview import contact_sheet
 from robcompose.recipe import Recipe, check_recipe_assets, parse_recipe, resolve_paths
 from robcompose.workbench.display import to_rgb
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import clean, need, reports
+from robcompose.workbench.views.common import clean, need, reports, ui_words
 
 # Command-line words in library messages -> the control of this view that does the same.
 UI_WORDS = (
@@ -35,13 +35,6 @@ UI_WORDS = (
     ("--resume", "the command line's --resume"),
 )
 TEMPLATE_WIDTH = 640
-
-
-def ui_words(text: str) -> str:
-    """A library message with the CLI flags named by this view's controls."""
-    for flag, words in UI_WORDS:
-        text = text.replace(flag, words)
-    return text
 
 
 def empty_sets(project: Project) -> list[str]:
@@ -211,7 +204,7 @@ def run_generate(project: Project, name: str, text: str, overwrite: bool) -> str
     try:
         result = generate(recipe, out, overwrite=overwrite, progress=True)
     except RobcomposeError as exc:
-        raise type(exc)(ui_words(exc.message), where=exc.where) from None
+        raise type(exc)(ui_words(exc.message, UI_WORDS), where=exc.where) from None
     return f"Dataset of {recipe.count} images written to `{project.relative(result.out_dir)}`."
 
 
