@@ -391,11 +391,28 @@ def test_align_suggests_draws_and_realigns(served: tuple[Any, Path, dict]) -> No
         ]
     )
     assert heading_difference(marker_heading(library.load_rgba(record), "small"), 90) < 6
-    suggested, text = client.predict(record.id, api_name="/align_suggest")
+    # No other crop of the type: the principal-axis candidates, no heading chosen.
+    suggested, note = client.predict(record.id, api_name="/align_suggest")
+    assert note.startswith("No heading chosen")
+    assert "Candidates" in note
     assert heading_difference(suggested % 360, 90.0) < 10.0
-    assert "other end" in text
-    assert "Not saved" in text
-    assert CropLibrary.open(project / "library").get(record.id).source_heading_deg == 10.0
+    # With a correctly aligned crop of the type: registration, with a confidence.
+    library.add(
+        [
+            NewCrop(
+                rgba=_misaligned_crop(0.0),
+                robot_type="aligntest",
+                identity="a",
+                method="manual",
+                source_frame="synthetic_ref.png",
+                source_box=(0, 0, 27, 27),
+                source_heading_deg=0.0,
+            )
+        ]
+    )
+    suggested, note = client.predict(record.id, api_name="/align_suggest")
+    assert "by registration against 1 aligned crops" in note, note
+    assert heading_difference(suggested % 360, 90.0) < 3.0
     shown = client.predict(record.id, 45.0, api_name="/align_preview")
     image = cv2.imread(str(shown["path"] if isinstance(shown, dict) else shown))
     assert heading_difference(_arrow_heading(image), 45.0) < 5.0
@@ -657,3 +674,49 @@ def test_recipe_template_takes_the_crops_sizes_and_every_empty_set(tmp_path: Pat
     assert [b["path"] for b in data["backgrounds"]] == ["../uploads/empty-a", "../uploads/empty-b"]
     assert data["image_size"] == [320, 240]
     assert data["robot_types"] == {"big": {"size_px": [238, 292]}, "small": {"size_px": [24, 30]}}
+
+
+def test_report_view_library_and_dataset(served: tuple[Any, Path, dict]) -> None:
+    pytest.importorskip("matplotlib")
+    from composekit import base_recipe, recipe_from
+
+    from robcompose.pipeline import generate
+
+    client, project, _ = served
+    crops = [
+        NewCrop(
+            rgba=_misaligned_crop(0.0),
+            robot_type="reportbot",
+            identity=ident,
+            method="manual",
+            source_frame=f"report_{ident}_{marker}.png",
+            source_box=(0, 0, 27, 27),
+            source_heading_deg=0.0,
+            tags={"marker": marker},
+        )
+        for ident, marker in (("p", "front"), ("p", "back"), ("q", "front"))
+    ]
+    CropLibrary.open(project / "library", create=True).add(crops)
+    status, warnings, _, gallery = client.predict("library", api_name="/report_build")
+    assert "reports/library/index.html" in status
+    assert "reportbot/q has no crop with marker=back" in warnings
+    numbers = json.loads((project / "reports" / "library" / "report.json").read_text())
+    items = _gallery(gallery)
+    assert len(items) == len(numbers["figures"])
+    assert all(image is not None and image.size for image, _ in items)
+
+    tmp = project / ".cache" / "report-assets"
+    recipe = recipe_from(tmp, base_recipe(tmp, count=8))
+    generate(recipe, project / "datasets" / "rep", workers=1, progress=False)
+    status, _, table, gallery = client.predict("datasets/rep", api_name="/report_build")
+    assert "8 images" in status
+    rows = _rows(table)
+    coco = json.loads(
+        (project / "datasets" / "rep" / "annotations" / "instances_train.json").read_text()
+    )
+    assert ["split train", str(len(coco["images"]))] == [str(v) for v in rows[0][:2]]
+    assert _gallery(gallery)
+    # A problem is the status line (no error badge over the controls), the rest unchanged.
+    status, *_ = client.predict("datasets/none", api_name="/report_build")
+    assert status.startswith("**Problem:**")
+    assert "no such library or dataset" in status

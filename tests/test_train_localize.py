@@ -143,7 +143,7 @@ def test_localizer_cuts_the_crops_of_the_export_its_network_was_trained_on(
         files = {im["id"]: im["file_name"] for im in coco["images"]}
         folder = ds / "stage2" / "arrow" / split
         for row in map(json.loads, (folder / "index.jsonl").read_text().splitlines()):
-            frame = read_rgb(ds / "images" / files[row["image_id"]])
+            frame = read_rgb(ds / "images" / split / files[row["image_id"]])
             exported = read_rgb(folder / row["file"])
             crop = stage2_input(frame, tuple(anns[row["annotation_id"]]["bbox"]), cfg)
             np.testing.assert_array_equal(crop, exported)
@@ -159,7 +159,7 @@ def test_localizer_cuts_the_crops_of_the_export_its_network_was_trained_on(
         a for a in coco["annotations"] if a["image_id"] == image["id"] and a["category_id"] == 1
     ]
     assert arrows, "the first val frame has an arrow"
-    frame_bgr = read_rgb(ds / "images" / image["file_name"])[..., ::-1]
+    frame_bgr = read_rgb(ds / "images" / "val" / image["file_name"])[..., ::-1]
     boxes = [[x, y, x + w, y + h] for x, y, w, h in (a["bbox"] for a in arrows)]
     localizer.stage1 = _GroundTruthDetector(boxes, label=1)  # 160x120 frame = input: scale 1
     recording = _Recording(net)
@@ -240,7 +240,7 @@ def test_a_stage2_network_of_another_type_is_refused(tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "s1.pt", build_stage1(s1), s1)
     s2 = Stage2Config("copter", ("a", "b"), alpha=0.25, input_size=32)
     save_checkpoint(tmp_path / "s2.pt", build_stage2(s2), s2)
-    with pytest.raises(InputError, match=r"--stage2: .*s2.pt is the stage-2 network of type "):
+    with pytest.raises(InputError, match=r"stage2_runs: .*s2.pt is the stage-2 network of type "):
         Localizer.from_runs(tmp_path / "s1.pt", {"sphero": tmp_path / "s2.pt"})
     localizer = Localizer.from_runs(tmp_path / "s1.pt", {"copter": tmp_path / "s2.pt"})
     assert list(localizer.stage2) == ["copter"]

@@ -3,9 +3,10 @@
 Writes ``DATASET/annotations/instances_<split>.json``, one file per split of
 :attr:`DatasetInfo.splits` (empty splits give a valid file with no images):
 
-- ``images``: ``id`` = image index + 1 (unique over all splits), ``file_name`` relative to
-  ``DATASET/images/`` (``train/000007.jpg``), ``width``, ``height``, plus
-  ``background_source`` and ``background_file``.
+- ``images``: ``id`` = image index + 1 (unique over all splits), ``file_name`` the bare
+  frame name (``000007.jpg``) in ``DATASET/images/<split>/``, so the annotation file and
+  that folder are a standard COCO pair (as COCO 2017's ``train2017/``), ``width``,
+  ``height``, plus ``background_source`` and ``background_file``.
 - ``categories``: ``id`` = position of the robot type in :attr:`DatasetInfo.categories` + 1,
   ``name`` = robot type, ``supercategory`` = ``"robot"``.
 - ``annotations``: ``id`` in image order (1-based, unique over all splits), ``bbox``
@@ -33,23 +34,21 @@ from pathlib import Path
 from typing import IO, Any
 
 from robcompose import __version__
+from robcompose.dataset import (
+    ANNOTATIONS_DIR,
+    DatasetInfo,
+    annotation_file,
+    load_json_object,
+    read_dataset_info,
+    write_array_lines,
+)
 from robcompose.errors import InputError
-from robcompose.export.base import DatasetInfo, Exporter
+from robcompose.export.base import Exporter
 from robcompose.records import Instance, Sample
 
-MANIFEST_NAME = "manifest.json"
-"""The dataset manifest at the dataset root; holds ``dataset_info`` (see pipeline.py)."""
-MANIFEST_FORMAT = "robcompose-dataset/1"
-"""Value of ``manifest["format"]``: marks a folder as a robcompose dataset."""
-ANNOTATIONS_DIR = "annotations"
 _ID_PLACEHOLDER = -1
 _ID_SLOT = f'"id": {_ID_PLACEHOLDER}, '
 """Where an annotation line built in a worker gets its id (see COCOExporter.shard_part)."""
-
-
-def annotation_file(dataset_root: Path, split: str) -> Path:
-    """``DATASET/annotations/instances_<split>.json``."""
-    return dataset_root / ANNOTATIONS_DIR / f"instances_{split}.json"
 
 
 def _dumps(obj: Any) -> str:
@@ -71,14 +70,11 @@ class COCOExporter(Exporter):
         self._images: dict[str, IO[str]] = {}
         self._annotations: dict[str, IO[str]] = {}
         self._next_annotation_id = 1
-        self._last_index = -1
 
     def _part(self, split: str, kind: str) -> Path:
         return self.out_dir / f".instances_{split}.{kind}.jsonl.part"
 
     def _open(self, split: str) -> None:
-        if split not in self.info.splits:
-            raise ValueError(f"sample split {split!r} is not one of {self.info.splits}")
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._images[split] = self._part(split, "images").open("w", encoding="utf-8")
         self._annotations[split] = self._part(split, "annotations").open("w", encoding="utf-8")
@@ -86,15 +82,10 @@ class COCOExporter(Exporter):
     def add(self, sample: Sample, part: bytes | None = None) -> None:
         """Append the sample's records: ``part`` when a worker built them
         (:meth:`shard_part`), else built here."""
-        if sample.index <= self._last_index:
-            # Ids are assigned in image order; out-of-order input would break determinism.
-            raise ValueError(
-                f"samples must arrive in increasing index order, got {sample.index} "
-                f"after {self._last_index}"
-            )
+        # Ids are assigned in image order; out-of-order input would break determinism.
+        self._accept_in_order(sample)
         if part is None:
             part = self.shard_part(sample)
-        self._last_index = sample.index
         if sample.split not in self._images:
             self._open(sample.split)
         # split("\n"), not splitlines(): ensure_ascii=False leaves U+2028 and friends raw.
@@ -196,14 +187,10 @@ class COCOExporter(Exporter):
 
 
 def _copy_lines(part: Path, out: IO[str]) -> None:
-    """Copy a JSON-lines file into a JSON array body, comma-separated, one record a line."""
-    first = True
+    """Copy a JSON-lines part file into a JSON array body, one record a line."""
     with part.open("r", encoding="utf-8") as f:
-        for line in f:
-            out.write(("\n" if first else ",\n") + line.rstrip("\n"))
-            first = False
-    if not first:
-        out.write("\n")
+        if write_array_lines(out, f):
+            out.write("\n")
 
 
 def _counts_str(counts: str | bytes | Any) -> str:
@@ -228,7 +215,7 @@ class SplitSamples:
         self.info = info
 
     def __iter__(self) -> Iterator[Sample]:
-        data = _load_json(self.path)
+        data = load_json_object(self.path)
         try:
             categories = {int(c["id"]): str(c["name"]) for c in data["categories"]}
             by_image: dict[int, list[dict[str, Any]]] = {}
@@ -240,14 +227,14 @@ class SplitSamples:
         for image in images:
             anns = sorted(by_image.get(int(image["id"]), []), key=lambda a: int(a["id"]))
             try:
-                yield _sample_from_coco(image, anns, categories, self.split)
+                yield sample_from_coco(image, anns, categories, self.split)
             except (KeyError, TypeError, ValueError) as exc:
                 raise InputError(
                     f"bad COCO record of image id {image.get('id')}: {exc!r}", where=self.path
                 ) from exc
 
     def __len__(self) -> int:
-        return len(_load_json(self.path).get("images", []))
+        return len(load_json_object(self.path).get("images", []))
 
 
 def _realism_attributes(attrs: dict[str, Any], inst: Instance) -> None:
@@ -260,12 +247,15 @@ def _realism_attributes(attrs: dict[str, Any], inst: Instance) -> None:
         attrs["floor_heading_deg"] = float(inst.floor_heading_deg)
 
 
-def _sample_from_coco(
+def sample_from_coco(
     image: Mapping[str, Any],
     anns: list[dict[str, Any]],
     categories: Mapping[int, str],
     split: str,
 ) -> Sample:
+    """One COCO image record and its annotation records (in id order) as a :class:`Sample`;
+    ``categories`` maps category id -> robot type. Raises ``KeyError``/``ValueError`` on
+    records that lack robcompose's fields."""
     instances = []
     for ann in anns:
         attrs = ann["attributes"]
@@ -294,49 +284,22 @@ def _sample_from_coco(
                 ),
             )
         )
+    file_name = str(image["file_name"])
+    if "/" in file_name or "\\" in file_name:
+        raise ValueError(
+            f"file_name {file_name!r} is not a bare file name (frames lie in images/{split}/; "
+            "a dataset of an earlier robcompose: generate it again)"
+        )
     return Sample(
         index=int(image["id"]) - 1,
         split=split,
-        file_name=str(image["file_name"]),
+        file_name=file_name,
         width=int(image["width"]),
         height=int(image["height"]),
         background_source=str(image.get("background_source", "")),
         background_file=str(image.get("background_file", "")),
         instances=tuple(instances),
     )
-
-
-def _load_json(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise InputError("file not found", where=path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"cannot read JSON: {exc}", where=path) from exc
-    if not isinstance(data, dict):
-        raise InputError("expected a JSON object", where=path)
-    return data
-
-
-def read_manifest(root: str | Path) -> dict[str, Any]:
-    """The parsed ``manifest.json`` of a robcompose dataset; :class:`InputError` if ``root``
-    is not one (no folder, no manifest, or a manifest of another kind)."""
-    path = Path(root)
-    if not path.is_dir():
-        raise InputError("dataset folder not found", where=path)
-    manifest_path = path / MANIFEST_NAME
-    if not manifest_path.is_file():
-        raise InputError(
-            f"not a robcompose dataset (no {MANIFEST_NAME}; make one with robcompose generate)",
-            where=path,
-        )
-    manifest = _load_json(manifest_path)
-    if manifest.get("format") != MANIFEST_FORMAT or "dataset_info" not in manifest:
-        raise InputError(
-            f"not a robcompose dataset manifest (format {manifest.get('format')!r})",
-            where=manifest_path,
-        )
-    return manifest
 
 
 def read_dataset(root: str | Path) -> tuple[DatasetInfo, dict[str, SplitSamples]]:
@@ -348,11 +311,7 @@ def read_dataset(root: str | Path) -> tuple[DatasetInfo, dict[str, SplitSamples]
     the folder or file when ``root`` is not a robcompose dataset or a file is missing/bad.
     """
     path = Path(root)
-    manifest = read_manifest(path)
-    try:
-        info = DatasetInfo.from_json(manifest["dataset_info"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"bad dataset_info: {exc!r}", where=path / MANIFEST_NAME) from exc
+    info = read_dataset_info(path)
     splits = {}
     for split in info.splits:
         file = annotation_file(path, split)

@@ -51,6 +51,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, PositiveInt, model_validator
 
+from robcompose.dataset import image_path
 from robcompose.errors import OutputError, RecipeError
 from robcompose.export.base import Exporter
 from robcompose.geometry import heading_to_bin
@@ -320,7 +321,7 @@ class Stage2Exporter(Exporter):
                 os.replace(self._cut_path(ref, j), target)
             else:
                 window = jitter_window(ref.bbox, draws[j])
-                write_image(target, self._cut(self._frame_of(ref.index, file_name), window))
+                write_image(target, self._cut(self._frame_of(ref, file_name), window))
             row = {
                 "file": file,
                 "identity": ref.identity,
@@ -334,9 +335,10 @@ class Stage2Exporter(Exporter):
             }
             rows.write(json.dumps(row, sort_keys=True) + "\n")
 
-    def _frame_of(self, index: int, file_name: str) -> Image:
-        if self._frame is None or self._frame[0] != index:
-            self._frame = (index, read_image(self.dataset_root / "images" / file_name))
+    def _frame_of(self, ref: _Ref, file_name: str) -> Image:
+        if self._frame is None or self._frame[0] != ref.index:
+            frame = read_image(image_path(self.dataset_root, ref.split, file_name))
+            self._frame = (ref.index, frame)
         return self._frame[1]
 
     # -- the end -----------------------------------------------------------------------------

@@ -45,6 +45,7 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
         library,
         manual_mask,
         recipe,
+        report,
     )
     from robcompose.workbench.views.common import LibraryHub
 
@@ -65,6 +66,8 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
                 recipe.build(project, demo)
             with gr.Tab("Calibrate camera", id="calibrate"):
                 calibrate.build(project, frame_panel, demo)
+            with gr.Tab("Report", id="report"):
+                report.build(project, demo)
         # A tab shows the library as it is on disk when opened (the CLI may have changed it)
         # and after every save in any view.
         library_tab.select(*library_refresh)

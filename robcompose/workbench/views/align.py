@@ -9,15 +9,12 @@ behind ``robcompose crop align``, which re-rotates the crop so the front is alon
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import gradio as gr
-import numpy as np
 
-from robcompose.crops import realign_crop, rotate_bgra, rotation_between, suggest_heading
+from robcompose.crops import realign_crop, suggest_from_reference
 from robcompose.errors import InputError, RobcomposeError
 from robcompose.geometry import normalize_heading, vector_to_heading
 from robcompose.workbench.display import crop_with_arrow, to_rgb
@@ -153,75 +150,36 @@ def save(
     )
 
 
-@dataclass(frozen=True)
-class Suggestion:
-    """A guess of the front direction in a stored crop (slider degrees) and what it rests
-    on, for the user to check; never saved by itself."""
-
-    heading_deg: float
-    text: str
-
-
-def _pm_canvas(bgra: Any, size: int) -> Any:
-    """Premultiplied float BGRA of a crop, its alpha centroid moved to the centre of a
-    ``size`` x ``size`` canvas (for comparing two crops)."""
-    a = bgra[..., 3:4].astype(np.float32) / 255.0
-    pm = np.concatenate([bgra[..., :3].astype(np.float32) * a, a * 255.0], axis=2)
-    total = float(a.sum())
-    ys, xs = np.mgrid[0 : bgra.shape[0], 0 : bgra.shape[1]] + 0.5
-    cx = float((a[..., 0] * xs).sum() / total)
-    cy = float((a[..., 0] * ys).sum() / total)
-    m = np.array([[1.0, 0.0, size / 2 - cx], [0.0, 1.0, size / 2 - cy]])
-    return cv2.warpAffine(pm, m, (size, size), flags=cv2.INTER_LINEAR)
-
-
-def match_score(reference: Any, moving: Any, angle_deg: float) -> float:
-    """Normalised cross-correlation (1 = same) of ``reference`` with ``moving`` turned back
-    by ``angle_deg`` (both BGRA crops, compared premultiplied, centroids on each other)."""
-    back = rotate_bgra(moving, -angle_deg)
-    size = int(max(*reference.shape[:2], *back.shape[:2]) * 1.5) + 4
-    ra, ma = _pm_canvas(reference, size).ravel(), _pm_canvas(back, size).ravel()
-    ra, ma = ra - ra.mean(), ma - ma.mean()
-    return float(ra @ ma / max(float(np.sqrt((ra @ ra) * (ma @ ma))), 1e-9))
-
-
-def suggest(project: Project, crop_id: str | None) -> Suggestion:
-    """Register the crop against reviewed crops of its type (front along +x, checked by
-    the user): :func:`robcompose.crops.rotation_between` gives the turn, the match score
-    at it and at the other end says how sure. Without a reviewed crop of the type, the
-    principal-axis guess (:func:`robcompose.crops.suggest_heading`) with both ends."""
+def suggest(project: Project, crop_id: str | None) -> tuple[float, str]:
+    """The slider value and a line for the status: the front's direction in the stored crop
+    by registration against the type's other aligned crops (``crop align
+    --from-reference``), only the reviewed ones when the type has any (an unchecked crop may
+    itself be turned); when refused, or for a type with no other crop yet, the first of the
+    candidates (``flip 180°`` gives the other), never presented as the answer."""
     if not crop_id:
         raise InputError("select a crop first", where="crop")
     library = project.library()
     record = library.get(crop_id)
-    moving = library.load_rgba(record)
-    marked = library.reviewed_ids()
-    refs = [r for r in library.select(record.robot_type) if r.id in marked and r.id != crop_id]
-    area = record.width * record.height
-    refs.sort(key=lambda r: abs(np.log((r.width * r.height) / area)))
-    best: tuple[float, float, float, str] | None = None
-    for ref in refs[:3]:
-        reference = library.load_rgba(ref)
-        angle = float(rotation_between(reference, moving))
-        score = match_score(reference, moving, angle)
-        if best is None or score > best[1]:
-            other = match_score(reference, moving, angle + 180.0)
-            best = (angle, score, other, ref.id)
-    if best is not None:
-        angle, score, other, ref_id = best
-        sure = "sure" if score - other > 0.2 else "unsure: check the arrow"
-        return Suggestion(
-            signed(angle),
-            f"Suggested {signed(angle):.1f}° by registration against reviewed `{ref_id}`: "
-            f"match {score:.2f}, the other end {other:.2f} ({sure}). Not saved: press Save.",
-        )
-    h = signed(float(suggest_heading(moving)))
-    return Suggestion(
-        h,
-        f"Suggested {h:.1f}° from the shape's long axis and its brightest colour (no reviewed "
-        f"{record.robot_type} crop to register against); the front may be the other end, "
-        f"{signed(h + 180):.1f}° (flip 180°). Low confidence: check the arrow. Not saved.",
+    reviewed = library.reviewed_ids()
+    others = [r.id for r in library.select(record.robot_type) if r.id != crop_id]
+    checked = bool(reviewed & set(others))
+    unchecked = [i for i in others if i not in reviewed] if checked else []
+    s = suggest_from_reference(
+        library,
+        library.load_rgba(record),
+        record.robot_type,
+        record.identity,
+        exclude=(crop_id, *unchecked),
     )
+    basis = "reviewed" if checked else "aligned"
+    if s.heading_deg is not None:
+        value = signed(s.heading_deg)
+        return value, (
+            f"Suggested {value:.1f}° by registration against {len(s.references)} {basis} "
+            f"crops (confidence {s.confidence:.2f}). Not saved: check the arrow, then Save."
+        )
+    choices = " or ".join(f"{signed(c):.1f}°" for c in s.candidates)
+    return signed(s.candidates[0]), f"No heading chosen: {s.reason}. Candidates {choices}."
 
 
 def build(project: Project, demo: gr.Blocks, hub: LibraryHub) -> tuple[Any, list[Any], list[Any]]:
@@ -355,8 +313,7 @@ def build(project: Project, demo: gr.Blocks, hub: LibraryHub) -> tuple[Any, list
 
     @reports(project.root, 2)
     def on_suggest(crop_id: str | None) -> tuple[float, str]:
-        guess = suggest(project, crop_id)
-        return guess.heading_deg, guess.text
+        return suggest(project, crop_id)
 
     @reports(project.root, 4, status=0)
     def on_save(crop_id: str | None, h: float, sc: str, m: bool) -> tuple[str, Any, float, str]:

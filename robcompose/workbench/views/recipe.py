@@ -3,8 +3,10 @@
 The YAML lives in ``recipes/<name>.yaml`` of the project (written on Save, so a refresh
 keeps it). Validate, Preview and Generate all use the editor's text as it is now, saved or
 not; its relative paths resolve from ``recipes/`` as the saved file's would. Validation is
-:func:`robcompose.recipe.parse_recipe` plus :func:`robcompose.recipe.check_recipe_assets`
-run per robot type and per background, so every wrong field is listed at once; the
+:func:`robcompose.recipe.parse_recipe` plus
+:func:`robcompose.preflight.check_library_and_backgrounds` run per robot type and per
+background, so every wrong field is listed at once, then the rest of
+:func:`robcompose.preflight.check_recipe`; the
 preview is the renderer behind ``robcompose preview`` and the run is
 :func:`robcompose.pipeline.generate`.
 """
@@ -22,8 +24,9 @@ from pydantic import ValidationError
 from robcompose.errors import RecipeError, RobcomposeError
 from robcompose.images import read_image, write_bytes_atomic, write_image
 from robcompose.pipeline import generate
+from robcompose.preflight import check_library_and_backgrounds, check_recipe
 from robcompose.preview import contact_sheet
-from robcompose.recipe import Recipe, check_recipe_assets, parse_recipe, resolve_paths
+from robcompose.recipe import Recipe, parse_recipe, resolve_paths
 from robcompose.workbench.display import to_rgb
 from robcompose.workbench.project import Project
 from robcompose.workbench.views.common import clean, need, reports, ui_words
@@ -141,7 +144,7 @@ def validate(project: Project, name: str, text: str) -> tuple[Recipe | None, lis
     ]
     for piece, bg_index in pieces:
         try:
-            check_recipe_assets(piece)
+            check_library_and_backgrounds(piece)
         except RobcomposeError as exc:
             where, message = clean(exc.where or "", project.root), exc.message
             if bg_index is not None:  # name the field; a file goes into the message
@@ -152,6 +155,11 @@ def validate(project: Project, name: str, text: str) -> tuple[Recipe | None, lis
             row = [where, clean(message, project.root)]
             if row not in rows:
                 rows.append(row)
+    if not rows:  # the rest of the pre-flight (realism assets, crop files, robots fit)
+        try:
+            check_recipe(recipe)
+        except RobcomposeError as exc:
+            rows.append([clean(exc.where or "", project.root), clean(exc.message, project.root)])
     return (None if rows else recipe), rows
 
 
