@@ -344,8 +344,9 @@ def test_bad_upload_and_missing_background_are_one_line_errors(
     client, project, _ = served
     fake = tmp_path / "fake.png"
     fake.write_bytes(b"<html>not an image</html>")
-    with pytest.raises(AppError, match=r"/fake\.png: cannot decode"):
+    with pytest.raises(AppError, match=r"^fake\.png: cannot decode") as refused:
         client.predict(handle_file(fake), api_name="/calibrate_upload")
+    assert ".cache" not in str(refused.value)  # the file as the user named it, no upload path
     assert not (project / "uploads" / "calibration" / "fake.png").exists()
     with pytest.raises(AppError) as err:
         client.predict("calibration", "gone.png", _table([]), None, api_name="/calibrate_show")

@@ -615,7 +615,7 @@ def test_align_a_whole_sequence_and_undo(served: tuple[Any, Path, dict]) -> None
     # Registration against the reviewed crops: the other sequence's crop, front up (90).
     suggested, text = client.predict(other[0], api_name="/align_suggest")
     assert heading_difference(suggested % 360, 90.0) < 3.0
-    assert "registration against reviewed" in text
+    assert "by registration against 3 reviewed crops (confidence" in text
 
     message, *_ = client.predict(seq[0], api_name="/align_undo")
     assert message == "Undone: reviewed mark on 3 crops and align of 3 crops."
