@@ -124,7 +124,14 @@ def test_weights_file_loads_by_name_and_shape(tmp_path: Path) -> None:
 def test_stage1_trains_and_checkpoint_reloads(tmp_path: Path) -> None:
     root = make_coco(tmp_path / "ds", counts={"train": 8, "val": 3})
     opts = TrainOptions(epochs=2, batch_size=4, lr=1e-3, progress=False)
-    history = train_stage1(root, tmp_path / "run", alpha=0.25, input_size=(160, 120), options=opts)
+    history = train_stage1(
+        root,
+        tmp_path / "run",
+        arch="ssd_mobilenet_v2",
+        alpha=0.25,
+        input_size=(160, 120),
+        options=opts,
+    )
     losses = [x for h in history for x in h["step_losses"]]
     assert len(losses) == 4
     assert all(np.isfinite(losses))
@@ -135,7 +142,10 @@ def test_stage1_trains_and_checkpoint_reloads(tmp_path: Path) -> None:
     val, _ = evaluate_stage1(model, config, CocoDetection(root, "val", size=(160, 120)))
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
     best_epoch = torch.load(tmp_path / "run" / "best.pt", weights_only=True)["epoch"]
-    assert val == on_disk[best_epoch - 1]["val"]
+    speed = "frames_per_second"  # a timing, different on every run
+    assert {k: v for k, v in val.items() if k != speed} == {
+        k: v for k, v in on_disk[best_epoch - 1]["val"].items() if k != speed
+    }
 
 
 def test_coco_dataset_targets_in_torchvision_format(tmp_path: Path) -> None:
@@ -156,14 +166,29 @@ def test_coco_dataset_targets_in_torchvision_format(tmp_path: Path) -> None:
     assert robots[0]["heading_deg"] == first[0]["attributes"]["heading_deg"]
 
 
-def test_coco_category_ids_must_be_type_positions(tmp_path: Path) -> None:
-    """Detector label k is the type at position k - 1, as the export numbers categories."""
-    root = make_coco(tmp_path, counts={"train": 1})
+def test_coco_labels_follow_the_categories_sorted_by_id_whatever_the_ids(tmp_path: Path) -> None:
+    """Detector label k is the type at position k - 1 of the categories sorted by id; the ids
+    themselves may be any integers (a file from another labelling tool)."""
+    root = make_coco(tmp_path, counts={"train": 2})
     path = root / "annotations" / "instances_train.json"
     coco = json.loads(path.read_text())
-    coco["categories"][1]["id"] = 5
+    new = {1: 40, 2: 7}  # block (was 2) now sorts first
+    for c in coco["categories"]:
+        c["id"] = new[c["id"]]
+    for a in coco["annotations"]:
+        a["category_id"] = new[a["category_id"]]
     path.write_text(json.dumps(coco))
-    with pytest.raises(InputError, match=r"instances_train.json: category ids must be 1..N"):
+    ds = CocoDetection(root, "train")
+    assert ds.categories == ["block", "disc"]
+    _, target = ds[0]
+    first = [a for a in coco["annotations"] if a["image_id"] == ds.images[0]["id"]]
+    assert target["labels"].tolist() == [1 if a["category_id"] == 7 else 2 for a in first]
+    assert [r["type"] for r in ds.robots(0)] == [
+        "block" if a["category_id"] == 7 else "disc" for a in first
+    ]
+    coco["annotations"][0]["category_id"] = 99
+    path.write_text(json.dumps(coco))
+    with pytest.raises(InputError, match=r"instances_train.json: annotation 1 has category_id 99"):
         CocoDetection(root, "train")
 
 
@@ -346,6 +371,51 @@ def test_stage1_memorises_a_few_frames(tmp_path: Path) -> None:
         epochs=60, batch_size=4, lr=1e-3, progress=False, augment=False, val_split="train"
     )
     history = train_stage1(
-        root, tmp_path / "run", alpha=0.5, input_size=(160, 120), min_scale=0.1, options=opts
+        root,
+        tmp_path / "run",
+        arch="ssd_mobilenet_v2",
+        alpha=0.5,
+        input_size=(160, 120),
+        min_scale=0.1,
+        options=opts,
     )
     assert history[-1]["val"]["map"] > 0.6
+
+
+def test_centre_errors_measure_shift_and_size_bias_of_true_positives() -> None:
+    """Three true positives whose shifts and sizes are worked out by hand, plus a false
+    positive (listed first, highest score) that must not count."""
+    from robcompose.train.engine import centre_errors
+    from robcompose.train.metrics import evaluate_detections
+
+    gt_boxes = [[10, 10, 20, 20], [50, 50, 40, 20], [10, 60, 20, 20]]
+    coco = {
+        "images": [{"id": 1, "width": 100, "height": 100}],
+        "annotations": [
+            {"id": i + 1, "image_id": 1, "category_id": 1, "bbox": b, "area": b[2] * b[3]}
+            for i, b in enumerate(gt_boxes)
+        ],
+        "categories": [{"id": 1, "name": "sphero"}],
+    }
+    dets = [
+        {"image_id": 1, "category_id": 1, "bbox": [80, 5, 10, 10], "score": 0.99},  # FP
+        # centre (20, 20) -> (22, 19), width x 1.2: dx 2, dy -1
+        {"image_id": 1, "category_id": 1, "bbox": [10, 9, 24, 20], "score": 0.9},
+        # centre (70, 60) -> (73, 60), width x 1.2: dx 3, dy 0
+        {"image_id": 1, "category_id": 1, "bbox": [49, 50, 48, 20], "score": 0.8},
+        # centre (20, 70) -> (20, 72), width x 1.2: dx 0, dy 2
+        {"image_id": 1, "category_id": 1, "bbox": [8, 62, 24, 20], "score": 0.7},
+    ]
+    result = evaluate_detections(coco, dets)
+    err = centre_errors(coco, dets, result)["sphero"]
+    assert err["count"] == 3
+    assert err["median_dx_px"] == pytest.approx(2.0)
+    assert err["median_dy_px"] == pytest.approx(0.0)
+    assert err["width_ratio_median"] == pytest.approx(1.2)
+    assert err["height_ratio_median"] == pytest.approx(1.0)
+    assert err["size_ratio_median"] == pytest.approx(1.2**0.5)
+    assert err["median_px"] == pytest.approx(5**0.5)  # of sqrt(5), 3, 2
+    assert err["median_fraction"] == pytest.approx(0.1)  # of sqrt(5)/20, 3/40, 2/20
+    empty = centre_errors(coco, dets[:1], evaluate_detections(coco, dets[:1]))["sphero"]
+    assert empty["count"] == 0
+    assert empty["median_px"] is None
