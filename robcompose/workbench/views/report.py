@@ -15,7 +15,7 @@ import gradio as gr
 from robcompose.errors import InputError
 from robcompose.report import write_report
 from robcompose.workbench.project import Project
-from robcompose.workbench.views.common import need, user_errors
+from robcompose.workbench.views.common import need, reports
 
 LIBRARY = "library"
 
@@ -108,7 +108,7 @@ def build(project: Project, demo: gr.Blocks) -> None:
     )
     gallery = gr.Gallery(label="Figures", columns=3, height="auto", elem_id="report-figures")
 
-    @user_errors
+    @reports(project.root, 4, status=0)
     def on_build(
         t: str,
         progress: gr.Progress = gr.Progress(track_tqdm=True),  # noqa: B008
