@@ -228,3 +228,23 @@ def test_on_a_dataset_made_by_generate(tmp_path: Path, capsys: pytest.CaptureFix
     report = json.loads((tmp_path / "e" / "eval.json").read_text())
     assert report["map"] == 1.0
     assert report["heading_mae_deg"] == 0.0
+
+
+def test_stage2_on_a_dataset_without_stage2_crops_says_how_to_make_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The demo recipe exports COCO only: train stage2 names the export command to run."""
+    from composekit import base_recipe, write_recipe
+
+    recipe = write_recipe(tmp_path, base_recipe(tmp_path, count=4))
+    ds = tmp_path / "ds"
+    assert _run(capsys, "generate", recipe, "--out", ds, "--no-progress")[0] == 0
+    args = ["train", "stage2", ds, "--type", "arrow", "--out", tmp_path / "s2", "--no-progress"]
+    code, _, err = _run(capsys, *args)
+    assert code == 1
+    assert err.count("\n") == 1
+    assert f"robcompose export {ds} --format stage2" in err
+    assert not (tmp_path / "s2").exists()
+    assert _run(capsys, "export", ds, "--format", "stage2")[0] == 0
+    code, _, err = _run(capsys, *args[:-1], "--max-steps", "1", "--epochs", "1", "--no-progress")
+    assert code == 0, err

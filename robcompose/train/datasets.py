@@ -256,6 +256,16 @@ def stage2_export_options(dataset_root: str | Path) -> Stage2Options:
 def read_classes(dataset_root: str | Path, robot_type: str) -> list[str]:
     """Identities of a type (index = position) from ``stage2/<type>/classes.json``."""
     path = stage2_folder(dataset_root, robot_type) / "classes.json"
+    root = Path(dataset_root)
+    if not path.is_file() and (root / MANIFEST_NAME).is_file():
+        if not (root / "stage2").is_dir():
+            hint = (
+                f"the dataset has no stage-2 crops: make them with 'robcompose export {root} "
+                "--format stage2' (or add stage2 to the recipe's exports)"
+            )
+        else:
+            hint = f"no stage-2 crops of type {robot_type!r} in this dataset"
+        raise InputError(hint, where=path)
     classes = _load_json(path)
     if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
         raise InputError("must be a non-empty JSON list of identity names", where=path)
