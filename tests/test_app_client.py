@@ -23,8 +23,8 @@ import yaml
 pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
 
-from app_harness import recording, scene, served_app  # noqa: E402
-from scenes import RobotSpec, marker_heading  # noqa: E402
+from app_harness import recording, scene, served_app, write_frames  # noqa: E402
+from scenes import RobotSpec, Scene, marker_heading  # noqa: E402
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
 from robcompose.geometry import heading_difference, mask_to_box  # noqa: E402
@@ -101,8 +101,9 @@ def test_upload_rejects_non_images_traversal_and_size(
 
 # -- auto crop -----------------------------------------------------------------------------
 
-# track heading (no), then the sliders: noise_k, morph radius, shadow ratio, chroma, min area
-SETTINGS = (False, 4.0, 2, 0.35, 0.1, 150)
+# track heading (no), then the sliders: noise_k, morph radius, shadow ratio, chroma, min area,
+# then robots per frame and the robot size (px, None: unknown)
+SETTINGS = (False, 4.0, 2, 0.35, 0.1, 150, "1", None)
 
 
 def _magenta(overlay: np.ndarray, frame: np.ndarray) -> np.ndarray:
@@ -115,7 +116,7 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     client, project, frames = served
     _upload(client, "auto-bg", frames["empty"])
     _upload(client, "auto-seq", frames["moving"])
-    items, zooms, crops, table, status = client.predict(
+    items, zooms, crops, table, status, *_ = client.predict(
         "auto-bg",
         "auto-seq",
         "sphero",
@@ -538,6 +539,147 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
     for record, truth in zip(records, (30.0, 75.0, 140.0), strict=True):
         assert heading_difference(record.source_heading_deg, truth) < 6.0
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
+
+
+# Three robots of two kinds in each of two 320x240 frames: (type, identity, scene kind,
+# heading, centre) per robot, per frame.
+MULTI = (
+    (
+        ("ball", "red", "small", 30.0, (60.0, 60.0)),
+        ("ball", "blue", "small", 200.0, (70.0, 185.0)),
+        ("quad", "A", "medium", 60.0, (215.0, 110.0)),
+    ),
+    (
+        ("ball", "red", "small", 100.0, (125.0, 45.0)),
+        ("ball", "blue", "small", 300.0, (55.0, 170.0)),
+        ("quad", "A", "medium", 330.0, (235.0, 160.0)),
+    ),
+)
+
+
+def _multi_recording(folder: Path) -> tuple[list[Path], list[Path], list[Any]]:
+    s = Scene(size=(320, 240), seed=5, noise_sigma=1.5, flicker=0.02)
+    rng = np.random.default_rng(np.random.SeedSequence(21))
+    empty = s.empty(4, rng)
+    rendered = [
+        s.render([RobotSpec(kind, h, c) for _, _, kind, h, c in robots], rng) for robots in MULTI
+    ]
+    return (
+        write_frames(folder / "empty", empty, "mempty"),
+        write_frames(folder / "frames", [r.image for r in rendered], "multi"),
+        rendered,
+    )
+
+
+def _which(box: list[int], frame: int) -> int:
+    """Index in ``MULTI[frame]`` of the robot whose true centre lies in ``box``."""
+    x, y, w, h = box
+    inside = [
+        j for j, (*_, (cx, cy)) in enumerate(MULTI[frame]) if x <= cx < x + w and y <= cy < y + h
+    ]
+    assert len(inside) == 1, (box, frame)
+    return inside[0]
+
+
+def test_auto_crop_several_robots_assigned_one_by_one(
+    served: tuple[Any, Path, dict], tmp_path: Path
+) -> None:
+    """Segment with three robots per frame, each robot numbered; pick, assign and save
+    frame 0's robots; frame 1's headings then come from registration against them. Types,
+    identities, headings, boxes and masks of the saved crops are checked against the
+    rendered scene."""
+    client, project, _ = served
+    empty, paths, rendered = _multi_recording(tmp_path / "multi")
+    _upload(client, "multi-bg", empty)
+    _upload(client, "multi", paths)
+    settings = (*SETTINGS[:-2], "3", None)
+    run = ("multi-bg", "multi", "ball", "red", 0.0, "", *settings)
+    items, zooms, crops, table, status, _blob, robot_table = client.predict(
+        *run, api_name="/auto_segment"
+    )
+    assert "6 robots in 2 frames" in status, status
+    assert [c for _, c in _gallery(items)] == [
+        "multi_000.png: 3 robots (#1, #2, #3)",
+        "multi_001.png: 3 robots (#4, #5, #6)",
+    ]
+    close = [c for _, c in _gallery(zooms)]
+    assert [c.split(" ")[0] for c in close] == ["#1", "#2", "#3", "#4", "#5", "#6"]
+    assert _gallery(crops) == []  # nothing assigned yet: nothing would be saved
+    rows = _rows(robot_table)
+    assert [r[0] for r in rows] == ["1", "2", "3", "4", "5", "6"]
+    assert all(r[3] == "ok" and r[4:] == ["", "", ""] for r in rows)
+    truth_of = {
+        int(r[0]): (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5])))
+        for r in rows
+    }  # number -> (frame index, robot index in MULTI[frame])
+    assert sorted(truth_of.values()) == [(f, j) for f in range(2) for j in range(3)]
+
+    refused = client.predict(*run, api_name="/auto_save")
+    assert "no robot assigned" in refused
+    # Frame 0: the defaults are the view's type, identity and heading (no crop of these
+    # types yet, so no suggestion); each robot gets its own labels.
+    for number, (f, j) in sorted(truth_of.items()):
+        if f != 0:
+            continue
+        kind, who, _, heading, _ = MULTI[f][j]
+        t, i, h, line = client.predict(number, "ball", "red", 0.0, api_name="/auto_pick")
+        assert (t, i, h) == ("ball", "red", 0.0), line
+        crops, table, line = client.predict(number, kind, who, heading, api_name="/auto_assign")
+        assert f"Robot #{number}" in line
+    assert len(_gallery(crops)) == 3
+    assert (
+        "heading: must be in [0, 360)"
+        in client.predict(1, "ball", "red", 400.0, api_name="/auto_assign")[2]
+    )
+    saved = client.predict(*run, api_name="/auto_save")
+    assert "Saved 3 crops" in saved, saved
+    # Frame 1: the heading comes from registration against frame 0's crops (within 3 deg).
+    for number, (f, j) in sorted(truth_of.items()):
+        if f != 1:
+            continue
+        kind, who, _, heading, _ = MULTI[f][j]
+        t, i, h, line = client.predict(number, kind, who, 0.0, api_name="/auto_pick")
+        assert (t, i) == (kind, who)
+        assert "suggested by registration" in line, line
+        assert heading_difference(h, heading) < 3.0, (number, h, heading)
+        client.predict(number, t, i, h, api_name="/auto_assign")
+    # Unassigned robots are not saved; assigning again restores the robot.
+    crops, table, line = client.predict(6, "", "", 0.0, api_name="/auto_unassign")
+    assert "#6 will not be saved" in line
+    assert len(_gallery(crops)) == 5
+    assert _rows(table)[5][4:] == ["", "", ""]
+    f, j = truth_of[6]
+    t, i, h, _ = client.predict(6, MULTI[f][j][0], MULTI[f][j][1], 0.0, api_name="/auto_pick")
+    client.predict(6, t, i, h, api_name="/auto_assign")
+    again = client.predict(*run, api_name="/auto_save")
+    assert "Saved 3 crops; 3 not saved again" in again, again
+
+    library = CropLibrary.open(project / "library")
+    records = [*library.select("ball"), *library.select("quad")]
+    assert len(records) == 6
+    found = set()
+    for record in records:
+        f = int(Path(record.source_frame).stem[-1])
+        x, y, w, h = record.source_box
+        j = _which([int(x), int(y), int(w), int(h)], f)
+        kind, who, scene_kind, heading, _ = MULTI[f][j]
+        found.add((f, j))
+        assert (record.robot_type, record.identity) == (kind, who)
+        tolerance = 1e-6 if f == 0 else 3.0
+        assert heading_difference(record.source_heading_deg, heading) < tolerance
+        # The box is the robot's silhouette box; the crop holds as many robot pixels.
+        silhouette = rendered[f].silhouettes[j]
+        tx, ty, tw, th = mask_to_box(silhouette)
+        assert max(abs(x - tx), abs(y - ty), abs(x + w - tx - tw), abs(y + h - ty - th)) <= 2
+        crop = library.load_rgba(record)
+        area = (crop[..., 3] >= 128).sum()
+        assert abs(area / silhouette.sum() - 1.0) < 0.08, (record.id, area, silhouette.sum())
+        # Aligned with its heading: the marker measured from the crop's pixels is in front.
+        assert heading_difference(marker_heading(crop, scene_kind), 0.0) < 6.0
+    assert found == {(f, j) for f in range(2) for j in range(3)}
+    for f, frame in enumerate(rendered):
+        mask = cv2.imread(str(project / "masks" / "multi" / f"multi_{f:03d}.png"), 0) > 0
+        assert iou(mask, frame.silhouette) > 0.9
 
 
 # -- library and alignment at scale ------------------------------------------------------------
