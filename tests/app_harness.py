@@ -19,7 +19,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scenes import RobotSpec, Scene
+from scenes import RobotSpec, Scene, SceneFrame
 
 SIZE = (160, 120)  # frame width, height: small, so the app and the browser stay quick
 
@@ -121,3 +121,36 @@ def recording(folder: Path) -> dict[str, list[Path]]:
         "moving": write_frames(folder / "moving", moving, "frame"),
         "still": write_frames(folder / "still", still, "still"),
     }
+
+
+# Three robots of two kinds in each of two 320x240 frames: (type, identity, scene kind,
+# heading, centre) per robot, per frame.
+MULTI_ROBOTS = (
+    (
+        ("ball", "red", "small", 30.0, (60.0, 60.0)),
+        ("ball", "blue", "small", 200.0, (70.0, 185.0)),
+        ("quad", "A", "medium", 60.0, (215.0, 110.0)),
+    ),
+    (
+        ("ball", "red", "small", 100.0, (125.0, 45.0)),
+        ("ball", "blue", "small", 300.0, (55.0, 170.0)),
+        ("quad", "A", "medium", 330.0, (235.0, 160.0)),
+    ),
+)
+
+
+def multi_recording(folder: Path) -> tuple[list[Path], list[Path], list[SceneFrame]]:
+    """Four empty 320x240 frames and the two frames of ``MULTI_ROBOTS`` (PNG files under
+    ``folder``), with the rendered frames (their truth)."""
+    s = Scene(size=(320, 240), seed=5, noise_sigma=1.5, flicker=0.02)
+    rng = np.random.default_rng(np.random.SeedSequence(21))
+    empty = s.empty(4, rng)
+    rendered = [
+        s.render([RobotSpec(kind, h, c) for _, _, kind, h, c in robots], rng)
+        for robots in MULTI_ROBOTS
+    ]
+    return (
+        write_frames(folder / "empty", empty, "mempty"),
+        write_frames(folder / "frames", [r.image for r in rendered], "multi"),
+        rendered,
+    )

@@ -32,7 +32,7 @@ import yaml
 pytest.importorskip("gradio")
 sync_api = pytest.importorskip("playwright.sync_api")
 
-from app_harness import recording, scene, served_app  # noqa: E402
+from app_harness import MULTI_ROBOTS, multi_recording, recording, scene, served_app  # noqa: E402
 from calib_board import H_TRUE, draw_board, map_h  # noqa: E402
 from scenes import RobotSpec, Scene  # noqa: E402
 
@@ -460,6 +460,82 @@ def test_errors_library_and_bulk_align_in_a_browser(page: Any, tmp_path: Path) -
         page.locator("#recipe-sheet img").first.wait_for()
         _shot(page, tmp_path, "workbench-recipe")
         _no_error_badges(page)
+
+
+def test_several_robots_per_frame_in_a_browser(page: Any, tmp_path: Path) -> None:
+    """Segment a frame holding three robots of two kinds (robots per frame 3), pick robot 2
+    by clicking its close-up and the others from the dropdown, give each its type,
+    identity and heading, Assign, Save; the library holds the three with those labels.
+    Prints the click-to-result times."""
+    empty, paths, rendered = multi_recording(tmp_path / "multi")
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        page.goto(url)
+        page.locator("#frames-add").wait_for()
+        _upload(page, "empty", empty)
+        _upload(page, "three", paths[:1])
+        _pick(page, "auto-background", "empty")
+        _pick(page, "auto-frames", "three")
+        _fill(page, "auto-type", "ball")
+        _fill(page, "auto-identity", "red")
+        _pick(page, "auto-robots", "3")
+        _timed(page, "segment 3 robots", "#auto-run", "#auto-status", "3 robots in 1 frames")
+        _wait_text(page, "#auto-gallery", "3 robots (#1, #2, #3)")
+        page.wait_for_function(
+            "document.querySelectorAll('#auto-zoom .thumbnail-item').length === 3"
+        )
+        # Numbered top to bottom: #1 the red ball (y 60), #2 the quad (y 110), #3 the blue
+        # ball (y 185); the library check below matches each crop to the scene by its box.
+        wanted = {1: MULTI_ROBOTS[0][0], 2: MULTI_ROBOTS[0][2], 3: MULTI_ROBOTS[0][1]}
+        start = time.perf_counter()
+        page.locator("#auto-zoom .thumbnail-item").nth(1).click()
+        _wait_text(page, "#auto-status", "Robot #2 (multi_000.png, ok)")
+        print(f"[browser] click a close-up to pick robot 2: {time.perf_counter() - start:.2f} s")
+        assert (
+            page.locator("#auto-blob-type input, #auto-blob-type textarea").first.input_value()
+            == "ball"
+        )
+        for number in (2, 1, 3):
+            if number != 2:
+                start = time.perf_counter()
+                _pick(page, "auto-blob", f"#{number} multi_000.png")
+                _wait_text(page, "#auto-status", f"Robot #{number} (multi_000.png, ok)")
+                print(f"[browser] pick robot {number}: {time.perf_counter() - start:.2f} s")
+            kind, who, _, heading, _ = wanted[number]
+            _fill(page, "auto-blob-type", kind)
+            _fill(page, "auto-blob-identity", who)
+            _fill(page, "auto-blob-heading", f"{heading:g}")
+            _timed(
+                page, f"assign robot {number}", "#auto-assign", "#auto-status",
+                f"Robot #{number} (multi_000.png): {kind}/{who} at {heading:g}°",
+            )  # fmt: skip
+        _wait_text(page, "#auto-status", "3 of 3 robots assigned")
+        page.wait_for_function(
+            "document.querySelectorAll('#auto-crops .thumbnail-item').length === 3"
+        )
+        _wait_text(page, "#auto-robot-table", "quad")
+        _shot(page, tmp_path, "workbench-auto-crop-multi")
+        _timed(page, "save 3 robots", "#auto-save", "#auto-status", "Saved 3 crops")
+        _no_error_badges(page)
+    library = CropLibrary.open(project / "library")
+    got = set()
+    for record in library.records:
+        x, y, w, h = record.source_box
+        inside = [
+            robot
+            for robot in MULTI_ROBOTS[0]
+            if x <= robot[4][0] < x + w and y <= robot[4][1] < y + h
+        ]
+        assert len(inside) == 1
+        kind, who, _, heading, _ = inside[0]
+        assert (record.robot_type, record.identity) == (kind, who)
+        assert record.source_heading_deg == pytest.approx(heading)
+        got.add((kind, who))
+    assert got == {("ball", "red"), ("ball", "blue"), ("quad", "A")}
+    assert len(library.records) == 3
+    mask = np.asarray(cv2.imread(str(project / "masks" / "three" / "multi_000.png"), 0)) > 0
+    truth = rendered[0].silhouette
+    assert (mask & truth).sum() / (mask | truth).sum() > 0.9
 
 
 # -- the Manual mask painter -----------------------------------------------------------------

@@ -23,8 +23,8 @@ import yaml
 pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
 
-from app_harness import recording, scene, served_app, write_frames  # noqa: E402
-from scenes import RobotSpec, Scene, marker_heading  # noqa: E402
+from app_harness import MULTI_ROBOTS, multi_recording, recording, scene, served_app  # noqa: E402
+from scenes import RobotSpec, marker_heading  # noqa: E402
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
 from robcompose.geometry import heading_difference, mask_to_box  # noqa: E402
@@ -541,41 +541,13 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
 
 
-# Three robots of two kinds in each of two 320x240 frames: (type, identity, scene kind,
-# heading, centre) per robot, per frame.
-MULTI = (
-    (
-        ("ball", "red", "small", 30.0, (60.0, 60.0)),
-        ("ball", "blue", "small", 200.0, (70.0, 185.0)),
-        ("quad", "A", "medium", 60.0, (215.0, 110.0)),
-    ),
-    (
-        ("ball", "red", "small", 100.0, (125.0, 45.0)),
-        ("ball", "blue", "small", 300.0, (55.0, 170.0)),
-        ("quad", "A", "medium", 330.0, (235.0, 160.0)),
-    ),
-)
-
-
-def _multi_recording(folder: Path) -> tuple[list[Path], list[Path], list[Any]]:
-    s = Scene(size=(320, 240), seed=5, noise_sigma=1.5, flicker=0.02)
-    rng = np.random.default_rng(np.random.SeedSequence(21))
-    empty = s.empty(4, rng)
-    rendered = [
-        s.render([RobotSpec(kind, h, c) for _, _, kind, h, c in robots], rng) for robots in MULTI
-    ]
-    return (
-        write_frames(folder / "empty", empty, "mempty"),
-        write_frames(folder / "frames", [r.image for r in rendered], "multi"),
-        rendered,
-    )
-
-
 def _which(box: list[int], frame: int) -> int:
-    """Index in ``MULTI[frame]`` of the robot whose true centre lies in ``box``."""
+    """Index in ``MULTI_ROBOTS[frame]`` of the robot whose true centre lies in ``box``."""
     x, y, w, h = box
     inside = [
-        j for j, (*_, (cx, cy)) in enumerate(MULTI[frame]) if x <= cx < x + w and y <= cy < y + h
+        j
+        for j, (*_, (cx, cy)) in enumerate(MULTI_ROBOTS[frame])
+        if x <= cx < x + w and y <= cy < y + h
     ]
     assert len(inside) == 1, (box, frame)
     return inside[0]
@@ -589,7 +561,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     identities, headings, boxes and masks of the saved crops are checked against the
     rendered scene."""
     client, project, _ = served
-    empty, paths, rendered = _multi_recording(tmp_path / "multi")
+    empty, paths, rendered = multi_recording(tmp_path / "multi")
     _upload(client, "multi-bg", empty)
     _upload(client, "multi", paths)
     settings = (*SETTINGS[:-2], "3", None)
@@ -611,7 +583,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     truth_of = {
         int(r[0]): (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5])))
         for r in rows
-    }  # number -> (frame index, robot index in MULTI[frame])
+    }  # number -> (frame index, robot index in MULTI_ROBOTS[frame])
     assert sorted(truth_of.values()) == [(f, j) for f in range(2) for j in range(3)]
 
     refused = client.predict(*run, api_name="/auto_save")
@@ -621,7 +593,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     for number, (f, j) in sorted(truth_of.items()):
         if f != 0:
             continue
-        kind, who, _, heading, _ = MULTI[f][j]
+        kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
         t, i, h, line = client.predict(number, "ball", "red", 0.0, api_name="/auto_pick")
         assert (t, i, h) == ("ball", "red", 0.0), line
         crops, table, line = client.predict(number, kind, who, heading, api_name="/auto_assign")
@@ -637,7 +609,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     for number, (f, j) in sorted(truth_of.items()):
         if f != 1:
             continue
-        kind, who, _, heading, _ = MULTI[f][j]
+        kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
         t, i, h, line = client.predict(number, kind, who, 0.0, api_name="/auto_pick")
         assert (t, i) == (kind, who)
         assert "suggested by registration" in line, line
@@ -649,7 +621,9 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     assert len(_gallery(crops)) == 5
     assert _rows(table)[5][4:] == ["", "", ""]
     f, j = truth_of[6]
-    t, i, h, _ = client.predict(6, MULTI[f][j][0], MULTI[f][j][1], 0.0, api_name="/auto_pick")
+    t, i, h, _ = client.predict(
+        6, MULTI_ROBOTS[f][j][0], MULTI_ROBOTS[f][j][1], 0.0, api_name="/auto_pick"
+    )
     client.predict(6, t, i, h, api_name="/auto_assign")
     again = client.predict(*run, api_name="/auto_save")
     assert "Saved 3 crops; 3 not saved again" in again, again
@@ -662,14 +636,16 @@ def test_auto_crop_several_robots_assigned_one_by_one(
         f = int(Path(record.source_frame).stem[-1])
         x, y, w, h = record.source_box
         j = _which([int(x), int(y), int(w), int(h)], f)
-        kind, who, scene_kind, heading, _ = MULTI[f][j]
+        kind, who, scene_kind, heading, _ = MULTI_ROBOTS[f][j]
         found.add((f, j))
         assert (record.robot_type, record.identity) == (kind, who)
         tolerance = 1e-6 if f == 0 else 3.0
         assert heading_difference(record.source_heading_deg, heading) < tolerance
         # The box is the robot's silhouette box; the crop holds as many robot pixels.
         silhouette = rendered[f].silhouettes[j]
-        tx, ty, tw, th = mask_to_box(silhouette)
+        box = mask_to_box(silhouette)
+        assert box is not None
+        tx, ty, tw, th = box
         assert max(abs(x - tx), abs(y - ty), abs(x + w - tx - tw), abs(y + h - ty - th)) <= 2
         crop = library.load_rgba(record)
         area = (crop[..., 3] >= 128).sum()
@@ -678,8 +654,8 @@ def test_auto_crop_several_robots_assigned_one_by_one(
         assert heading_difference(marker_heading(crop, scene_kind), 0.0) < 6.0
     assert found == {(f, j) for f in range(2) for j in range(3)}
     for f, frame in enumerate(rendered):
-        mask = cv2.imread(str(project / "masks" / "multi" / f"multi_{f:03d}.png"), 0) > 0
-        assert iou(mask, frame.silhouette) > 0.9
+        mask = np.asarray(cv2.imread(str(project / "masks" / "multi" / f"multi_{f:03d}.png"), 0))
+        assert iou(mask > 0, frame.silhouette) > 0.9
 
 
 # -- library and alignment at scale ------------------------------------------------------------

@@ -184,6 +184,10 @@ def _label(image: Image, text: str, box: tuple[int, int, int, int], scale: float
     cv2.putText(image, text, (tx, ty), font, scale, (0, 255, 255), thick, cv2.LINE_AA)
 
 
+NUMBERED_WIDTH = 640
+"""Frames narrower than this (px) are shown enlarged when their robots are numbered."""
+
+
 def gallery(
     project: Project, run: CropRun, multi: bool = False
 ) -> tuple[list[tuple[Any, str]], list[list[str]]]:
@@ -206,8 +210,13 @@ def gallery(
         shown = fit_width(tint_mask(frame, mask))
         mine = [k for k in ks if k in numbers]
         if multi and mine:
+            # Small frames enlarged by a whole factor (nearest) so the numbers stay legible.
+            up = max(1, -(-NUMBERED_WIDTH // shown.shape[1]))
+            if up > 1:
+                size = (shown.shape[1] * up, shown.shape[0] * up)
+                shown = np.asarray(cv2.resize(shown, size, interpolation=cv2.INTER_NEAREST))
             f = shown.shape[1] / frame.shape[1]
-            scale = max(0.35, shown.shape[1] / 900)
+            scale = max(0.5, shown.shape[1] / 400)  # digits ~6 % of the width: legible in a tile
             for k in mine:
                 box = run.results[k].segmentation.box
                 assert box is not None  # numbered robots have one
@@ -259,6 +268,8 @@ def closeups(run: CropRun, multi: bool = False) -> list[tuple[Any, str]]:
         big, factor = closeup(frame, result.mask, window)
         status = result.status.replace("_", " ")
         prefix = f"#{numbers[k]} " if multi and k in numbers else ""
+        if prefix:
+            _label(big, prefix.strip(), (4, big.shape[0], 0, 0), 0.6)
         items.append((to_rgb(big), f"{prefix}{result.name}: {status} (x{factor})"))
     return items
 
@@ -469,7 +480,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         )
         size = gr.Number(
             None,
-            label="Robot size (px, longest side; empty = unknown)",
+            label="Robot size (px, longest side; 0 = unknown)",
             elem_id="auto-size",
         )
     with gr.Row():
