@@ -202,12 +202,18 @@ def test_localize_crop_matches_the_stage2_export_rule() -> None:
     assert not crop[:6].any()
     assert not crop[14:].any()
     assert not crop[6:14, 10:].any()
-    stage2 = pytest.importorskip("robcompose.export.stage2")
-    for box, size in [((3.2, 4.7, 30.0, 11.0), 16), ((-5.0, 40.0, 12.0, 25.0), 64)]:
-        w = crop_window(box, 0.05)
-        np.testing.assert_array_equal(
-            square_crop(frame, w, size), stage2.cut_square_crop(frame, w, size, (0, 0, 0))
-        )
+    # A window leaving the frame at the top-left, cut at its own side (no resampling): the
+    # frame's pixels where they exist, the pad colour elsewhere, measured pixel by pixel.
+    window = crop_window((-5.0, -3.0, 12.0, 20.0), 0.0)
+    assert window == (-5, -3, 12, 20)
+    crop = square_crop(frame, window, 20, (7, 8, 9))
+    assert crop.shape == (20, 20, 3)
+    inside = crop[3:20, 4 + 5 : 4 + 12]  # the window is centred: 4 px of pad left and right
+    np.testing.assert_array_equal(inside, frame[0:17, 0:7])
+    assert (crop[:, :4] == (7, 8, 9)).all()
+    assert (crop[:, 16:] == (7, 8, 9)).all()
+    assert (crop[:3, 4:16] == (7, 8, 9)).all()
+    assert (crop[:, 4:9] == (7, 8, 9)).all()  # x -5..-1, left of the frame
 
 
 @pytest.mark.slow
