@@ -674,3 +674,48 @@ def _(tmp: Path) -> Case:
     make_library(tmp / "lib")
     argv = ["crop", "align", str(tmp / "lib"), "--from-reference", "--type", "tank"]
     return Case(argv, "--type")
+
+
+# ---- the hardening review's cases (issue 17) -------------------------------------------------
+
+
+@case("recipe_realism_inf_shadow_blur")
+def _(tmp: Path) -> Case:
+    # inf got past the realism models once and died in the planner with an OverflowError.
+    return _field_case(tmp, "shadows.blur.1", shadows={"blur": [0.1, math.inf]})
+
+
+@case("recipe_seed_null_is_the_field_not_the_flag")
+def _(tmp: Path) -> Case:
+    # The recipe's own seed: named as the recipe field, not as the --seed flag.
+    return _field_case(tmp, "error: seed: ", seed=None)
+
+
+@case("background_png_named_jpg_truncated")
+def _(tmp: Path) -> Case:
+    # Told by content: a PNG saved as .jpg and cut short is a truncated image.
+    data = png_bytes(noise(200, 150, 4))
+    return Case(_one_background(tmp, "photo.jpg", data[: len(data) - 40]), "bg_bad/photo.jpg")
+
+
+@case("dataset_overwrite_of_a_folder_that_is_no_dataset")
+def _(tmp: Path) -> Case:
+    # --overwrite replaces a robcompose dataset only, never a folder of the user's files.
+    existing = tmp / "out" / "ds"
+    existing.mkdir(parents=True)
+    (existing / "thesis.tex").write_text("\\documentclass{article}\n")
+    return Case([*_generate(tmp, base_recipe(tmp, count=2)), "--overwrite"], "out/ds")
+
+
+@case("preview_out_inside_a_file")
+def _(tmp: Path) -> Case:
+    (tmp / "afile").write_text("a file, not a folder\n")
+    recipe = write_recipe(tmp, base_recipe(tmp, count=2))
+    return Case(["preview", str(recipe), "--out", str(tmp / "afile" / "sheet.png")], "afile")
+
+
+@case("crop_manual_save_masks_inside_a_file")
+def _(tmp: Path) -> Case:
+    argv = _manual(tmp, _square_mask())
+    (tmp / "afile").write_text("a file, not a folder\n")
+    return Case([*argv, "--save-masks", str(tmp / "afile" / "masks")], "afile")
