@@ -566,9 +566,13 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     _upload(client, "multi", paths)
     settings = (*SETTINGS[:-2], "3", None)
     run = ("multi-bg", "multi", "ball", "red", 0.0, "", *settings)
-    items, zooms, crops, table, status, _blob, robot_table = client.predict(
+    items, zooms, crops, table, status, blob, *fields, robot_table = client.predict(
         *run, api_name="/auto_segment"
     )
+    # Robot #1 is selected, its fields hold the view's labels (no crop of "ball" yet).
+    assert blob["value"] == 1
+    assert [c[0] for c in blob["choices"]][:2] == ["#1 multi_000.png", "#2 multi_000.png"]
+    assert fields == ["ball", "red", 0.0]
     assert "6 robots in 2 frames" in status, status
     assert [c for _, c in _gallery(items)] == [
         "multi_000.png: 3 robots (#1, #2, #3)",

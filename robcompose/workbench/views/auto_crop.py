@@ -560,7 +560,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     # (the form values, the CropRun, {robot number: Assignment}) of the last Segment
     shown = gr.State(None)
 
-    @reports(project.root, 9, status=4)
+    @reports(project.root, 12, status=4)
     def on_run(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: Any) -> Any:
         params = params_from(*values)
         multi = params.robots != 1
@@ -580,6 +580,9 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         text = "\n\n".join(lines + [ui_words(w, UI_WORDS) for w in run.warnings])
         key = (b, f, t, i, h, g, k, *values)
         choices = robot_choices(run)
+        first = choices[0][1] if multi and choices else None
+        # Robot #1 is selected: its fields show what Assign would give it.
+        fields_now = pick(project, run, assigned, first, t, i, h)[:3] if first else ("", "", h)
         return (
             items,
             closeups(run, multi),
@@ -587,7 +590,8 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
             rows,
             text,
             gr.update(visible=multi),
-            gr.update(choices=choices, value=choices[0][1] if multi and choices else None),
+            gr.update(choices=choices, value=first),
+            *fields_now,
             robot_rows(run, assigned),
             (key, run, assigned),
         )
@@ -658,7 +662,8 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         robots, size,
     ]  # fmt: skip
     run_outputs = [
-        frames_out, zoom_out, crops_out, table, status, robot_panel, blob, robot_table, shown
+        frames_out, zoom_out, crops_out, table, status, robot_panel, blob,
+        blob_type, blob_identity, blob_heading, robot_table, shown,
     ]  # fmt: skip
     run_button.click(on_run, run_inputs, run_outputs, api_name="auto_segment")
     for slider in sliders:
