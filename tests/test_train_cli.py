@@ -248,3 +248,39 @@ def test_stage2_on_a_dataset_without_stage2_crops_says_how_to_make_them(
     assert _run(capsys, "export", ds, "--format", "stage2")[0] == 0
     code, _, err = _run(capsys, *args[:-1], "--max-steps", "1", "--epochs", "1", "--no-progress")
     assert code == 0, err
+
+
+def test_train_options_show_the_engines_defaults() -> None:
+    """The CLI leaves out what the user did not give and the engine fills it
+    (training_defaults, train_stage1's signature); what its help shows is those values."""
+    import inspect
+
+    import click
+
+    from robcompose.cli import cli
+    from robcompose.train.engine import train_stage1, training_defaults
+
+    group = cli.commands["train"]
+    assert isinstance(group, click.Group)
+    stage1 = {p.name: p for p in group.commands["stage1"].params}
+    stage2 = {p.name: p for p in group.commands["stage2"].params}
+    signature = inspect.signature(train_stage1).parameters
+    for name in ("width", "tile_size", "tiles_per_frame", "input_scale"):
+        assert stage1[name].default == signature[name].default, name
+    assert float(stage1["alpha"].default) == signature["alpha"].default
+    w, h = (int(v) for v in str(stage1["input_size"].default).split("x"))
+    assert (w, h) == signature["input_size"].default
+    assert stage1["arch"].default == signature["arch"].default
+    centernet, ssd = training_defaults("stage1", "centernet"), training_defaults("stage1", "ssd")
+    s2 = training_defaults("stage2")
+    lr_help = stage1["lr"].help or ""
+    assert f"AdamW {centernet['lr']:g}" in lr_help
+    assert f"RMSprop {ssd['lr']:g}" in lr_help
+    assert f"Adam {s2['lr']:g}" in lr_help
+    batch_help = stage1["batch"].help or ""
+    assert f"centernet: {centernet['batch_size']}," in batch_help
+    assert f"SSD: {ssd['batch_size']})" in batch_help
+    assert stage2["batch"].default == s2["batch_size"]
+    warmup_help = stage1["warmup_steps"].help or ""
+    for name, d in (("centernet", centernet), ("stage 2", s2), ("SSD", ssd)):
+        assert f"{name} {d['warmup_steps']}" in warmup_help

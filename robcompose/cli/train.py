@@ -39,6 +39,15 @@ def _parse_stage2_runs(values: Sequence[str]) -> dict[str, Path]:
     return runs
 
 
+def _fill_training_defaults(kw: dict[str, Any], defaults: dict[str, Any]) -> None:
+    """Options the user left out (None) take the engine's
+    :func:`~robcompose.train.engine.training_defaults` (``batch_size`` is ``--batch``)."""
+    for key, value in defaults.items():
+        name = "batch" if key == "batch_size" else key
+        if kw.get(name) is None:
+            kw[name] = value
+
+
 def _train_options(**kw: Any) -> Any:
     from robcompose.train.engine import TrainOptions, pick_device
 
@@ -214,7 +223,7 @@ ARCHS = {
 def train_stage1_command(**kw: Any) -> None:
     """Stage 1: the robot detector on annotations/instances_train.json."""
     _require_train()
-    from robcompose.train.engine import stop_summary, train_stage1
+    from robcompose.train.engine import stop_summary, train_stage1, training_defaults
 
     arch = cast("Stage1Arch", ARCHS[kw["arch"]])
     centernet = arch == "centernet"
@@ -224,14 +233,7 @@ def train_stage1_command(**kw: Any) -> None:
         w, h = (int(v) for v in str(kw["input_size"]).lower().split("x"))
     except ValueError:
         raise click.BadParameter("expected WIDTHxHEIGHT", param_hint="--input-size") from None
-    defaults = {
-        "lr": 2e-3 if centernet else 4e-3,
-        "batch": 4 if centernet else 16,
-        "warmup_steps": 50 if centernet else 0,
-        "schedule": "cosine" if centernet else "constant",
-    }
-    for key, value in defaults.items():
-        kw[key] = value if kw[key] is None else kw[key]
+    _fill_training_defaults(kw, training_defaults("stage1", arch))
     if not centernet and kw["batch"] < 2:
         raise click.BadParameter("SSD needs at least 2 frames per step", param_hint="--batch")
     history = train_stage1(
@@ -285,11 +287,9 @@ def train_stage1_command(**kw: Any) -> None:
 def train_stage2_command(**kw: Any) -> None:
     """Stage 2: one type's identity + heading MobileNetV2 on stage2/<type>/train."""
     _require_train()
-    from robcompose.train.engine import stop_summary, train_stage2
+    from robcompose.train.engine import stop_summary, train_stage2, training_defaults
 
-    defaults = {"lr": 1e-3, "warmup_steps": 30, "schedule": "cosine"}
-    for key, value in defaults.items():
-        kw[key] = value if kw[key] is None else kw[key]
+    _fill_training_defaults(kw, training_defaults("stage2"))
     history = train_stage2(
         kw["dataset"],
         str(kw["robot_type"]),

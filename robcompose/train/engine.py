@@ -95,6 +95,19 @@ class TrainOptions:
     used / ``max_minutes``."""
 
 
+def training_defaults(stage: str, arch: str = "centernet") -> dict[str, Any]:
+    """The :class:`TrainOptions` fields a stage trains with when the caller leaves them out,
+    written here once (the CLI fills the options a user did not give from it): the
+    ``centernet`` detector AdamW lr 0.002, 4 frames per step, 50 warm-up steps, cosine; the
+    paper's SSD RMSprop lr 0.004, 16 frames per step, constant; stage 2 Adam lr 0.001, 32
+    crops per step, 30 warm-up steps, cosine."""
+    if stage == "stage2":
+        return {"lr": 1e-3, "batch_size": 32, "warmup_steps": 30, "schedule": "cosine"}
+    if arch == "centernet":
+        return {"lr": 2e-3, "batch_size": 4, "warmup_steps": 50, "schedule": "cosine"}
+    return {"lr": 4e-3, "batch_size": 16, "warmup_steps": 0, "schedule": "constant"}
+
+
 @contextlib.contextmanager
 def seeded_torch(seed: int) -> Iterator[None]:
     """Seed torch's global generators for the block and put them back after it: the CPU
@@ -429,7 +442,7 @@ def train_stage2(
     ``step_losses``. ``shift_jitter`` / ``scale_jitter``: the training augmentation's box
     jitter (:func:`~robcompose.train.augment.stage2_transform`'s ``shift`` and ``scale``),
     so the network reads detector boxes that are off-centre or loose."""
-    opts = options or TrainOptions()
+    opts = options or TrainOptions(**training_defaults("stage2"))
     out = Path(out_dir)
     identities = tuple(read_classes(dataset_root, robot_type))
     # The export settings that define the crop travel with the model, so inference cuts
@@ -718,7 +731,7 @@ def train_stage1(
     the default-box scales from the training boxes (:func:`ssd_scales_from_boxes`).
     ``on_epoch``: see :func:`_train_epochs`.
     """
-    opts = options or TrainOptions(batch_size=16, lr=4e-3)
+    opts = options or TrainOptions(**training_defaults("stage1", arch))
     out = Path(out_dir)
     root = Path(dataset_root)
     val_file = None
