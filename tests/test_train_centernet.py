@@ -78,6 +78,28 @@ def test_decoding_the_targets_gives_back_the_boxes_and_types() -> None:
     np.testing.assert_allclose(det["scores"].numpy(), 1.0, atol=1e-5)
 
 
+def test_box_nms_drops_a_second_peak_on_the_same_robot_and_keeps_other_types() -> None:
+    """A 200-px robot with a second, weaker heat peak 3 cells (12 px) from its centre: the
+    3x3 peak pooling keeps both (two boxes of IoU ~0.9); box NMS keeps the stronger one. A
+    robot of another type on the same place and a small robot beside it are kept."""
+    boxes = np.array([[40.0, 40.0, 240.0, 240.0], [40.0, 40.0, 240.0, 240.0], [250, 40, 275, 65]])
+    labels = np.array([0, 1, 0])
+    maps = _maps_from_boxes(boxes, labels, (320, 320), 2)
+    cy, cx = 140 // STRIDE, 140 // STRIDE
+    second = (cy + 3, cx)
+    maps["heat"][0, 0, second[0], second[1]] = 2.5  # sigmoid 0.92: above its neighbours, < 1
+    for key in ("size", "offset"):
+        maps[key][0, :, second[0], second[1]] = maps[key][0, :, cy, cx]
+    plain = decode(maps, 0.5, 100)[0]
+    assert len(plain["scores"]) == 4
+    det = decode(maps, 0.5, 100, nms_iou=0.5)[0]
+    assert sorted(det["labels"].tolist()) == [1, 1, 2]
+    kept = det["boxes"].numpy()[det["labels"].numpy() == 1]
+    kept = kept[np.argsort(kept[:, 0])]
+    np.testing.assert_allclose(kept, boxes[[0, 2]], atol=1e-3)  # the centre peak, not 12 px off
+    assert (np.diff(det["scores"].numpy()) <= 0).all()
+
+
 def test_targets_peak_at_the_centre_cell_and_ignore_regions() -> None:
     box = np.array([[41.0, 17.0, 66.0, 42.0]])  # centre (53.5, 29.5): cell (13, 7)
     t = make_targets(box, np.array([1]), np.array([[0.0, 80.0, 40.0, 120.0]]), 2, (128, 128))

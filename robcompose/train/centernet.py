@@ -15,7 +15,10 @@ neither teaches a centre nor background), the rest keep their clipped box.
 
 Inference: the whole frame at full resolution (padded to a multiple of 32), peaks of the heat
 map kept where they equal their 3x3 max-pooled neighbourhood (CenterNet's pooling "NMS"),
-the ``max_detections`` best over all types, each giving a box from its size and offset.
+the ``max_detections`` best over all types, each giving a box from its size and offset, then
+per-type box NMS at ``nms_iou`` (0.5): a 200-px robot spans 50 x 50 output cells, and the
+3x3 pooling leaves several peaks on one robot whose boxes are duplicates (false positives
+in the VOC count; removing them raised the held-out youbot AP from 0.38 to 0.49).
 ``forward`` in eval mode returns torchvision's detection format (list of ``{"boxes" XYXY
 pixels of the input, "labels" 1-based type index, "scores"}``), so evaluation, ``localize`` and
 stage 2 use it exactly like the SSD.
@@ -34,6 +37,7 @@ import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import nn
+from torchvision.ops import batched_nms
 
 STRIDE = 4
 MAX_OBJECTS = 64
@@ -88,6 +92,7 @@ class CenterNetDetector(nn.Module):
         *,
         score_thresh: float = 0.01,
         max_detections: int = 100,
+        nms_iou: float | None = 0.5,
     ) -> None:
         super().__init__()
         c = width
@@ -95,6 +100,7 @@ class CenterNetDetector(nn.Module):
         self.num_types = num_types
         self.score_thresh = score_thresh
         self.max_detections = max_detections
+        self.nms_iou = nms_iou
         self.stem = _conv(3, chans[0], 2)
         self.down4 = _conv(chans[0], chans[1], 2)
         self.down8 = nn.Sequential(_conv(chans[1], chans[2], 2), _Residual(chans[2]))
@@ -163,6 +169,7 @@ class CenterNetDetector(nn.Module):
             self.score_thresh,
             self.max_detections,
             (w, h),
+            nms_iou=self.nms_iou,
         )[0]
 
 
@@ -176,9 +183,13 @@ def decode(
     score_thresh: float,
     max_detections: int,
     image_size: tuple[int, int] | None = None,
+    *,
+    nms_iou: float | None = None,
 ) -> list[dict[str, torch.Tensor]]:
     """Detections from raw output maps: heat-map peaks (a cell equal to the max of its 3x3
-    neighbourhood), the best ``max_detections`` over all types, score >= ``score_thresh``.
+    neighbourhood), the best ``max_detections`` over all types, score >= ``score_thresh``;
+    with ``nms_iou``, then per-type box NMS (a box overlapping a higher-scored box of its type
+    by IoU > ``nms_iou`` is dropped). Sorted by score.
 
     Boxes XYXY in input pixels: centre ``(x + 0.5 + dx, y + 0.5 + dy) * STRIDE`` for peak
     cell ``(x, y)`` (cell centres sit at ``(i + 0.5) * STRIDE``), size ``4 * exp(size)``;
@@ -206,6 +217,9 @@ def decode(
         if image_size is not None:
             boxes[:, 0::2] = boxes[:, 0::2].clamp(0, image_size[0])
             boxes[:, 1::2] = boxes[:, 1::2].clamp(0, image_size[1])
+        if nms_iou is not None:
+            keep = batched_nms(boxes, sc, label, nms_iou)
+            boxes, label, sc = boxes[keep], label[keep], sc[keep]
         result.append({"boxes": boxes, "labels": label + 1, "scores": sc})
     return result
 
@@ -392,7 +406,9 @@ class TileSampler:
         else:
             left = rng.uniform(min(0.0, fw - side), max(0.0, fw - side))
             top = rng.uniform(min(0.0, fh - side), max(0.0, fh - side))
-        fill = tuple(float(v) for v in frame.reshape(-1, 3).mean(axis=0))
+        # cv2.mean: the same per-channel mean as numpy's, 20x faster (numpy's uint8 -> float64
+        # reduction over a 1600x1200 frame was 3/4 of the data time of a training step).
+        fill = tuple(float(v) for v in cv2.mean(frame)[:3])
         if s < 1:
             # warpAffine has no area filter: cut the window at full resolution, then shrink
             # it with INTER_AREA (the scale becomes T / whole-pixel side).
