@@ -7,6 +7,7 @@ previews, datasets) and at the images it returned, measured from their pixels.
 
 from __future__ import annotations
 
+import base64
 import json
 import urllib.error
 import urllib.request
@@ -17,6 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
@@ -26,10 +28,10 @@ from scenes import RobotSpec, marker_heading  # noqa: E402
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
 from robcompose.geometry import heading_difference, mask_to_box  # noqa: E402
+from robcompose.workbench.mask_tools import iou  # noqa: E402
 
 Client = gradio_client.Client
 handle_file = gradio_client.handle_file
-AppError = gradio_client.exceptions.AppError
 
 
 @pytest.fixture(scope="module")
@@ -80,10 +82,12 @@ def test_upload_rejects_non_images_traversal_and_size(
     client, project, frames = served
     fake = tmp_path / "fake.png"
     fake.write_bytes(b"<html>not an image</html>")
-    with pytest.raises(AppError, match=r"fake\.png: cannot decode"):
-        _upload(client, "bad", [fake])
-    with pytest.raises(AppError, match="plain name"):
-        _upload(client, "../outside", frames["empty"][:1])
+    # Refused in the status line (no error badge over the controls), no internal path.
+    message = _upload(client, "bad", [fake])
+    assert message.startswith("**Problem:** fake.png: cannot decode"), message
+    assert ".cache" not in message
+    assert str(project) not in message
+    assert "plain name" in _upload(client, "../outside", frames["empty"][:1])
     big = tmp_path / "big.png"
     noise = np.random.default_rng(np.random.SeedSequence(1)).integers(0, 255, (900, 900, 3))
     cv2.imwrite(str(big), noise.astype(np.uint8))  # ~2.4 MB of noise: over the 2 MiB limit
@@ -111,7 +115,7 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     client, project, frames = served
     _upload(client, "auto-bg", frames["empty"])
     _upload(client, "auto-seq", frames["moving"])
-    items, table, status = client.predict(
+    items, zooms, crops, table, status = client.predict(
         "auto-bg",
         "auto-seq",
         "sphero",
@@ -130,6 +134,9 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     ]
     assert [r[1] for r in _rows(table)] == ["ok", "ok", "no robot", "several blobs"]
     assert "2 of 4 frames ok" in status
+    # The cropper's warning that the robot moved, in the view's words (no CLI flags).
+    assert "tick “Robot turns” if it also turned" in status
+    assert "--" not in status
     # The tint sits on the robot: compare with the renderer's silhouette of frame 0.
     truth = (
         scene()
@@ -142,6 +149,27 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     assert (tinted & truth).sum() / (tinted | truth).sum() > 0.85
     assert not _magenta(shown[2][0], cv2.imread(str(frames["moving"][2]))).any()
     assert not list((project / "library").glob("crops/*.png"))  # preview writes nothing
+    # Close-ups: the three frames with blobs, enlarged by a whole factor; the close-up of
+    # frame 0 is a window of the frame (found by matching) centred on the robot.
+    close = _gallery(zooms)
+    assert [c for _, c in close] == [
+        "frame_000.png: ok (x3)",
+        "frame_001.png: ok (x3)",
+        "frame_003.png: several blobs (x1)",
+    ]
+    big = close[0][0]
+    small = big[1::3, 1::3]  # one sample per enlarged pixel
+    assert np.array_equal(cv2.resize(small, big.shape[1::-1], interpolation=cv2.INTER_NEAREST), big)
+    scores = cv2.matchTemplate(frame0, small, cv2.TM_SQDIFF)
+    x, y = cv2.minMaxLoc(scores)[2]
+    window = frame0[y : y + small.shape[0], x : x + small.shape[1]]
+    ys, xs = np.nonzero(_magenta(small, window))
+    assert abs(xs.mean() + 0.5 + x - 60.0) < 2.0
+    assert abs(ys.mean() + 0.5 + y - 50.0) < 2.0
+    # The crops to be saved: two tiles, each the aligned crop with its arrow to the right.
+    tiles = _gallery(crops)
+    assert [c for _, c in tiles] == ["frame_000.png: 30° in frame", "frame_001.png: 30° in frame"]
+    assert heading_difference(_arrow_heading(tiles[0][0]), 0.0) < 5.0
 
     message = client.predict(
         "auto-bg",
@@ -155,6 +183,12 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     )
     assert "Saved 2 crops" in message
     assert "4 masks" in message
+    again = client.predict(
+        "auto-bg", "auto-seq", "sphero", "red", 30.0, "lighting=lab", *SETTINGS,
+        api_name="/auto_save",
+    )  # fmt: skip
+    assert "Saved 0 crops; 2 not saved again, already in the library" in again
+    assert len(CropLibrary.open(project / "library").select("sphero", "red")) == 2
     library = CropLibrary.open(project / "library")
     records = library.select("sphero", "red")
     assert len(records) == 2
@@ -174,36 +208,56 @@ def test_auto_crop_previews_statuses_and_saves(served: tuple[Any, Path, dict]) -
     assert (saved0 & truth).sum() / (saved0 | truth).sum() > 0.85
 
 
+def _status(client: Any, *args: Any, api_name: str) -> str:
+    """The status line an auto-crop Segment shows (its fifth output)."""
+    return str(client.predict(*args, api_name=api_name)[4])
+
+
 def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dict]) -> None:
     client, _, frames = served
     _upload(client, "auto-bg2", frames["empty"])
-    with pytest.raises(AppError, match="identity: must not be empty"):
-        client.predict(
-            "auto-bg2", "auto-bg2", "sphero", "", 0.0, "", *SETTINGS, api_name="/auto_segment"
-        )
-    with pytest.raises(AppError, match="tags: expected key=value"):
-        client.predict(
-            "auto-bg2",
-            "auto-bg2",
-            "sphero",
-            "red",
-            0.0,
-            "lighting",
-            *SETTINGS,
-            api_name="/auto_segment",
-        )
+    run = ("auto-bg2", "auto-bg2", "sphero")
+    assert "identity: must not be empty" in _status(
+        client, *run, "", 0.0, "", *SETTINGS, api_name="/auto_segment"
+    )
+    assert "tags: expected key=value" in _status(
+        client, *run, "red", 0.0, "lighting", *SETTINGS, api_name="/auto_segment"
+    )
+    assert "heading: must be in [0, 360) degrees, got 400" in _status(
+        client, *run, "red", 400.0, "", *SETTINGS, api_name="/auto_segment"
+    )
+    assert "sequence set: must not be empty" in _status(
+        client, "auto-bg2", None, "sphero", "red", 0.0, "", *SETTINGS, api_name="/auto_segment"
+    )
 
 
 # -- manual mask ---------------------------------------------------------------------------
 
 
-def _layer(path: Path, painted: dict[tuple[int, int, int], np.ndarray]) -> Path:
-    """An RGBA layer PNG as the editor sends it: strokes opaque in their colour."""
-    rgba = np.zeros((120, 160, 4), np.uint8)
-    for rgb, where in painted.items():
-        rgba[where] = (*rgb, 255)
-    cv2.imwrite(str(path), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
-    return path
+def _decode(data_url: str) -> np.ndarray:
+    """A data URL the painter gets (PNG or JPEG) -> the image as OpenCV reads it."""
+    raw = base64.b64decode(data_url.split(",", 1)[1])
+    return cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def _payload(mask: np.ndarray, box: list[float] | None = None) -> str:
+    """What painter.js's payload() sends: the mask as an RGBA PNG data URL (canvas
+    toDataURL: white opaque on robot pixels, black opaque elsewhere) and the box."""
+    rgba = np.zeros((*mask.shape, 4), np.uint8)
+    rgba[..., 3] = 255
+    rgba[mask, :3] = 255
+    ok, png = cv2.imencode(".png", rgba)
+    assert ok
+    url = "data:image/png;base64," + base64.b64encode(png.tobytes()).decode()
+    return json.dumps({"mask": url, "box": box, "width": mask.shape[1], "height": mask.shape[0]})
+
+
+def _still_truth() -> np.ndarray:
+    return (
+        scene()
+        .render([RobotSpec("small", 120.0, (80.0, 60.0))], np.random.default_rng(0))
+        .silhouette
+    )
 
 
 def test_manual_mask_applies_to_all_frames_and_flags_movement(
@@ -211,31 +265,16 @@ def test_manual_mask_applies_to_all_frames_and_flags_movement(
 ) -> None:
     client, project, frames = served
     _upload(client, "still", frames["still"])
-    value = client.predict("still", False, api_name="/manual_load")
-    background = cv2.imread(
-        str(
-            value["background"]["path"]
-            if isinstance(value["background"], dict)
-            else value["background"]
-        )
-    )
-    assert np.array_equal(background, cv2.imread(str(frames["still"][0])))
+    value, _ = client.predict("still", False, api_name="/manual_load")
+    loaded = json.loads(value)
+    # The painter gets the frame at native resolution, lossless (PNG below 640x480).
+    assert np.array_equal(_decode(loaded["frame"]), cv2.imread(str(frames["still"][0])))
+    assert loaded["mask"] is None
+    assert loaded["focus"] == [0, 0, 160, 120]
 
-    truth = (
-        scene()
-        .render([RobotSpec("small", 120.0, (80.0, 60.0))], np.random.default_rng(0))
-        .silhouette
-    )
-    painted = cv2.dilate(truth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    layer = _layer(tmp_path / "layer.png", {(255, 0, 255): painted})
-    editor = {
-        "background": handle_file(frames["still"][0]),
-        "layers": [handle_file(layer)],
-        "composite": None,
-        "id": None,
-    }
+    painted = cv2.dilate(_still_truth().astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     items, table, status = client.predict(
-        "still", editor, False, "sphero", "blue", 120.0, "", api_name="/manual_apply"
+        "still", _payload(painted), "sphero", "blue", 120.0, "", api_name="/manual_apply"
     )
     written = cv2.imread(str(project / "masks" / "still" / "manual_mask.png"), cv2.IMREAD_UNCHANGED)
     assert np.array_equal(written > 0, painted)
@@ -257,37 +296,60 @@ def test_manual_mask_applies_to_all_frames_and_flags_movement(
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
 
 
-def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict], tmp_path: Path) -> None:
+def test_manual_refine_snaps_a_rough_stroke_and_a_box_to_the_robot(
+    served: tuple[Any, Path, dict],
+) -> None:
+    client, _project, frames = served
+    _upload(client, "still-refine", frames["still"])
+    truth = _still_truth()
+    rough = cv2.dilate(truth.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0  # a floor ring
+    value, status = client.predict("still-refine", _payload(rough), api_name="/manual_refine")
+    refined = _decode(json.loads(value)["mask"]) > 127
+    before, after = iou(rough, truth), iou(refined, truth)
+    assert before < 0.7
+    assert after > 0.9, (before, after)
+    assert "Refined from the painted mask" in status
+    empty = np.zeros_like(truth)
+    boxed, status = client.predict(
+        "still-refine", _payload(empty, [62.0, 42.0, 36.0, 36.0]), api_name="/manual_refine"
+    )
+    assert iou(_decode(json.loads(boxed)["mask"]) > 127, truth) > 0.9
+    assert "Refined from the box" in status
+    # Nothing painted and no box: one line, the painter keeps its mask.
+    _kept, status = client.predict("still-refine", _payload(empty), api_name="/manual_refine")
+    assert status.startswith("**Problem:** mask canvas: paint over the robot or draw a box")
+
+
+def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict]) -> None:
     client, project, frames = served
     _upload(client, "still-bg", frames["empty"])
     _upload(client, "still2", frames["still"])
-    client.predict(
-        "still-bg", "still2", "sphero", "green", 120.0, "", *SETTINGS, api_name="/auto_save"
-    )
+    run = ("still-bg", "still2", "sphero", "green", 120.0, "", *SETTINGS)
+    refused = client.predict(*run, api_name="/auto_save")  # not what Segment showed last
+    assert refused.startswith("**Problem:**")
+    assert "Segment" in refused
+    client.predict(*run, api_name="/auto_segment")
+    assert "Saved" in client.predict(*run, api_name="/auto_save")
     auto = cv2.imread(str(project / "masks" / "still2" / "still_000.png"), 0) > 0
-    value = client.predict("still2", True, api_name="/manual_load")
-    path = (
-        value["background"]["path"]
-        if isinstance(value["background"], dict)
-        else value["background"]
-    )
-    tinted = _magenta(cv2.imread(str(path)), cv2.imread(str(frames["still"][0])))
-    assert (tinted & auto).sum() / (tinted | auto).sum() > 0.9
+    value, _ = client.predict("still2", True, api_name="/manual_load")
+    loaded = json.loads(value)
+    assert np.array_equal(_decode(loaded["mask"]) > 127, auto)
+    x, y, w, h = loaded["focus"]  # zoomed to the robot: its box inside, three times as large
+    ys, xs = np.nonzero(auto)
+    assert x <= xs.min()
+    assert xs.max() < x + w
+    assert y <= ys.min()
+    assert ys.max() < y + h
+    assert w <= 3 * (np.ptp(xs) + 1) + 1 or w == 64
 
-    remove = np.zeros_like(auto)
-    remove[:, :80] = True  # cyan over the left half of the robot
-    add = np.zeros_like(auto)
-    add[5:10, 5:10] = True  # a magenta patch elsewhere
-    layer = _layer(tmp_path / "edit.png", {(0, 255, 255): remove & auto, (255, 0, 255): add})
-    editor = {
-        "background": handle_file(path),
-        "layers": [handle_file(layer)],
-        "composite": None,
-        "id": None,
-    }
-    client.predict("still2", editor, True, "sphero", "green", 120.0, "", api_name="/manual_apply")
+    edited = auto.copy()
+    edited[:, :80] = False  # the left half taken out
+    edited[5:10, 5:10] = True  # a patch added elsewhere
+    client.predict(
+        "still2", _payload(edited), "sphero", "green", 120.0, "", api_name="/manual_apply"
+    )
     written = cv2.imread(str(project / "masks" / "still2" / "manual_mask.png"), 0) > 0
-    assert np.array_equal(written, (auto & ~remove) | add)
+    assert np.array_equal(written, edited)
 
 
 # -- align headings ------------------------------------------------------------------------
@@ -355,7 +417,9 @@ def test_align_suggests_draws_and_realigns(served: tuple[Any, Path, dict]) -> No
     image = cv2.imread(str(shown["path"] if isinstance(shown, dict) else shown))
     assert heading_difference(_arrow_heading(image), 45.0) < 5.0
 
-    message, _, reset = client.predict(record.id, 90.0, api_name="/align_save")
+    message, _, reset, _ = client.predict(
+        record.id, 90.0, "this crop", True, api_name="/align_save"
+    )
     assert "10.0° -> 100.0°" in message
     assert reset == 0
     after = CropLibrary.open(project / "library").get(record.id)
@@ -401,7 +465,7 @@ def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> N
 
     bad = RECIPE.replace("seed: 1", "seed: 1\nbogus: 2").replace("[24, 30]", "[30, 24]")
     status, errors, _ = client.predict("bad", bad, api_name="/recipe_save")
-    assert "has errors" in status
+    assert "has 2 errors" in status
     rows = _rows(errors)
     assert rows
     assert rows[0][0] in {"bogus", "robot_types.recipebot.size_px"}
@@ -411,12 +475,12 @@ def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> N
     status, errors, _ = client.predict("good", RECIPE, api_name="/recipe_save")
     assert "valid" in status
     assert _rows(errors) == []
-    status, sheet = client.predict("good", 2, api_name="/recipe_preview")
+    status, sheet, _ = client.predict("good", RECIPE, 2, api_name="/recipe_preview")
     written = cv2.imread(str(project / "previews" / "good.png"))
     returned = cv2.imread(str(sheet["path"] if isinstance(sheet, dict) else sheet))
     assert np.array_equal(written, returned)
 
-    status = client.predict("good", False, api_name="/recipe_generate")
+    status = client.predict("good", RECIPE, False, api_name="/recipe_generate")
     assert "datasets/good" in status
     coco = json.loads(
         (project / "datasets" / "good" / "annotations" / "instances_train.json").read_text()
@@ -424,8 +488,10 @@ def test_recipe_errors_preview_and_generate(served: tuple[Any, Path, dict]) -> N
     assert len(coco["images"]) == 3
     assert [c["name"] for c in coco["categories"]] == ["recipebot"]
     assert all(a["attributes"]["identity"] == "x" for a in coco["annotations"])
-    with pytest.raises(AppError, match="exists"):
-        client.predict("good", False, api_name="/recipe_generate")
+    again = client.predict("good", RECIPE, False, api_name="/recipe_generate")
+    assert "exists" in again
+    assert "tick 'Replace an existing dataset'" in again
+    assert "--overwrite" not in again
 
 
 def test_serves_files_only_from_the_project(served: tuple[Any, Path, dict]) -> None:
@@ -463,15 +529,151 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
     _upload(client, "turn-bg", frames["empty"])
     _upload(client, "turn", paths)
     settings = (True, *SETTINGS[1:])
-    message = client.predict(
-        "turn-bg", "turn", "sphero", "turning", 30.0, "", *settings, api_name="/auto_save"
-    )
+    run = ("turn-bg", "turn", "sphero", "turning", 30.0, "", *settings)
+    client.predict(*run, api_name="/auto_segment")
+    message = client.predict(*run, api_name="/auto_save")
     assert "Saved 3 crops" in message
     library = CropLibrary.open(project / "library")
     records = library.select("sphero", "turning")
     for record, truth in zip(records, (30.0, 75.0, 140.0), strict=True):
         assert heading_difference(record.source_heading_deg, truth) < 6.0
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
+
+
+# -- library and alignment at scale ------------------------------------------------------------
+
+
+def _library_crops(project: Path, robot_type: str, spec: dict[str, int], folder: str) -> list[str]:
+    """Crops of ``robot_type`` (identity -> count) whose frames sit in ``folder``, each a
+    crop of the small robot turned to 90 degrees (front up in the stored crop)."""
+    library = CropLibrary.open(project / "library", create=True)
+    crops = [
+        NewCrop(
+            rgba=_misaligned_crop(90.0),
+            robot_type=robot_type,
+            identity=identity,
+            method="manual",
+            source_frame=f"{folder}/{identity}_{k}.png",
+            source_box=(10.0 * k, 0, 27, 27),
+            source_heading_deg=10.0,
+            tags={"light": "on"} if k == 0 else {},
+        )
+        for identity, n in spec.items()
+        for k in range(n)
+    ]
+    return [r.id for r in library.add(crops)]
+
+
+def test_library_filters_deletes_retags_and_undoes(served: tuple[Any, Path, dict]) -> None:
+    client, project, _ = served
+    ids = _library_crops(project, "libtest", {"p": 3, "q": 2}, "seq")
+    view = ("libtest", "(all)", "(all)", "(all)", "(all)", False)
+    shown, _, count, status = client.predict(
+        *view, [ids[0], ids[3]], "", "", api_name="/library_delete"
+    )
+    assert "Deleted 2 crops" in status
+    assert count.startswith("3 crops match")
+    assert [c for _, c in _gallery(shown)] == [ids[1], ids[2], ids[4]]
+    library = CropLibrary.open(project / "library")
+    assert [r.id for r in library.select("libtest")] == [ids[1], ids[2], ids[4]]
+    assert (project / "library" / "crops" / f"{ids[0]}.png").is_file()  # a tombstone only
+
+    shown, _, count, status = client.predict(*view, [], "", "", api_name="/library_undo")
+    assert status == "Undone: delete of 2 crops."
+    assert count.startswith("5 crops match")
+
+    shown, _, _, status = client.predict(
+        *view, ids[:2], "floor=grey", "light", api_name="/library_retag"
+    )
+    assert "Retagged 2 crops" in status
+    library = CropLibrary.open(project / "library")
+    assert dict(library.get(ids[0]).tags) == {"floor": "grey"}
+    by_tag = ("libtest", "(all)", "floor=grey", "(all)", "(all)", False)
+    shown, _, count, status = client.predict(*by_tag, ids[:1], "", "", api_name="/library_reviewed")
+    assert status == "Marked 1 crops reviewed."
+    assert count.startswith("2 crops match")
+    assert [c for _, c in _gallery(shown)] == [f"{ids[0]} ✓", ids[1]]
+    _, _, _, status = client.predict(*view, [], "", "", api_name="/library_delete")
+    assert status == "**Problem:** selection: select crops first (click their tiles)"
+
+
+def test_align_a_whole_sequence_and_undo(served: tuple[Any, Path, dict]) -> None:
+    client, project, _ = served
+    seq = _library_crops(project, "bulk", {"r": 3}, "seq-a")
+    other = _library_crops(project, "bulk", {"r": 1}, "seq-b")
+    before = {i: (project / "library" / "crops" / f"{i}.png").read_bytes() for i in seq}
+    message, _, _, info = client.predict(seq[1], 90.0, "its sequence", True, api_name="/align_save")
+    assert "and 2 more crops of its sequence" in message
+    assert "reviewed" in info
+    library = CropLibrary.open(project / "library")
+    for i in seq:  # every crop of the sequence turned, measured from its pixels
+        assert library.get(i).source_heading_deg == pytest.approx(100.0)
+        assert heading_difference(marker_heading(library.load_rgba(i), "small"), 0.0) < 6.0
+    assert library.get(other[0]).source_heading_deg == 10.0  # another sequence untouched
+    assert library.reviewed_ids() >= set(seq)
+
+    # Registration against the reviewed crops: the other sequence's crop, front up (90).
+    suggested, text = client.predict(other[0], api_name="/align_suggest")
+    assert heading_difference(suggested % 360, 90.0) < 3.0
+    assert "by registration against 3 reviewed crops (confidence" in text
+
+    message, *_ = client.predict(seq[0], api_name="/align_undo")
+    assert message == "Undone: reviewed mark on 3 crops and align of 3 crops."
+    for i in seq:
+        assert (project / "library" / "crops" / f"{i}.png").read_bytes() == before[i]
+    assert not CropLibrary.open(project / "library").reviewed_ids() & set(seq)
+
+
+def test_recipe_previews_the_unsaved_text_and_lists_every_error(
+    served: tuple[Any, Path, dict],
+) -> None:
+    client, project, frames = served
+    _upload(client, "recipe-bg2", frames["empty"][:1])
+    text = RECIPE.replace("recipe-bg", "recipe-bg2").replace("seed: 1", "seed: 4")
+    _library_crops(project, "recipebot", {"x": 1}, "rb")
+    status, _, errors = client.predict("unsaved", text, 2, api_name="/recipe_preview")
+    assert "Preview of the editor's recipe" in status
+    assert not (project / "recipes" / "unsaved.yaml").exists()
+    assert cv2.imread(str(project / "previews" / "unsaved.png")) is not None
+    bad = text.replace("recipebot:", "nobot:").replace("recipe-bg2", "missing-set")
+    bad += "robot_types2: 1\n"
+    status, _, errors = client.predict("unsaved", bad, 2, api_name="/recipe_preview")
+    assert "1 error" in status  # the schema error first ...
+    assert [r[0] for r in _rows(errors)] == ["robot_types2"]
+    bad = bad.replace("robot_types2: 1\n", "")
+    status, _, errors = client.predict("unsaved", bad, 2, api_name="/recipe_preview")
+    fields = [r[0] for r in _rows(errors)]  # ... then every asset error at once
+    assert fields == ["robot_types.nobot", "backgrounds.0.path"], _rows(errors)
+
+
+def test_recipe_template_takes_the_crops_sizes_and_every_empty_set(tmp_path: Path) -> None:
+    from robcompose.workbench.project import Project
+    from robcompose.workbench.views.recipe import template
+
+    project = Project.open(tmp_path / "project")
+    frame = np.zeros((240, 320, 3), np.uint8)
+    for name in ("empty-a", "empty-b", "seq"):
+        (project.uploads / name).mkdir()
+        cv2.imwrite(str(project.uploads / name / "f0.png"), frame)
+    library = project.library()
+    for robot_type, (w, h) in (("small", (27, 20)), ("big", (265, 100))):
+        library.add(
+            [
+                NewCrop(
+                    rgba=np.full((h, w, 4), 255, np.uint8),
+                    robot_type=robot_type,
+                    identity="a",
+                    method="manual",
+                    source_frame=str(project.uploads / "seq" / "f0.png"),
+                    source_box=(0, 0, w, h),
+                    source_heading_deg=0.0,
+                )
+            ]
+        )
+    data = yaml.safe_load(template(project))
+    assert [b["path"] for b in data["backgrounds"]] == ["../uploads/empty-a", "../uploads/empty-b"]
+    assert data["image_size"] == [320, 240]
+    assert data["robot_types"] == {"big": {"size_px": [238, 292]}, "small": {"size_px": [24, 30]}}
 
 
 def test_report_view_library_and_dataset(served: tuple[Any, Path, dict]) -> None:
@@ -514,5 +716,7 @@ def test_report_view_library_and_dataset(served: tuple[Any, Path, dict]) -> None
     )
     assert ["split train", str(len(coco["images"]))] == [str(v) for v in rows[0][:2]]
     assert _gallery(gallery)
-    with pytest.raises(AppError, match="no such library or dataset"):
-        client.predict("datasets/none", api_name="/report_build")
+    # A problem is the status line (no error badge over the controls), the rest unchanged.
+    status, *_ = client.predict("datasets/none", api_name="/report_build")
+    assert status.startswith("**Problem:**")
+    assert "no such library or dataset" in status

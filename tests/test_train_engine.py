@@ -280,10 +280,12 @@ def test_localizer_maps_boxes_to_full_resolution_and_cuts_crops_there() -> None:
     assert detector.seen == [(3, 120, 160)]  # stage 1 ran at low resolution
     assert len(records) == 1
     r = records[0]
-    np.testing.assert_allclose(r["bbox"], [20.0, 20.0, 40.0, 20.0])
-    assert (r["type"], r["identity"]) == ("sphero", "b")
-    assert r["score"] == pytest.approx(0.8 * 0.75)
-    assert heading_difference(r["heading_deg"], 42.0) < 1e-3
+    np.testing.assert_allclose(r.bbox, [20.0, 20.0, 40.0, 20.0])
+    assert (r.robot_type, r.identity) == ("sphero", "b")
+    assert r.score == pytest.approx(0.8 * 0.75)
+    assert r.heading_deg is not None
+    assert heading_difference(r.heading_deg, 42.0) < 1e-3
+    assert r.to_json()["score"] == pytest.approx(0.8 * 0.75)
     assert set(latency) == {"stage1_ms", "stage2_ms", "total_ms"}
     # The crop: the 40x20 box centred on a black 40x40 square, resized to 32x32, RGB.
     crop = net.inputs[0][0].numpy().transpose(1, 2, 0)
@@ -419,3 +421,21 @@ def test_centre_errors_measure_shift_and_size_bias_of_true_positives() -> None:
     empty = centre_errors(coco, dets[:1], evaluate_detections(coco, dets[:1]))["sphero"]
     assert empty["count"] == 0
     assert empty["median_px"] is None
+
+
+def test_seeded_torch_leaves_the_global_generators_as_they_were() -> None:
+    """Draws inside are the seed's; the caller's generator state comes back unchanged (CPU
+    here; CUDA devices are forked the same way when present)."""
+    from robcompose.train.engine import seeded_torch
+
+    torch.manual_seed(123)
+    before = torch.get_rng_state().clone()
+    with seeded_torch(7):
+        a = torch.rand(3)
+    with seeded_torch(7):
+        b = torch.rand(3)
+    assert torch.equal(a, b)
+    assert torch.equal(torch.get_rng_state(), before)
+    after = torch.rand(3)
+    torch.manual_seed(123)
+    assert torch.equal(after, torch.rand(3))  # the caller's stream goes on where it was
