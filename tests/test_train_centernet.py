@@ -142,6 +142,27 @@ def test_tiles_keep_boxes_on_the_pixels(seed: int) -> None:
             assert (box <= 160).all()
 
 
+def test_a_tile_around_a_robot_holds_it_whole_when_it_fits() -> None:
+    """Tiles placed around a robot (never uniformly here) always contain one robot whole:
+    its box unclipped, of the frame's size (scale 1; a quarter turn swaps w and h), inside
+    the tile. With the robot's centre merely somewhere in the tile, the 80 x 110 box was cut
+    by a 160-px tile in most draws."""
+    frame, boxes = _frame_with_squares()
+    sizes = {(40.0, 30.0), (30.0, 40.0), (80.0, 110.0), (110.0, 80.0)}
+    sampler = TileSampler(160, background_fraction=0.0, scale_range=(1.0, 1.0))
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        _tile, tb, _labels, _ignore = sampler.draw(frame, boxes, np.array([0, 1]), rng)
+        whole = [
+            box
+            for box in tb
+            if any(np.allclose(box[2:] - box[:2], wh, atol=1e-6) for wh in sizes)
+            and box.min() >= 0
+            and box.max() <= 160
+        ]
+        assert whole, tb
+
+
 def test_a_tiny_net_learns_a_few_frames(tmp_path: Path) -> None:
     """Targets, loss, decoding and evaluation fit together: two frames learnt by heart are
     found again by the reloaded network in eval mode on the whole frames."""

@@ -7,8 +7,11 @@ type (sigmoid), the box size as ``log(w / 4), log(h / 4)`` and the sub-cell offs
 centre (Zhou et al., "Objects as Points", 2019). No anchors, no pretrained weights.
 
 Training (:class:`TileDataset`): full-resolution square tiles (``tile_size``, 256 px by
-default) cut from the dataset's frames: most are centred near a random robot (anywhere in
-the tile), the rest are uniformly placed (often background only). Each tile is rescaled by a
+default) cut from the dataset's frames: most are placed around a random robot, whole inside
+the tile wherever it fits (at inference every robot is whole: with the robot's centre merely
+somewhere in the tile, a 100-px copter was cut by the tile edge in ~60 % of its tiles and a
+200-px youbot in ~95 %, so the detector rarely saw a whole large robot), the rest are
+uniformly placed (often background only). Each tile is rescaled by a
 random factor, flipped, turned by quarter turns and photometrically jittered (albumentations).
 Robots cut by the tile edge to less than half of their box are *ignored* (their box region
 neither teaches a centre nor background), the rest keep their clipped box.
@@ -366,10 +369,12 @@ class TileSampler:
 
     ``draw(frame, boxes, labels, rng)`` returns ``(tile (T, T, 3) uint8, boxes (N, 4) XYXY
     tile pixels, labels (N,), ignore (M, 4))``. With probability ``background_fraction`` the
-    tile is placed uniformly in the frame, else so that a random robot's centre falls
-    uniformly inside it; the tile covers ``T / s`` frame pixels, ``s`` log-uniform in
-    ``scale_range``, resized to ``T`` (INTER_AREA shrinking, INTER_LINEAR enlarging); then
-    random flips and quarter turns. Beyond the frame: the frame's mean colour.
+    tile is placed uniformly in the frame, else around a random robot: uniformly among the
+    positions that hold its whole box when it fits in the tile, else among those that stay
+    inside its box (the robot's centre is then in the tile); the tile covers ``T / s`` frame
+    pixels, ``s`` log-uniform in ``scale_range``, resized to ``T`` (INTER_AREA shrinking,
+    INTER_LINEAR enlarging); then random flips and quarter turns. Beyond the frame: the
+    frame's mean colour.
     """
 
     def __init__(
@@ -400,9 +405,9 @@ class TileSampler:
         side = t / s  # frame pixels covered by the tile
         if len(boxes) and rng.random() >= self.background_fraction:
             x0, y0, x1, y1 = boxes[int(rng.integers(len(boxes)))]
-            cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-            left = cx - rng.uniform(0.1, 0.9) * side
-            top = cy - rng.uniform(0.1, 0.9) * side
+            # Whole box inside: left in [x1 - side, x0]; larger than the tile: [x0, x1 - side].
+            left = rng.uniform(min(x1 - side, x0), max(x1 - side, x0))
+            top = rng.uniform(min(y1 - side, y0), max(y1 - side, y0))
         else:
             left = rng.uniform(min(0.0, fw - side), max(0.0, fw - side))
             top = rng.uniform(min(0.0, fh - side), max(0.0, fh - side))
