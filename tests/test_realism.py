@@ -934,12 +934,8 @@ def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
             for e in (-1, 1)
         ]
         assert math.isclose(length, math.dist(*ends), abs_tol=2.5)
-        # The box centre maps back to the floor position (the paper's 3D position).
+        # (The floor position measured back from the pixels: the test below, on discs.)
         x, y, w, hh = inst.bbox
-        back = floor_position(
-            np.linalg.inv(h), (robot.center_x, robot.center_y), (100.0, 80.0), 300.0, 30.0
-        )
-        assert np.allclose(back, (fx, fy), atol=1e-6)
         # (the arrow is not symmetric end to end: its box centre is near, not on, the crop's)
         near = 0.1 * robot.scale * 120.0 + 1.0
         assert abs((x + w / 2) - robot.center_x) < near
@@ -948,6 +944,50 @@ def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
         # centre (the robot's top), where the camera sees the front.
         centre = (robot.center_x, robot.center_y)
         assert angle_diff(fh, floor_heading(np.linalg.inv(h), centre, inst.heading_deg)) < 1e-4
+        checked += 1
+    assert checked >= 6
+
+
+def test_floor_position_measured_from_the_pixels(tmp_path: Path) -> None:
+    """The paper's 3D position, read back from the frame alone: the centroid of a pasted
+    disc's mask (a symmetric robot: its top's centre is its centroid, up to the camera's
+    perspective across 30 px) mapped through the camera to the floor lands on the label's
+    floor position within what one pixel is on the floor there."""
+    h = _perspective_h()
+    floor = [(0.0, 0.0), (80.0, 0.0), (80.0, 70.0), (0.0, 70.0)]
+    points = [[list(apply_homography(h, *p)), list(p)] for p in floor]
+    make_backgrounds(tmp_path / "bg_cam", "black", 1, (200, 160))
+    data = arrow_recipe(
+        tmp_path,
+        backgrounds=[
+            {"name": "cam", "path": "bg_cam", "camera": {"points": points, "height_cm": 300.0}}
+        ],
+        robot_types={
+            "disc": {"size_px": [20, 40], "physical": {"size_cm": [12, 16], "height_cm": 30.0}}
+        },
+        robots_per_image=[1, 1],
+    )
+    assets = Assets(recipe_from(tmp_path, data))
+    planner = Planner(assets)
+    h_inv = np.linalg.inv(h)
+    checked = 0
+    for i in range(12):
+        plan = planner.plan(i)
+        if not plan.robots:
+            continue
+        _, sample = render(plan, assets)
+        inst = sample.instances[0]
+        assert inst.floor_position_cm is not None
+        if inst.visible_fraction < 1.0:
+            continue  # a cut disc's centroid is not its centre
+        ys, xs = np.nonzero(decoded(inst))
+        centroid = (float((xs + 0.5).mean()), float((ys + 0.5).mean()))
+        back = floor_position(h_inv, centroid, (100.0, 80.0), 300.0, 30.0)
+        # One pixel on the floor there, measured on H by finite differences.
+        fx, fy = back
+        step = [apply_homography(h, fx + d, fy) for d in (0.0, 1.0)]
+        px_per_cm = math.dist(*step)
+        assert math.dist(back, inst.floor_position_cm[:2]) < 1.0 / px_per_cm, (i, back)
         checked += 1
     assert checked >= 6
 
