@@ -33,7 +33,7 @@ import numpy as np
 from robcompose.crops.align import rotate_bgra
 from robcompose.crops.library import NewCrop
 from robcompose.crops.run import MASK_THRESHOLD
-from robcompose.crops.sequence import check_heading
+from robcompose.crops.sequence import check_heading, csv_rows
 from robcompose.errors import InputError
 from robcompose.geometry import mask_to_box
 from robcompose.images import IMAGE_SUFFIXES, Image, read_image
@@ -73,13 +73,7 @@ def read_import_csv(path: str | Path) -> dict[str, ImportLabel]:
                 "the first line must be 'file' and then any of 'type,identity,heading_deg'",
                 where=f"{p}:1",
             )
-        for lineno, row in enumerate(reader, start=2):
-            if not row or not "".join(row).strip():
-                continue
-            where = f"{p}:{lineno}"
-            if len(row) != len(header):
-                raise InputError(f"expected {len(header)} columns, got {len(row)}", where=where)
-            cells = dict(zip(header, (c.strip() for c in row), strict=True))
+        for where, cells in csv_rows(reader, header, p):
             if not cells["file"]:
                 raise InputError("empty file cell", where=where)
             if cells["file"] in out:

@@ -150,6 +150,31 @@ def load_backgrounds(paths: Sequence[str | Path], *, option: str = "backgrounds"
     return images
 
 
+def _frame_lookup(names: Sequence[str]) -> dict[str, str]:
+    """How a CSV may name a frame of the sequence: its file name, its stem or its 0-based
+    index -> the frame's name (the first frame wins a shared stem)."""
+    lookup: dict[str, str] = {}
+    for i, name in enumerate(names):
+        for key in (name, Path(name).stem, str(i)):
+            lookup.setdefault(key, name)
+    return lookup
+
+
+def csv_rows(
+    reader: Iterator[list[str]], header: Sequence[str], path: Path
+) -> Iterator[tuple[str, dict[str, str]]]:
+    """The data rows of a CSV whose header was read: ``(file:line, {column: stripped
+    cell})``; blank rows are skipped, a row with another number of columns is an
+    InputError naming its line."""
+    for lineno, row in enumerate(reader, start=2):
+        if not row or not "".join(row).strip():
+            continue
+        where = f"{path}:{lineno}"
+        if len(row) != len(header):
+            raise InputError(f"expected {len(header)} columns, got {len(row)}", where=where)
+        yield where, dict(zip(header, (c.strip() for c in row), strict=True))
+
+
 def read_headings_csv(path: str | Path, names: Sequence[str]) -> dict[str, float]:
     """Per-frame headings from a CSV with the header ``frame,heading_deg``.
 
@@ -160,10 +185,7 @@ def read_headings_csv(path: str | Path, names: Sequence[str]) -> dict[str, float
     p = Path(path)
     if not p.is_file():
         raise InputError("file not found", where=p)
-    lookup: dict[str, str] = {}
-    for i, name in enumerate(names):
-        for key in (name, Path(name).stem, str(i)):
-            lookup.setdefault(key, name)
+    lookup = _frame_lookup(names)
     headings: dict[str, float] = {}
     with p.open(newline="", encoding="utf-8") as handle:
         reader = csv.reader(handle)
@@ -172,13 +194,8 @@ def read_headings_csv(path: str | Path, names: Sequence[str]) -> dict[str, float
             raise InputError(
                 "the first line must be the header 'frame,heading_deg'", where=f"{p}:1"
             )
-        for lineno, row in enumerate(reader, start=2):
-            if not row or not "".join(row).strip():
-                continue
-            where = f"{p}:{lineno}"
-            if len(row) != 2:
-                raise InputError(f"expected 2 columns, got {len(row)}", where=where)
-            key, value = row[0].strip(), row[1].strip()
+        for where, cells in csv_rows(reader, ["frame", "heading_deg"], p):
+            key, value = cells["frame"], cells["heading_deg"]
             if key not in lookup:
                 raise InputError(f"no frame named {key!r} in the sequence", where=where)
             try:
@@ -247,10 +264,7 @@ def read_labels_csv(path: str | Path, names: Sequence[str]) -> dict[str, list[Ro
     p = Path(path)
     if not p.is_file():
         raise InputError("file not found", where=p)
-    lookup: dict[str, str] = {}
-    for i, name in enumerate(names):
-        for key in (name, Path(name).stem, str(i)):
-            lookup.setdefault(key, name)
+    lookup = _frame_lookup(names)
     out: dict[str, list[RobotLabel]] = {}
     with p.open(newline="", encoding="utf-8") as handle:
         reader = csv.reader(handle)
@@ -267,13 +281,7 @@ def read_labels_csv(path: str | Path, names: Sequence[str]) -> dict[str, list[Ro
                 "the first line must be 'frame,x,y' and then any of 'type,identity,heading_deg'",
                 where=f"{p}:1",
             )
-        for lineno, row in enumerate(reader, start=2):
-            if not row or not "".join(row).strip():
-                continue
-            where = f"{p}:{lineno}"
-            if len(row) != len(header):
-                raise InputError(f"expected {len(header)} columns, got {len(row)}", where=where)
-            cells = dict(zip(header, (c.strip() for c in row), strict=True))
+        for where, cells in csv_rows(reader, header, p):
             if cells["frame"] not in lookup:
                 raise InputError(f"no frame named {cells['frame']!r} in the sequence", where=where)
             x, y = (_number(cells[k], k, where) for k in ("x", "y"))
