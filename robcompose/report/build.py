@@ -111,19 +111,32 @@ def _rel(p: Path | None) -> str:
 # -- dataset ----------------------------------------------------------------------------------
 
 
+class _Figures:
+    """The figures a page shows, in the order added: :meth:`add` gives a figure's HTML
+    (empty for a figure that was not drawn), :meth:`listed` the sorted relative paths for
+    ``report.json``."""
+
+    def __init__(self) -> None:
+        self.paths: list[Path] = []
+
+    def add(self, p: Path | None) -> str:
+        if p is None:
+            return ""
+        self.paths.append(p)
+        return html.figure(_rel(p), p.stem)
+
+    def listed(self, *extra: Path | None) -> list[str]:
+        return sorted(_rel(p) for p in [*self.paths, *(e for e in extra if e is not None)])
+
+
 def _dataset_report(
     root: Path, tmp: Path, real_path: str | Path | None, progress: bool
 ) -> tuple[dict[str, Any], str]:
     scan = scan_dataset(root, progress=progress)
     numbers = scan.to_json()
     targets = scan.targets()
-    figs: list[Path] = []
-
-    def add(p: Path | None) -> str:
-        if p is None:
-            return ""
-        figs.append(p)
-        return html.figure(_rel(p), p.stem)
+    figs = _Figures()
+    add = figs.add
 
     balance = "".join(
         [
@@ -214,7 +227,7 @@ def _dataset_report(
         comparison, real_html = _real_section(scan, Path(real_path), tmp, progress, add)
         numbers["real"] = comparison
         numbers["warnings"] += comparison["flags"]
-    numbers["figures"] = sorted(_rel(p) for p in figs + ([sheet] if sheet else []))
+    numbers["figures"] = figs.listed(sheet)
     d = numbers["dropped"]
     uniform = numbers["heading_uniformity"]
     uni_rows = [{"identity": k, **v} for k, v in uniform.items()]
@@ -440,13 +453,8 @@ def _real_section(
 def _library_report(root: Path, tmp: Path) -> tuple[dict[str, Any], str]:
     scan: LibraryScan = scan_library(root)
     numbers = scan.to_json()
-    figs: list[Path] = []
-
-    def add(p: Path | None) -> str:
-        if p is None:
-            return ""
-        figs.append(p)
-        return html.figure(_rel(p), p.stem)
+    figs = _Figures()
+    add = figs.add
 
     recs = scan.records
     from collections import Counter
@@ -504,7 +512,7 @@ def _library_report(root: Path, tmp: Path) -> tuple[dict[str, Any], str]:
     )
     sheet, warn = sheets.library_sheet(CropLibrary.open(root), recs, _fig(tmp, "contact_sheet"))
     numbers["warnings"] += warn
-    numbers["figures"] = sorted(_rel(p) for p in figs + ([sheet] if sheet else []))
+    numbers["figures"] = figs.listed(sheet)
     ident_rows = [
         {
             "identity": k,
