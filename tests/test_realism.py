@@ -876,22 +876,27 @@ def test_floor_heading_follows_the_floor_axes() -> None:
         assert angle_diff(floor_heading(np.linalg.inv(swap), (100, 100), hd), want) < 1e-6
 
 
-def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
-    h = _perspective_h()
+def _camera_assets(tmp: Path, h: np.ndarray, robot_types: dict[str, Any]) -> Assets:
+    """One robot per frame over a black 200x160 source seen by the camera ``h`` (floor cm
+    -> image px, fitted from four marks) at 300 cm."""
     floor = [(0.0, 0.0), (80.0, 0.0), (80.0, 70.0), (0.0, 70.0)]
     points = [[list(apply_homography(h, *p)), list(p)] for p in floor]
-    make_backgrounds(tmp_path / "bg_cam", "black", 1, (200, 160))
+    make_backgrounds(tmp / "bg_cam", "black", 1, (200, 160))
     data = arrow_recipe(
-        tmp_path,
+        tmp,
         backgrounds=[
             {"name": "cam", "path": "bg_cam", "camera": {"points": points, "height_cm": 300.0}}
         ],
-        robot_types={
-            "arrow": {"size_px": [60, 90], "physical": {"size_cm": [20, 30], "height_cm": 30.0}}
-        },
+        robot_types=robot_types,
         robots_per_image=[1, 1],
     )
-    assets = Assets(recipe_from(tmp_path, data))
+    return Assets(recipe_from(tmp, data))
+
+
+def test_camera_sizes_robots_by_their_floor_position(tmp_path: Path) -> None:
+    h = _perspective_h()
+    arrow = {"size_px": [60, 90], "physical": {"size_cm": [20, 30], "height_cm": 30.0}}
+    assets = _camera_assets(tmp_path, h, {"arrow": arrow})
     planner = Planner(assets)
     checked = 0
     for i in range(12):
@@ -954,20 +959,8 @@ def test_floor_position_measured_from_the_pixels(tmp_path: Path) -> None:
     perspective across 30 px) mapped through the camera to the floor lands on the label's
     floor position within what one pixel is on the floor there."""
     h = _perspective_h()
-    floor = [(0.0, 0.0), (80.0, 0.0), (80.0, 70.0), (0.0, 70.0)]
-    points = [[list(apply_homography(h, *p)), list(p)] for p in floor]
-    make_backgrounds(tmp_path / "bg_cam", "black", 1, (200, 160))
-    data = arrow_recipe(
-        tmp_path,
-        backgrounds=[
-            {"name": "cam", "path": "bg_cam", "camera": {"points": points, "height_cm": 300.0}}
-        ],
-        robot_types={
-            "disc": {"size_px": [20, 40], "physical": {"size_cm": [12, 16], "height_cm": 30.0}}
-        },
-        robots_per_image=[1, 1],
-    )
-    assets = Assets(recipe_from(tmp_path, data))
+    disc = {"size_px": [20, 40], "physical": {"size_cm": [12, 16], "height_cm": 30.0}}
+    assets = _camera_assets(tmp_path, h, {"disc": disc})
     planner = Planner(assets)
     h_inv = np.linalg.inv(h)
     checked = 0
