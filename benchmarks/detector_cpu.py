@@ -227,6 +227,123 @@ def make_test_world(work: Path, count: int, seed: int = 2027) -> tuple[Path, Pat
 # --------------------------------------------------------------------------------------------
 
 
+def stage2_data(train_ds: Path) -> None:
+    """The training data's stage-2 export (``robcompose export DATASET --format stage2``,
+    default options: 128-px crops, one per robot), written once."""
+    if not (train_ds / "stage2").is_dir():
+        from robcompose.export.existing import export_dataset
+
+        export_dataset(train_ds, ["stage2"])
+
+
+def train_stage2_kinds(
+    args: argparse.Namespace, train_ds: Path, test: Any, stamp: str
+) -> tuple[dict[str, Path], dict[str, list[dict[str, Any]]]]:
+    """One stage-2 network per kind (the ``robcompose train stage2`` defaults, box jitter
+    0.1 / 0.1), ``args.two_stage_minutes`` each; the curve of identity accuracy and heading
+    MAE on the held-out world's ground-truth boxes against training minutes (paused clock)."""
+    from robcompose.train.engine import TrainOptions, stop_summary, train_stage2, training_defaults
+    from robcompose.train.evaluate import stage2_box_shift
+    from robcompose.train.models import Stage2Config, load_checkpoint
+
+    stage2_data(train_ds)
+    runs: dict[str, Path] = {}
+    curves: dict[str, list[dict[str, Any]]] = {}
+    for kind in ROBOTS:
+        run2 = args.work / f"stage2_{kind}_{stamp}"
+        curve: list[dict[str, Any]] = []
+        last_eval = [-1e9]
+
+        def on_epoch(
+            record: dict[str, Any],
+            model: Any,
+            kind: str = kind,
+            run2: Path = run2,
+            curve: list[dict[str, Any]] = curve,
+            last_eval: list[float] = last_eval,
+        ) -> None:
+            minutes = record["elapsed_s"] / 60
+            if minutes - last_eval[0] < args.two_stage_eval_every and not record.get("stopped"):
+                return
+            last_eval[0] = minutes
+            net, config = load_checkpoint(run2 / "last.pt")
+            assert isinstance(config, Stage2Config)
+            got = stage2_box_shift({kind: (net, config)}, test, shifts=(0,))["0"][kind]
+            steps = sum(int(h["steps"]) for h in json.loads((run2 / "metrics.json").read_text()))
+            curve.append({"minutes": round(minutes, 2), "steps": steps, **got})
+            print(
+                f"  {kind} {minutes:4.1f} min, {steps:4d} steps: identity "
+                f"{got['identity_accuracy']:.3f}, heading MAE {got['heading_mae_deg']:5.1f} deg"
+                " (held-out, ground-truth boxes)"
+            )
+            model.train()
+
+        opts = TrainOptions(
+            **training_defaults("stage2"),
+            epochs=1000,
+            seed=0,
+            max_minutes=args.two_stage_minutes,
+            workers=0,
+            budget_clock=args.clock,
+            progress=False,
+        )
+        history = train_stage2(
+            train_ds,
+            kind,
+            run2,
+            options=opts,
+            shift_jitter=0.1,
+            scale_jitter=0.1,
+            on_epoch=on_epoch,
+        )
+        print(f"stage 2 {kind}: {stop_summary(history)}")
+        runs[kind], curves[kind] = run2, curve
+    return runs, curves
+
+
+def two_stage_figures(
+    stage1_run: Path, runs: dict[str, Path], test: Any, coco_file: Path, images: Path
+) -> dict[str, Any]:
+    """The path of ``robcompose evaluate STAGE1 --coco FILE --images DIR --two-stage
+    --stage2 T=RUN ...`` on the held-out world (detections kept from score 0.01), and frames
+    per second of ``robcompose localize`` (its default score threshold 0.5)."""
+    from robcompose.train import evaluate as ev
+    from robcompose.train.localize import Localizer
+
+    localizer = Localizer.from_runs(stage1_run, runs, score_threshold=0.01)
+    ev.check_types(localizer.stage1_config.categories, test)
+    frames = ev.localize_split(localizer, test)
+    shifts = ev.stage2_box_shift(localizer.stage2, test)
+    out = stage1_run / "two_stage_heldout"
+    report = ev.evaluate_two_stage_results(
+        frames,
+        None,
+        "test",
+        out,
+        coco_file=coco_file,
+        images_root=images,
+        extra={"box_shift": shifts},
+    )
+    fast = Localizer.from_runs(stage1_run, runs, score_threshold=0.5)
+    latency = [lat for _, lat in (fast(read_image(test.image_path(i))) for i in range(len(test)))]
+    report["localize_latency_ms"] = {k: float(np.mean([x[k] for x in latency])) for k in latency[0]}
+    return report
+
+
+def print_two_stage(report: dict[str, Any], threads: int) -> None:
+    from robcompose.train.evaluate import summary_lines
+
+    print("\ntwo-stage pipeline on the held-out world (identity, heading MAE of the detector's")
+    print("true positives at IoU 0.5; Table III mAP over (kind, identity) classes):")
+    print(summary_lines(report))
+    lat = report["localize_latency_ms"]
+    print(
+        f"localize at 1600x1200 (score >= 0.5, {threads} thread(s)): "
+        f"{1000 / lat['total_ms']:.2f} frames/s (stage 1 {lat['stage1_ms']:.0f} ms, "
+        f"stage 2 {lat['stage2_ms']:.0f} ms per frame)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--minutes", type=float, default=15.0, help="training budget")
@@ -245,12 +362,27 @@ def main() -> None:
         "not count) or wall time",
     )
     parser.add_argument("--width", type=int, default=16)
+    parser.add_argument(
+        "--two-stage-minutes",
+        type=float,
+        default=0.0,
+        help="then train stage 2 of each kind for this budget and give the two-stage figures "
+        "on the held-out world (0: stage 1 only)",
+    )
+    parser.add_argument(
+        "--two-stage-eval-every", type=float, default=1.0, help="stage-2 curve, minutes"
+    )
+    parser.add_argument(
+        "--stage1-run",
+        type=Path,
+        default=None,
+        help="a stage-1 run of this benchmark to use instead of training one",
+    )
     args = parser.parse_args()
 
     import torch
 
     from robcompose.train.datasets import CocoDetection
-    from robcompose.train.engine import TrainOptions, evaluate_stage1, stop_summary, train_stage1
 
     torch.set_num_threads(args.threads)
     args.work.mkdir(parents=True, exist_ok=True)
@@ -259,7 +391,27 @@ def main() -> None:
     coco_file, images = make_test_world(args.work, args.test_frames)
     print(f"data ready in {time.perf_counter() - t:.0f} s: {train_ds}, {coco_file}")
     test = CocoDetection(None, "test", size=None, coco_file=coco_file, images_root=images)
-    run = args.work / f"run_{time.strftime('%H%M%S')}"
+    stamp = time.strftime("%H%M%S")
+    if args.stage1_run is None:
+        run = args.work / f"run_{stamp}"
+        stage1(args, train_ds, test, run)
+    else:
+        run = args.stage1_run
+    if args.two_stage_minutes > 0:
+        runs, curves = train_stage2_kinds(args, train_ds, test, stamp)
+        report = two_stage_figures(run, runs, test, coco_file, images)
+        print_two_stage(report, args.threads)
+        (run / f"two_stage_{stamp}.json").write_text(
+            json.dumps(
+                {"curves": curves, "report": report, "args": vars(args)}, default=str, indent=1
+            )
+        )
+
+
+def stage1(args: argparse.Namespace, train_ds: Path, test: Any, run: Path) -> None:
+    """Train the centernet for ``args.minutes``, printing the held-out curve and figures."""
+    from robcompose.train.engine import TrainOptions, evaluate_stage1, stop_summary, train_stage1
+
     curve: list[dict[str, Any]] = []
     last_eval = [-1e9]
 

@@ -436,12 +436,14 @@ def train_stage2(
     flips: bool = False,
     shift_jitter: float = 0.0,
     scale_jitter: float = 0.0,
+    on_epoch: Callable[[dict[str, Any], nn.Module], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Train one type's stage-2 network on ``stage2/<type>/<train split>``; returns the
     per-epoch metrics (also in ``out_dir/metrics.json``) with each step's loss under
     ``step_losses``. ``shift_jitter`` / ``scale_jitter``: the training augmentation's box
     jitter (:func:`~robcompose.train.augment.stage2_transform`'s ``shift`` and ``scale``),
-    so the network reads detector boxes that are off-centre or loose."""
+    so the network reads detector boxes that are off-centre or loose. ``on_epoch``: see
+    :func:`_train_epochs`."""
     opts = options or TrainOptions(**training_defaults("stage2"))
     out = Path(out_dir)
     identities = tuple(read_classes(dataset_root, robot_type))
@@ -521,6 +523,7 @@ def train_stage2(
             f"stage2 {robot_type}",
             batch_loss,
             validate if val_set is not None and len(val_set) else None,
+            on_epoch,
         )
     return history
 
