@@ -149,18 +149,38 @@ def _recipe(path: Path, **kw: Any) -> Path:
     return path
 
 
-def make_training_data(work: Path, count: int) -> Path:
-    out = work / "train_ds"
+def make_training_data(work: Path, count: int, extras: Path | None = None) -> Path:
+    """The training dataset: the demo crops on the demo floors and photos. ``extras``: a
+    folder of real COCO photos with their instances (``instances_subset.json``,
+    ``train2017/``, ``val2017/``, as ../shared/realdata/coco2017-ccby) whose photos become
+    two more background sources and whose instances, cut out by their masks, are pasted as
+    unlabelled decoys of 8 - 120 px (0 - 6 a frame)."""
+    out = work / ("train_ds" if extras is None else "train_ds_extras")
     if (out / "manifest.json").is_file():
         return out
+    more: dict[str, Any] = {}
+    backgrounds: list[dict[str, Any]] = [
+        {"name": "lab", "path": "builtin:demo/lab-floor", "weight": 2},
+        {"name": "general", "path": "builtin:demo/photos", "weight": 1},
+    ]
+    if extras is not None:
+        backgrounds += [
+            {"name": f"coco-{part}", "path": str(extras / part), "weight": 1}
+            for part in ("train2017", "val2017")
+        ]
+        more["decoys"] = {
+            "annotations": str(extras / "instances_subset.json"),
+            "images": str(extras),
+            "per_image": [0, 6],
+            "size_px": [8, 120],
+            "min_area_px": 400,
+            "exclude_categories": ["person"],
+        }
     recipe = _recipe(
         work / "train.yaml",
         seed=0,
         count=count,
-        backgrounds=[
-            {"name": "lab", "path": "builtin:demo/lab-floor", "weight": 2},
-            {"name": "general", "path": "builtin:demo/photos", "weight": 1},
-        ],
+        backgrounds=backgrounds,
         splits={"train": 0.95, "val": 0.05},
         blending={
             "modes": {"alpha": 1, "feather": 2, "motion": 0.5},
@@ -170,6 +190,7 @@ def make_training_data(work: Path, count: int) -> Path:
             "jitter": {"brightness": 0.05, "contrast": 0.1, "saturation": 0.1},
         },
         shadows={"probability": 0.6, "offset": [0.04, 0.1], "strength": [0.2, 0.45]},
+        **more,
     )
     generate(load_recipe(recipe), out, progress=False)
     return out
@@ -378,6 +399,13 @@ def main() -> None:
         default=None,
         help="a stage-1 run of this benchmark to use instead of training one",
     )
+    parser.add_argument(
+        "--extras",
+        type=Path,
+        default=None,
+        help="training data also on these real COCO photos, with their instances as decoys "
+        "(e.g. ../shared/realdata/coco2017-ccby)",
+    )
     args = parser.parse_args()
 
     import torch
@@ -387,7 +415,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     args.work.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    train_ds = make_training_data(args.work, args.train_frames)
+    train_ds = make_training_data(args.work, args.train_frames, args.extras)
     coco_file, images = make_test_world(args.work, args.test_frames)
     print(f"data ready in {time.perf_counter() - t:.0f} s: {train_ds}, {coco_file}")
     test = CocoDetection(None, "test", size=None, coco_file=coco_file, images_root=images)

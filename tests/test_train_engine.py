@@ -50,9 +50,27 @@ def test_stage2_trains_and_checkpoint_reloads(tmp_path: Path, heading: str) -> N
     opts = TrainOptions(
         epochs=2, batch_size=8, lr=2e-3, progress=False, augment=False, lr_drop_steps=(8,)
     )
+    seen: list[tuple[int, bool]] = []
+
+    def on_epoch(record: dict, model: torch.nn.Module) -> None:
+        # After the epoch's checkpoint: the callback's model is the one last.pt holds.
+        saved, _ = load_checkpoint(tmp_path / "run" / "last.pt")
+        same = all(
+            torch.equal(a, b)
+            for a, b in zip(model.state_dict().values(), saved.state_dict().values(), strict=True)
+        )
+        seen.append((record["epoch"], same))
+
     history = train_stage2(
-        root, "sphero", tmp_path / "run", alpha=0.25, heading=heading, options=opts
-    )  # type: ignore[arg-type]
+        root,
+        "sphero",
+        tmp_path / "run",
+        alpha=0.25,
+        heading=heading,  # type: ignore[arg-type]
+        options=opts,
+        on_epoch=on_epoch,
+    )
+    assert seen == [(1, True), (2, True)]
     losses = [x for h in history for x in h["step_losses"]]
     assert len(losses) == 12
     assert _falls(losses)
