@@ -270,7 +270,12 @@ def train_stage2_kinds(
     stage2_data(train_ds)
     runs: dict[str, Path] = {}
     curves: dict[str, list[dict[str, Any]]] = {}
+    for given in args.stage2_run:
+        kind, _, path = given.partition("=")
+        runs[kind] = Path(path)
     for kind in ROBOTS:
+        if kind in runs:
+            continue
         run2 = args.work / f"stage2_{kind}_{stamp}"
         curve: list[dict[str, Any]] = []
         last_eval = [-1e9]
@@ -398,6 +403,13 @@ def main() -> None:
         type=Path,
         default=None,
         help="a stage-1 run of this benchmark to use instead of training one",
+    )
+    parser.add_argument(
+        "--stage2-run",
+        action="append",
+        default=[],
+        metavar="KIND=RUN",
+        help="a stage-2 run to use for KIND instead of training one (repeatable)",
     )
     parser.add_argument(
         "--extras",
