@@ -17,7 +17,24 @@ Prints VOC mAP@0.5 per robot kind against training minutes (the held-out evaluat
 a paused clock: it is not part of the training budget), then frames per second of the
 detector at 1600x1200.
 
-    nice -n 10 .venv/bin/python benchmarks/detector_cpu.py --minutes 15 --work /tmp/detbench
+``--two-stage-minutes M``: then the training data's stage-2 export is cut (``robcompose
+export DATASET --format stage2``), one stage-2 network per kind is trained with the ``train
+stage2`` defaults for M minutes (identity accuracy and heading MAE on the held-out world's
+ground-truth boxes against minutes), and the two-stage pipeline runs on the held-out frames
+as ``robcompose evaluate STAGE1 --coco FILE --images DIR --two-stage --stage2 T=RUN ...``
+does: per kind AP@0.5, identity accuracy and heading MAE of the detector's true positives,
+stage 2 on ground-truth boxes moved by 0-6 px, and ``localize``'s frames per second at
+1600x1200. ``--stage1-run RUN`` / ``--stage2-run KIND=RUN`` reuse earlier runs.
+``--extras DIR`` (e.g. ../shared/realdata/coco2017-ccby) adds real COCO photos as
+backgrounds and their instances as decoys to the *training* data (the held-out world is
+unchanged).
+
+Measured (docs/train.md, "How long each stage takes on a CPU"; 2-core shared machine, one
+thread): 15 CPU-minutes of stage 1 give held-out mAP@0.5 0.89 (youbot 1.00, sphero 0.70,
+copter 0.98); 5 CPU-minutes of stage 2 per kind leave every heading at chance (82-98 deg).
+
+    nice -n 5 python -u benchmarks/detector_cpu.py --minutes 15 --threads 1 --eval-every 3 \
+        --work /tmp/detbench --two-stage-minutes 5
 """
 
 from __future__ import annotations
