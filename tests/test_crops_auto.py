@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 from numpy.typing import NDArray
@@ -13,6 +14,7 @@ from scenes import KINDS, RobotSpec, Scene, SceneFrame, make_dark_floor
 from robcompose.crops import (
     AutoCropParams,
     BackgroundModel,
+    CropRun,
     HeadingPlan,
     auto_crop,
     frames_from_images,
@@ -181,3 +183,44 @@ def test_roi_pass_finds_led_robots_on_a_dark_floor_with_one_plate() -> None:
 def test_frame_of_another_size_is_an_error(model: BackgroundModel) -> None:
     with pytest.raises(InputError, match="400x300"):
         segment_frame(model, np.zeros((100, 100, 3), np.uint8))
+
+
+def _with_speckle(image: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.uint8]:
+    """Three bright specks of about 50 px each (dust, glints) in the frame's top band, away
+    from the robot: what a real recording shows besides the robot."""
+    out = image.copy()
+    for _ in range(3):
+        centre = (int(rng.uniform(20, 380)), int(rng.uniform(12, 40)))
+        cv2.circle(out, centre, 4, (235, 235, 235), -1)
+    return out
+
+
+def test_min_area_follows_the_robot_the_frames_show(scene: Scene, model: BackgroundModel) -> None:
+    rng = np.random.default_rng(31)
+    frames, truth = [], []
+    for i in range(6):
+        frame = scene.render([RobotSpec("medium", 40.0 * i, (200.0, 170.0))], rng)
+        frames.append(_with_speckle(frame.image, rng))
+        truth.append(frame.silhouette)
+    names = [f"s{i}.png" for i in range(6)]
+
+    def run(params: AutoCropParams) -> CropRun:
+        return auto_crop(
+            model,
+            frames_from_images(frames, names),
+            robot_type="copter",
+            identity="A",
+            headings=HeadingPlan(heading_deg=0.0),
+            params=params,
+        )
+
+    fixed = run(AutoCropParams(min_area_px=20))  # the old fixed default: specks are robots
+    assert [r.status for r in fixed.results] == ["several_blobs"] * 6
+    adapted = run(AutoCropParams())
+    assert [r.status for r in adapted.results] == ["ok"] * 6
+    for result, silhouette in zip(adapted.results, truth, strict=True):
+        assert iou(result.mask, silhouette) > 0.95
+    (note,) = adapted.notes
+    area = int(np.median([s.sum() for s in truth]))
+    least = int(note.split()[2])  # "smallest robot N px: ..."
+    assert 0.2 * area <= least <= 0.3 * area, (note, area)

@@ -136,6 +136,8 @@ def _finish(run: CropRun, library: CropLibrary, replace: bool, masks_dir: Path |
         f"{run.robot_type}/{run.identity}: added {len(records)} crops to {library.root} "
         f"from {summary['frames']} frames (skipped: {skipped})"
     )
+    for note in run.notes:
+        click.echo(f"  {note}")
     for r in run.skipped():
         click.echo(f"  skipped {r.name}: {r.status}: {r.message}")
     if masks_dir is not None:

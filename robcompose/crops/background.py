@@ -25,15 +25,21 @@ in pixels of the frame (pixel-corner frame of :mod:`robcompose.geometry`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robcompose.crops.params import AutoCropParams, IntBox
+from robcompose.crops.params import (
+    ADAPT_FRACTION,
+    ADAPT_MIN_FRAMES,
+    DEFAULT_MIN_AREA_PX,
+    AutoCropParams,
+    IntBox,
+)
 from robcompose.errors import InputError
 from robcompose.geometry import mask_to_box
 from robcompose.images import Image
@@ -431,45 +437,46 @@ def segment_frame(
     )
 
 
-def segment_robots(
-    model: BackgroundModel, frame: Image, params: AutoCropParams | None = None
-) -> SceneSegmentation:
-    """Find every robot in ``frame`` (BGR ``uint8``, the model's size).
+@dataclass(frozen=True)
+class _Changes:
+    """The blobs of change of one frame, before the size filter: ``labels`` / ``clean``
+    (the opened and closed change mask) cover the window at ``origin`` (x, y; frame pixels),
+    ``groups`` are the label numbers of each candidate robot (LED blobs grouped by size),
+    ``sizes`` their areas in pixels. ``failure`` (status, message) when the frame has no
+    change or only noise; then the arrays are empty."""
 
-    Blobs of change (robot pixels that are not shadow) are grouped into robots (by
-    ``robot_size_px`` when given), kept if of robot size, and each is filled and matted on
-    its own (the other robots' pixels are neither its floor nor its edge). The frame's
-    status says whether the count fits ``params.robots``; each robot's whether it touches the
-    frame edge or an excluded region. Raises :class:`InputError` if the frame's size differs
-    from the background's.
-    """
-    p = params or AutoCropParams()
+    gain: F32
+    scale: float
+    excluded: NDArray[np.bool_] | None
+    origin: tuple[int, int] = (0, 0)
+    labels: NDArray[np.int32] = field(default_factory=lambda: np.zeros((0, 0), np.int32))
+    clean: NDArray[np.uint8] = field(default_factory=lambda: np.zeros((0, 0), np.uint8))
+    groups: list[list[int]] = field(default_factory=list)
+    sizes: list[int] = field(default_factory=list)
+    failure: tuple[Status, str] | None = None
+
+
+def _changes(model: BackgroundModel, frame: Image, p: AutoCropParams) -> _Changes:
+    """The blobs of change of ``frame`` (BGR ``uint8``, the model's size): gain, noise scale,
+    the coarse regions of interest, the full-resolution change test inside them, opening and
+    closing, connected blobs grouped into candidate robots."""
     h, w = model.shape[:2]
     if frame.shape != model.shape:
         raise InputError(f"frame is {frame.shape[1]}x{frame.shape[0]}, the background is {w}x{h}")
-    shape = (h, w)
-    excluded = p.excluded(shape)
+    excluded = p.excluded((h, w))
     valid = None if excluded is None else ~excluded
-    min_area, max_area = p.min_area(), p.max_area(shape)
-    coarse_ok = p.use_roi and model.coarse_factor > 1
     full_frame = frame.astype(np.float32)
     gain = robust_gain(full_frame, model.full.mean, valid)
     scale = _noise_scale(full_frame, model.full, gain, valid) if p.frame_noise else 1.0
-    gains = _as_tuple(gain)
-
-    def failed(
-        status: Status, message: str, blobs: FrameSegmentation | None = None
-    ) -> SceneSegmentation:
-        return SceneSegmentation(status, message, shape, (), blobs, gains, scale)
-
-    if coarse_ok:
+    if p.use_roi and model.coarse_factor > 1:
         ch, cw = model.coarse.mean.shape[:2]
         small = cv2.resize(frame, (cw, ch), interpolation=cv2.INTER_AREA).astype(np.float32)
         boxes = _regions_of_interest(small, model, gain, p, scale, excluded)
     else:
         boxes = [(0, 0, w, h)]
     if not boxes:
-        return failed("no_robot", "no change from the background")
+        nothing: tuple[Status, str] = ("no_robot", "no change from the background")
+        return _Changes(gain, scale, excluded, failure=nothing)
 
     # Work inside the union of the boxes; test only the boxes themselves.
     ux0, uy0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
@@ -486,17 +493,88 @@ def segment_robots(
     clean = cv2.morphologyEx(raw, cv2.MORPH_OPEN, _kernel(1))
     if p.morph_radius_px > 0:
         clean = cv2.morphologyEx(clean, cv2.MORPH_CLOSE, _kernel(p.morph_radius_px))
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(clean, connectivity=8)
+    count, blob_labels, stats, _ = cv2.connectedComponentsWithStats(clean, connectivity=8)
+    if count - 1 > _MAX_BLOBS:
+        message = f"{count - 1} blobs of change: {_noise_hint(model, scale)}"
+        return _Changes(gain, scale, excluded, failure=("several_blobs", message))
     areas = stats[1:, cv2.CC_STAT_AREA]
-    noise_hint = (
+    labels: NDArray[np.int32] = np.asarray(blob_labels, np.int32)
+    max_area = p.max_area((h, w))
+    groups = _group_blobs(labels, np.asarray(stats), p.robot_size_px, max_area)
+    groups = _merge_enclosed(groups, labels, np.asarray(clean, np.uint8))
+    sizes = [int(sum(areas[i - 1] for i in g)) for g in groups]
+    return _Changes(
+        gain, scale, excluded, (ux0, uy0), labels, np.asarray(clean, np.uint8), groups, sizes
+    )
+
+
+def _noise_hint(model: BackgroundModel, scale: float) -> str:
+    return (
         f"noise measured {model.noise_sigma * scale:.2f} DN looks too low for these frames; "
         "give more empty frames or raise --noise-k (e.g. 16)"
     )
-    if count - 1 > _MAX_BLOBS:
-        return failed("several_blobs", f"{count - 1} blobs of change: {noise_hint}")
-    groups = _group_blobs(np.asarray(labels), np.asarray(stats), p.robot_size_px, max_area)
-    groups = _merge_enclosed(groups, np.asarray(labels), np.asarray(clean, np.uint8))
-    sizes = [int(sum(areas[i - 1] for i in g)) for g in groups]
+
+
+def robot_area_seen(
+    model: BackgroundModel, frames: Iterable[Image], params: AutoCropParams | None = None
+) -> tuple[int, int] | None:
+    """The area in pixels of the smallest robot ``frames`` show, and the number of frames
+    that showed it: per frame, the ``params.robots``-th largest blob of change (of at least
+    ``DEFAULT_MIN_AREA_PX``, LED blobs grouped by ``robot_size_px``), median over the frames
+    that have that many. None when ``params.robots`` is None (any number of robots: no count
+    says which blob is the smallest robot) or fewer than ``ADAPT_MIN_FRAMES`` frames do."""
+    p = params or AutoCropParams()
+    if p.robots is None:
+        return None
+    probe = replace(p, min_area_px=DEFAULT_MIN_AREA_PX, max_area_px=None)
+    smallest = []
+    for frame in frames:
+        found = _changes(model, frame, probe)
+        sizes = sorted((a for a in found.sizes if a >= DEFAULT_MIN_AREA_PX), reverse=True)
+        if found.failure is None and len(sizes) >= p.robots:
+            smallest.append(sizes[p.robots - 1])
+    if len(smallest) < ADAPT_MIN_FRAMES:
+        return None
+    return int(np.median(smallest)), len(smallest)
+
+
+def adapted_min_area(area_px: int) -> int:
+    """The smallest-robot setting for robots of ``area_px`` pixels: ``ADAPT_FRACTION`` of it
+    (a robot seen at another distance, partly in shadow or split by a dark stripe still
+    passes; floor speckle and flicker blobs do not), never below ``DEFAULT_MIN_AREA_PX``."""
+    return max(DEFAULT_MIN_AREA_PX, round(ADAPT_FRACTION * area_px))
+
+
+def segment_robots(
+    model: BackgroundModel, frame: Image, params: AutoCropParams | None = None
+) -> SceneSegmentation:
+    """Find every robot in ``frame`` (BGR ``uint8``, the model's size).
+
+    Blobs of change (robot pixels that are not shadow) are grouped into robots (by
+    ``robot_size_px`` when given), kept if of robot size, and each is filled and matted on
+    its own (the other robots' pixels are neither its floor nor its edge). The frame's
+    status says whether the count fits ``params.robots``; each robot's whether it touches the
+    frame edge or an excluded region. Raises :class:`InputError` if the frame's size differs
+    from the background's.
+    """
+    p = params or AutoCropParams()
+    shape = (model.shape[0], model.shape[1])
+    changes = _changes(model, frame, p)
+    gain, scale, excluded = changes.gain, changes.scale, changes.excluded
+    gains = _as_tuple(gain)
+    min_area, max_area = p.min_area(), p.max_area(shape)
+
+    def failed(
+        status: Status, message: str, blobs: FrameSegmentation | None = None
+    ) -> SceneSegmentation:
+        return SceneSegmentation(status, message, shape, (), blobs, gains, scale)
+
+    if changes.failure is not None:
+        return failed(*changes.failure)
+    labels, clean = changes.labels, changes.clean
+    groups, sizes = changes.groups, changes.sizes
+    ux0, uy0 = changes.origin
+    noise_hint = _noise_hint(model, scale)
     robots = [g for g, a in zip(groups, sizes, strict=True) if min_area <= a <= max_area]
     if not robots:
         if not sizes:

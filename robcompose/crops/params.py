@@ -21,6 +21,16 @@ DEFAULT_MIN_AREA_PX = 20
 """Smallest blob (px) without a robot size: with the noise measured on the frames, an empty
 frame gives no blob this large after the 3x3 opening (``benchmarks/crop_auto.py``)."""
 
+ADAPT_FRACTION = 0.25
+"""Without ``--min-area`` and ``--size``, a run's smallest robot is this fraction of the
+robot area its frames show (:func:`robcompose.crops.background.robot_area_seen`)."""
+
+ADAPT_SAMPLE_FRAMES = 12
+"""Frames (evenly spaced over the run) looked at for the robot area."""
+
+ADAPT_MIN_FRAMES = 3
+"""Fewest sampled frames that must show the robots for the area to be taken from them."""
+
 
 @dataclass(frozen=True)
 class Bound:
@@ -79,7 +89,8 @@ TUNABLE: tuple[Tunable, ...] = (
         int,
         Bound(1),
         "Smallest robot, px.",
-        f"0.02 x size^2 with --size, else {DEFAULT_MIN_AREA_PX}",
+        f"0.02 x size^2 with --size, else {ADAPT_FRACTION:g} x the robot area the frames "
+        f"show (at least {DEFAULT_MIN_AREA_PX})",
     ),
     Tunable(
         "max_area_px",

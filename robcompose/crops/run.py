@@ -8,7 +8,7 @@ anything is written, and a run that succeeded is written as a whole.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -23,10 +23,19 @@ from robcompose.crops.background import (
     FrameSegmentation,
     SceneSegmentation,
     Status,
+    adapted_min_area,
+    robot_area_seen,
     segment_robots,
 )
 from robcompose.crops.library import CropLibrary, NewCrop
-from robcompose.crops.sequence import Frame, RobotLabel, check_heading, open_frames
+from robcompose.crops.params import ADAPT_FRACTION, ADAPT_SAMPLE_FRAMES
+from robcompose.crops.sequence import (
+    Frame,
+    FrameSequence,
+    RobotLabel,
+    check_heading,
+    open_frames,
+)
 from robcompose.errors import InputError, OutputError
 from robcompose.images import Image, encode_image, write_bytes_atomic
 from robcompose.records import CropMethod, CropRecord
@@ -66,13 +75,15 @@ class FrameResult:
 
 @dataclass(frozen=True)
 class CropRun:
-    """All frames of one run, in input order, plus run-level warnings."""
+    """All frames of one run, in input order, plus run-level warnings and notes (settings
+    the run chose from what it saw)."""
 
     method: CropMethod
     robot_type: str
     identity: str
     results: tuple[FrameResult, ...]
     warnings: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
 
     @property
     def crops(self) -> list[NewCrop]:
@@ -176,12 +187,18 @@ def auto_crop(
     are kept as skipped results with their status. With one still robot (one heading, no
     tracking) a warning names frames whose robot moved by more than a quarter of its size
     from the first cropped frame.
+
+    Without ``min_area_px`` and ``robot_size_px``, and with a count of robots, the smallest
+    robot is set from what the frames show (:func:`adapt_min_area`), so floor speckle and
+    flicker smaller than a quarter of the robot are not robots; the run's ``notes`` say so.
     """
     p = params or AutoCropParams()
     p.excluded(model.shape[:2])  # --roi / --ignore checked against the frames' size first
+    sequence = as_frames(frames)
+    p, notes = adapt_min_area(model, sequence, p)
     tracker = _Tracker(headings, single=p.robots == 1)
     results: list[FrameResult] = []
-    for frame in as_frames(frames):
+    for frame in sequence:
         try:
             scene = segment_robots(model, frame.image, p)
         except InputError as exc:
@@ -220,7 +237,46 @@ def auto_crop(
         unused = sorted(n for n in labels if n not in names)
         if unused:
             warnings.append(f"labels name frames that are not in the run: {', '.join(unused[:3])}")
-    return CropRun("auto", robot_type, identity, tuple(results), tuple(warnings))
+    return CropRun("auto", robot_type, identity, tuple(results), tuple(warnings), notes)
+
+
+def adapt_min_area(
+    model: BackgroundModel, frames: Iterable[Frame], params: AutoCropParams
+) -> tuple[AutoCropParams, tuple[str, ...]]:
+    """``params`` with ``min_area_px`` set from the robot area that up to
+    ``ADAPT_SAMPLE_FRAMES`` evenly spaced frames of ``frames`` show (a :class:`FrameSequence`;
+    other iterables cannot be read twice and keep the default), and a note saying so.
+    Unchanged when ``min_area_px`` or ``robot_size_px`` is given, ``robots`` is None, or too
+    few frames show the robots."""
+    if (
+        params.min_area_px is not None
+        or params.robot_size_px is not None
+        or not isinstance(frames, FrameSequence)
+    ):
+        return params, ()
+    source = ""
+
+    def images() -> Iterator[Image]:
+        nonlocal source
+        for frame in frames.sample(ADAPT_SAMPLE_FRAMES):
+            source = frame.source
+            yield frame.image
+
+    try:
+        seen = robot_area_seen(model, images(), params)
+    except InputError as exc:  # a frame of another size, named as the main loop names it
+        raise InputError(exc.message, where=exc.where or source) from exc
+    if seen is None:
+        return params, ()
+    area, count = seen
+    least = adapted_min_area(area)
+    if params.max_area_px is not None and least > params.max_area_px:
+        return params, ()
+    note = (
+        f"smallest robot {least} px: {ADAPT_FRACTION:g} of the {area}-px robot "
+        f"{count} sampled frames show (give --min-area or --size to set it)"
+    )
+    return replace(params, min_area_px=least), (note,)
 
 
 def _frame_failure(scene: SceneSegmentation) -> FrameSegmentation:

@@ -42,13 +42,13 @@ class Frame:
 class FrameSequence:
     """An ordered sequence of frames, decoded one at a time while iterating (so a long video
     never sits in memory); ``names`` and ``sources`` are known without decoding. ``images``
-    returns a fresh iterator over the pixels, in order."""
+    takes increasing positions in the sequence and returns an iterator over their pixels."""
 
     def __init__(
         self,
         names: Sequence[str],
         sources: Sequence[str],
-        images: Callable[[], Iterable[Image]],
+        images: Callable[[Sequence[int]], Iterable[Image]],
     ) -> None:
         self.names = tuple(names)
         self.sources = tuple(sources)
@@ -58,12 +58,23 @@ class FrameSequence:
         return len(self.names)
 
     def __iter__(self) -> Iterator[Frame]:
-        pixels = iter(self._images())
-        for name, source in zip(self.names, self.sources, strict=True):
+        return self._frames(range(len(self)))
+
+    def sample(self, count: int) -> list[Frame]:
+        """At most ``count`` frames, evenly spaced from the first to the last, decoded."""
+        n = len(self)
+        if n <= count:
+            return list(self)
+        picks = sorted({round(i * (n - 1) / max(1, count - 1)) for i in range(count)})
+        return list(self._frames(picks))
+
+    def _frames(self, positions: Sequence[int]) -> Iterator[Frame]:
+        pixels = iter(self._images(positions))
+        for i in positions:
             image = next(pixels, None)
             if image is None:  # a video that decodes fewer frames than it counted
-                raise InputError("cannot decode this frame", where=source)
-            yield Frame(name, source, image)
+                raise InputError("cannot decode this frame", where=self.sources[i])
+            yield Frame(self.names[i], self.sources[i], image)
 
 
 def open_frames(
@@ -95,7 +106,9 @@ def open_frames(
         indices = range(0, count_video_frames(video), every)
         names = [f"{video.stem}_{i:06d}.png" for i in indices]
         sources = [f"{video}#{i:06d}" for i in indices]
-        return FrameSequence(names, sources, lambda: iter_video_frames(video, indices))
+        return FrameSequence(
+            names, sources, lambda picks: iter_video_frames(video, [indices[i] for i in picks])
+        )
     files = files[::every]
     names = [f.name for f in files]
     seen: dict[str, Path] = {}
@@ -109,7 +122,9 @@ def open_frames(
         seen[f.stem] = f
     sources = [str(f) for f in files]
     return FrameSequence(
-        names, sources, lambda: (read_image(f, opaque=True, recording=True) for f in files)
+        names,
+        sources,
+        lambda picks: (read_image(files[i], opaque=True, recording=True) for i in picks),
     )
 
 
@@ -122,7 +137,7 @@ def frames_from_images(
     )
     if len(labels) != len(images):
         raise ValueError(f"{len(images)} images but {len(labels)} names")
-    return FrameSequence(labels, labels, lambda: iter(images))
+    return FrameSequence(labels, labels, lambda picks: (images[i] for i in picks))
 
 
 def load_backgrounds(paths: Sequence[str | Path], *, option: str = "backgrounds") -> list[Image]:
