@@ -31,7 +31,9 @@ from test_crops_multi import match, median_background, place
 from robcompose.crops import (
     AutoCropParams,
     BackgroundModel,
+    adapt_min_area,
     align_crop,
+    frames_from_images,
     heading_by_registration,
     segment_frame,
     segment_robots,
@@ -50,13 +52,19 @@ def run_scene(
     seed: int,
     distractor: tuple[int, int, int, int] | None,
     size: tuple[int, int] = (640, 480),
+    *,
+    adapt: bool = False,
+    speckle: int = 0,
 ) -> tuple[int, int, int, dict[str, list[float]], int, str]:
     """(robots, found, crops without a robot, IoU per kind, frames refused, the first
-    refused frame's message)."""
+    refused frame's message). ``adapt``: the smallest robot set from the frames as
+    ``crop auto`` sets it (``adapt_min_area``); ``speckle``: that many bright specks of
+    about 50 px (dust, glints) painted per frame away from the robots."""
     rng = np.random.default_rng(seed)
     robots = found = false = refused = 0
     why = ""
     ious: dict[str, list[float]] = {}
+    rendered = []
     for i in range(frames):
         specs = place(rng, kinds, distractor, size)
         frame = scene.render(specs, rng, gain=0.86 + 0.14 * i / max(frames - 1, 1))
@@ -64,6 +72,19 @@ def run_scene(
         if distractor is not None:
             x, y, w, h = distractor
             image[y : y + h, x : x + w] = (60, 62, 64)
+        for _ in range(speckle):
+            free = ~cv2.dilate(frame.silhouette.astype(np.uint8), np.ones((15, 15))).astype(bool)
+            ys, xs = np.nonzero(free[10:-10, 10:-10])
+            k = int(rng.integers(len(xs)))
+            cv2.circle(image, (int(xs[k]) + 10, int(ys[k]) + 10), 4, (235, 235, 235), -1)
+        rendered.append((specs, frame, image))
+    if adapt:
+        sequence = frames_from_images([image for _, _, image in rendered])
+        params, notes = adapt_min_area(model, sequence, params)
+        why = notes[0] if notes else "(not adapted)"
+        print(f"    {why}")
+        why = ""
+    for specs, frame, image in rendered:
         seg = segment_robots(model, image, params)
         robots += len(specs)
         if seg.status != "ok":
@@ -149,7 +170,7 @@ def main() -> None:
     for kind in ("small", "medium", "large", "xframe"):
         report(
             f"{kind:<7} defaults",
-            run_scene(lab, lab_model, [kind], AutoCropParams(), args.frames, 11, box),
+            run_scene(lab, lab_model, [kind], AutoCropParams(), args.frames, 11, box, adapt=True),
         )
         report(
             f"{kind:<7} plate noise only",
@@ -169,7 +190,7 @@ def main() -> None:
     )
     report(
         "--robots 5",
-        run_scene(lab, lab_model, kinds, AutoCropParams(robots=5), args.frames, 1, box),
+        run_scene(lab, lab_model, kinds, AutoCropParams(robots=5), args.frames, 1, box, adapt=True),
     )
 
     dark = Scene(size=(640, 480), seed=4, noise_sigma=1.2, shadow_factor=1.0)
@@ -183,7 +204,10 @@ def main() -> None:
         ("1 small robot per frame, defaults", AutoCropParams()),
         ("1 small robot per frame, plate noise only", AutoCropParams(frame_noise=False)),
     ):
-        report(title, run_scene(dark, dark_model, ["small"], params, args.frames, 13, None))
+        report(
+            title,
+            run_scene(dark, dark_model, ["small"], params, args.frames, 13, None, adapt=True),
+        )
     led = ["led"] * 5
     for title, params in (
         ("--robots 5 --size 25", AutoCropParams(robots=5, robot_size_px=25)),
@@ -194,7 +218,7 @@ def main() -> None:
             AutoCropParams(robots=5, robot_size_px=25, frame_noise=False),
         ),
     ):
-        report(title, run_scene(dark, dark_model, led, params, args.frames, 3, None))
+        report(title, run_scene(dark, dark_model, led, params, args.frames, 3, None, adapt=True))
 
     photo_path = REALDATA / "overhead-kilobots" / "utils_images_test.png"
     if photo_path.is_file():
@@ -207,21 +231,44 @@ def main() -> None:
             f"(d) 3 robots per frame on a real Kilobot-arena photo (960x540: cables, paper, "
             f"Kilobots), median plate (noise {real_model.noise_sigma:.2f} DN on the plate)"
         )
-        report(
-            "--robots 3",
-            run_scene(
-                real,
-                real_model,
-                ["large", "xframe", "small"],
-                AutoCropParams(robots=3),
-                args.frames,
-                7,
-                None,
-                real.size,
-            ),
-        )
+        for title, adapt in (("--robots 3, min area 20", False), ("--robots 3", True)):
+            report(
+                title,
+                run_scene(
+                    real,
+                    real_model,
+                    ["large", "xframe", "small"],
+                    AutoCropParams(robots=3),
+                    args.frames,
+                    7,
+                    None,
+                    real.size,
+                    adapt=adapt,
+                ),
+            )
     else:
         print(f"(d) skipped: no {photo_path}")
+
+    print(
+        "(e) one robot per frame and 3 bright specks of about 50 px (dust, glints), median "
+        "plate, drift, a box at the edge"
+    )
+    for kind in ("small", "medium", "large", "xframe"):
+        for title, adapt in (("min area 20", False), ("defaults", True)):
+            report(
+                f"{kind:<7} {title}",
+                run_scene(
+                    lab,
+                    lab_model,
+                    [kind],
+                    AutoCropParams(),
+                    args.frames,
+                    17,
+                    box,
+                    adapt=adapt,
+                    speckle=3,
+                ),
+            )
 
     print(
         "(c) heading error (deg): registration against 2 aligned crops (headings 20, 200) "

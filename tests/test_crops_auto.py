@@ -224,3 +224,29 @@ def test_min_area_follows_the_robot_the_frames_show(scene: Scene, model: Backgro
     area = int(np.median([s.sum() for s in truth]))
     least = int(note.split()[2])  # "smallest robot N px: ..."
     assert 0.2 * area <= least <= 0.3 * area, (note, area)
+
+
+def test_min_area_is_not_taken_from_a_box_at_the_rim(scene: Scene, model: BackgroundModel) -> None:
+    # A box lying at the arena's edge (cut by the frame, so never a crop) is larger than the
+    # 25-px robot: the robot's area, not the box's, sets the smallest robot.
+    rng = np.random.default_rng(32)
+    frames, truth = [], []
+    for i in range(5):
+        frame = scene.render([RobotSpec("small", 50.0 * i, (150.0 + 20 * i, 160.0))], rng)
+        image = _with_speckle(frame.image, rng)
+        image[100:200, 0:40] = (60, 62, 64)  # 4000 px, against the robot's ~490
+        frames.append(image)
+        truth.append(frame.silhouette)
+    run = auto_crop(
+        model,
+        frames_from_images(frames, [f"b{i}.png" for i in range(5)]),
+        robot_type="sphero",
+        identity="A",
+        headings=HeadingPlan(heading_deg=0.0),
+    )
+    assert [r.status for r in run.results if r.status != "at_border"] == ["ok"] * 5
+    crops = [r for r in run.results if r.status == "ok"]
+    for result, silhouette in zip(crops, truth, strict=True):
+        assert iou(result.mask, silhouette) > 0.9
+    least = int(run.notes[0].split()[2])
+    assert least <= 0.3 * int(np.median([s.sum() for s in truth])), run.notes

@@ -527,11 +527,16 @@ def robot_area_seen(
     if p.robots is None:
         return None
     probe = replace(p, min_area_px=DEFAULT_MIN_AREA_PX, max_area_px=None)
+    shape = (model.shape[0], model.shape[1])
     smallest = []
     for frame in frames:
         found = _changes(model, frame, probe)
-        sizes = sorted((a for a in found.sizes if a >= DEFAULT_MIN_AREA_PX), reverse=True)
-        if found.failure is None and len(sizes) >= p.robots:
+        if found.failure is not None:
+            continue
+        cut = _touches_edge(found.labels, found.groups, found.origin, shape, found.excluded)
+        whole = zip(found.sizes, cut, strict=True)  # a box at the rim is not a robot's size
+        sizes = sorted((a for a, c in whole if not c and a >= DEFAULT_MIN_AREA_PX), reverse=True)
+        if len(sizes) >= p.robots:
             smallest.append(sizes[p.robots - 1])
     if len(smallest) < ADAPT_MIN_FRAMES:
         return None
