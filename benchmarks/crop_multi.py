@@ -8,7 +8,9 @@ Scenes: one median plate as the background (its noise ~1/3 of a live frame's), e
 (b) on a near-black floor: one small robot per frame at the defaults, then five LED-only
 robots (three LED blobs each, the back one saturated blue); (d) three robots per frame on a
 REAL overhead photo of a Kilobot arena used as the floor (../shared/realdata, skipped when
-absent). Prints recall, crops without a robot and mask IoU
+absent); (e) one robot per frame with three bright specks of about 50 px (dust, glints), at
+a fixed smallest robot of 20 px and at the defaults, which set it from the frames as
+``crop auto`` does. Prints recall, crops without a robot and mask IoU
 per kind, with the frame-measured noise on and off; then (c) the heading error of registration
 against two aligned crops per kind next to the principal-axis guess it replaces.
 

@@ -60,6 +60,9 @@ def test_auto_appends_and_replace_overwrites(recording: Path, tmp_path: Path, ca
     assert main([*args, "--save-masks", str(masks)]) == 0
     out = capsys.readouterr().out
     assert "added 4 crops" in out
+    # The smallest robot follows the robot the frames show, and the run says so.
+    assert "smallest robot" in out
+    assert "4 sampled frames show" in out
     first = snapshot(lib / "crops")
     assert sorted(p.name for p in masks.iterdir()) == [f"f_{i}.png" for i in range(4)]
     saved = cv2.imread(str(masks / "f_0.png"), cv2.IMREAD_UNCHANGED)
