@@ -1,6 +1,7 @@
 """The tools users open robcompose datasets in, reading them: Datumaro (coco_instances,
-tf_detection_api, yolo), FiftyOne's COCO detection importer, Ultralytics (dataset check,
-label reader, one training epoch, OBB) and the TF Object Detection API's protos.
+tf_detection_api, yolo), FiftyOne (its COCO detection importer, and a ``fo.Dataset`` in
+FiftyOne's database), Ultralytics (dataset check, label reader, one training epoch, OBB) and
+the TF Object Detection API's protos.
 
 Each tool runs in the consumer virtualenv (``.venv-consumers``, made by ``.ci/run`` from
 ``.ci/consumers.txt``; another with ``ROBCOMPOSE_CONSUMERS_VENV``) through
@@ -15,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import platform
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -199,28 +201,106 @@ def test_datumaro_yolo_reads_the_yolo_export(built: Built, tmp_path: Path) -> No
 # ---- FiftyOne ----------------------------------------------------------------------------
 
 
-def test_fiftyone_coco_importer_reads_labels_masks_and_attributes(
-    built: Built, tmp_path: Path
+def check_fiftyone_images(
+    images: list[dict[str, Any]], root: Path, truth: dict[str, tuple[Sample, list[list[int]]]]
 ) -> None:
-    truth = drawn(built)
-    report = consume("fiftyone-coco", tmp_path, built.root, *built.info.splits)
-    assert sorted(Path(im["path"]).stem for im in report["images"]) == sorted(truth)
-    for image in report["images"]:
+    """FiftyOne's reading, image by image (``split``, ``path``, size, ``detections`` and
+    ``segmentations`` rows), against ``truth`` (frame stem -> sample, flat mask indices)."""
+    assert sorted(Path(im["path"]).stem for im in images) == sorted(truth)
+    for image in images:
         sample, masks = truth[Path(image["path"]).stem]
         assert image["split"] == sample.split
-        assert Path(image["path"]) == image_path(built.root, sample.split, sample.file_name)
-        assert (image["width"], image["height"]) == (sample.width, sample.height)
+        assert Path(image["path"]) == image_path(root, sample.split, sample.file_name)
+        w, h = sample.width, sample.height
+        assert (image["width"], image["height"]) == (w, h)
         for field in ("detections", "segmentations"):
             rows = image["labels"].get(field, [])
             assert len(rows) == len(sample.instances), field
             for row, inst, mask in zip(rows, sample.instances, masks, strict=True):
+                x, y, bw, bh = inst.bbox
                 assert row["label"] == inst.robot_type
-                assert row["bbox"] == pytest.approx(list(inst.bbox), abs=1e-9)
+                # FiftyOne's own unit: [x, y, w, h] relative to the frame.
+                assert row["bounding_box"] == pytest.approx(
+                    [x / w, y / h, bw / w, bh / h], abs=PX / max(w, h)
+                )
+                assert row["bbox"] == pytest.approx(list(inst.bbox), abs=PX)
                 assert row["identity"] == inst.identity
                 assert row["heading_deg"] == inst.heading_deg
                 assert row["visible_fraction"] == inst.visible_fraction
                 if field == "segmentations":
                     assert row["mask"] == mask
+
+
+def test_fiftyone_coco_importer_reads_labels_masks_and_attributes(
+    built: Built, tmp_path: Path
+) -> None:
+    """The importer ``fo.types.COCODetectionDataset`` runs, without a database: the FiftyOne
+    check that runs on every machine (the database one below needs x86_64)."""
+    report = consume("fiftyone-coco", tmp_path, built.root, *built.info.splits)
+    check_fiftyone_images(report["images"], built.root, drawn(built))
+
+
+def fiftyone_dataset(root: Path, splits: tuple[str, ...], work: Path) -> list[dict[str, Any]]:
+    """``fo.Dataset.from_dir`` of each split into a real FiftyOne database (a private
+    ``mongod`` on ``work/fiftyone-db``), read back from it; checks the database and its clean
+    shutdown, returns the samples as ``check_fiftyone_images`` takes them."""
+    if platform.machine() != "x86_64":
+        pytest.skip(
+            "FiftyOne's MongoDB that starts on Debian 12 (fiftyone-db-ubuntu2204) is built for "
+            "x86_64 only; the importer test above checks FiftyOne's reading without it"
+        )
+    db = work / "fiftyone-db"
+    report = consume("fiftyone-dataset", work / "reader", root, db, *splits)
+    database = report["database"]
+    assert database["server_version"] == "6.0.5"  # fiftyone-db-ubuntu2204 0.4.0's mongod
+    assert Path(database["mongod"]).parent == Path(database["fiftyone_db_bin_dir"])
+    assert Path(database["db_dir"]) == db.resolve()
+    assert (db / "WiredTiger").is_file()  # the database lived in the temp folder
+    # Shut down cleanly when the reader exited: lock released, exit code 0 logged.
+    assert (db / "mongod.lock").stat().st_size == 0
+    last = json.loads((db / "mongod.log").read_text(encoding="utf-8").splitlines()[-1])
+    assert (last["msg"], last["attr"]["exitCode"]) == ("Shutting down", 0)
+    names = [f"robcompose-{split}" for split in splits]
+    assert report["datasets"] == report["listed"] == sorted(names)
+    images = []
+    for sample in report["samples"]:
+        assert sample["dataset"] == f"robcompose-{sample['tags'][0]}"
+        assert len(sample["tags"]) == 1
+        images.append({**sample, "split": sample["tags"][0]})
+    return images
+
+
+def test_fiftyone_dataset_stores_labels_masks_and_attributes(built: Built, tmp_path: Path) -> None:
+    """A real ``fo.Dataset`` with FiftyOne's MongoDB: what it stores and returns is what the
+    frames were drawn with (masks against the drawing)."""
+    images = fiftyone_dataset(built.root, built.info.splits, tmp_path)
+    check_fiftyone_images(images, built.root, drawn(built))
+
+
+def test_fiftyone_dataset_opens_a_generated_dataset(tmp_path: Path) -> None:
+    """``robcompose generate``'s own output (JPEG frames, two splits) as a ``fo.Dataset``:
+    every frame, box, mask (against pycocotools' decoding of our RLE) and attribute."""
+    root = tmp_path / "gen"
+    generate(
+        recipe_from(tmp_path, base_recipe(tmp_path, image_format="jpg")),
+        root,
+        workers=1,
+        progress=False,
+    )
+    samples = list(iter_samples(root))
+    truth = {
+        stem(s): (
+            s,
+            [
+                [int(i) for i in np.flatnonzero(mask_utils.decode({**inst.segmentation}))]
+                for inst in s.instances
+            ],
+        )
+        for s in samples
+    }
+    splits = tuple(sorted({s.split for s in samples}))
+    assert len(splits) == 2
+    check_fiftyone_images(fiftyone_dataset(root, splits, tmp_path), root, truth)
 
 
 # ---- Ultralytics -------------------------------------------------------------------------

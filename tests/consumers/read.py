@@ -14,9 +14,13 @@ Masks are reported as the flat indices (row-major, full frame) of their set pixe
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
+import socket
+import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -117,50 +121,172 @@ def datumaro_yolo(folder: str) -> dict[str, Any]:
 def fiftyone_coco(root: str, *splits: str) -> dict[str, Any]:
     """FiftyOne's ``COCODetectionDatasetImporter`` (what ``fo.types.COCODetectionDataset``
     uses) on ``images/<split>/`` + ``annotations/instances_<split>.json`` of each split, with
-    the extra attributes. Iterated directly: a ``fo.Dataset`` would need FiftyOne's MongoDB,
-    which does not start on this machine (docs/interop.md)."""
+    the extra attributes, iterated directly: no database (the path where FiftyOne's MongoDB
+    does not run, docs/interop.md)."""
     os.environ.setdefault("FIFTYONE_DO_NOT_TRACK", "true")
     import fiftyone.utils.coco as fouc
 
     images = []
     for split in splits:
-        images += _fiftyone_split(fouc, root, split)
+        importer = fouc.COCODetectionDatasetImporter(
+            data_path=str(Path(root) / "images" / split),
+            labels_path=str(Path(root) / "annotations" / f"instances_{split}.json"),
+            label_types=["detections", "segmentations"],
+            extra_attrs=True,
+        )
+        with importer:
+            for path, meta, labels in importer:
+                w, h = int(meta.width), int(meta.height)
+                out = {
+                    field: _fiftyone_rows(value.detections if value is not None else [], w, h)
+                    for field, value in (labels or {}).items()
+                }
+                images.append(
+                    {"split": split, "path": path, "width": w, "height": h, "labels": out}
+                )
     return {"tool": "fiftyone", "version": _version("fiftyone"), "images": images}
 
 
-def _fiftyone_split(fouc: Any, root: str, split: str) -> list[dict[str, Any]]:
-    importer = fouc.COCODetectionDatasetImporter(
-        data_path=str(Path(root) / "images" / split),
-        labels_path=str(Path(root) / "annotations" / f"instances_{split}.json"),
-        label_types=["detections", "segmentations"],
-        extra_attrs=True,
-    )
-    images = []
-    with importer:
-        for path, meta, labels in importer:
-            w, h = int(meta.width), int(meta.height)
-            out: dict[str, list[dict[str, Any]]] = {}
-            for field, value in (labels or {}).items():
-                rows = []
-                for d in value.detections if value is not None else []:
-                    bx, by, bw, bh = d.bounding_box
-                    row = {
-                        "label": d.label,
-                        "bbox": [bx * w, by * h, bw * w, bh * h],  # relative -> pixels
-                        "identity": d["identity"],
-                        "heading_deg": d["heading_deg"],
-                        "visible_fraction": d["visible_fraction"],
-                    }
-                    if d.mask is not None:  # cropped to the box: put back into the frame
-                        full = np.zeros((h, w), bool)
-                        x0, y0 = round(bx * w), round(by * h)
-                        m = np.asarray(d.mask).astype(bool)
-                        full[y0 : y0 + m.shape[0], x0 : x0 + m.shape[1]] = m
-                        row["mask"] = _indices(full)
-                    rows.append(row)
-                out[field] = rows
-            images.append({"split": split, "path": path, "width": w, "height": h, "labels": out})
-    return images
+def _fiftyone_rows(detections: Any, w: int, h: int) -> list[dict[str, Any]]:
+    """FiftyOne ``Detection`` objects of a ``w`` x ``h`` frame: the relative box as FiftyOne
+    holds it, the box in pixels, the instance mask put back into the full frame, and our
+    attributes."""
+    rows = []
+    for d in detections:
+        bx, by, bw, bh = d.bounding_box
+        row = {
+            "label": d.label,
+            "bounding_box": [float(v) for v in d.bounding_box],  # relative [x, y, w, h]
+            "bbox": [bx * w, by * h, bw * w, bh * h],  # relative -> pixels
+            "identity": d["identity"],
+            "heading_deg": d["heading_deg"],
+            "visible_fraction": d["visible_fraction"],
+        }
+        if d.mask is not None:  # cropped to the box: put back into the frame
+            full = np.zeros((h, w), bool)
+            x0, y0 = round(bx * w), round(by * h)
+            m = np.asarray(d.mask).astype(bool)
+            full[y0 : y0 + m.shape[0], x0 : x0 + m.shape[1]] = m
+            row["mask"] = _indices(full)
+        rows.append(row)
+    return rows
+
+
+def fiftyone_dataset(root: str, db_dir: str, *splits: str) -> dict[str, Any]:
+    """``fo.Dataset.from_dir`` (``fo.types.COCODetectionDataset``, one split per call, tagged
+    with the split) into a real FiftyOne database, then every sample read back from it.
+
+    The database is the ``mongod`` of FiftyOne's ``fiftyone.db`` package, run privately
+    on ``db_dir`` and 127.0.0.1 and handed to FiftyOne as ``FIFTYONE_DATABASE_URI``
+    (FiftyOne's own service would attach to any FiftyOne database already running on the
+    machine); it is shut down when this process exits, after FiftyOne's own exit cleanup."""
+    os.environ.setdefault("FIFTYONE_DO_NOT_TRACK", "true")
+    mongod = _start_mongod(_fiftyone_mongod_path(), Path(db_dir))
+    os.environ["FIFTYONE_DATABASE_URI"] = mongod["uri"]
+    import fiftyone as fo
+    import fiftyone.constants as foc
+    import fiftyone.core.odm as foo
+
+    names = []
+    for split in splits:
+        dataset = fo.Dataset.from_dir(
+            dataset_type=fo.types.COCODetectionDataset,
+            data_path=str(Path(root) / "images" / split),
+            labels_path=str(Path(root) / "annotations" / f"instances_{split}.json"),
+            label_types=["detections", "segmentations"],
+            extra_attrs=True,
+            tags=split,
+            name=f"robcompose-{split}",
+        )
+        names.append(dataset.name)
+    samples = []
+    for name in fo.list_datasets():
+        # values() runs an aggregation in MongoDB: every field below comes from the database.
+        dataset = fo.load_dataset(name)
+        fields = ["filepath", "tags", "metadata.width", "metadata.height"]
+        fields += ["detections.detections", "segmentations.detections"]
+        for path, tags, w, h, dets, segs in zip(*dataset.values(fields), strict=True):
+            samples.append(
+                {
+                    "dataset": name,
+                    "path": path,
+                    "tags": list(tags),
+                    "width": w,
+                    "height": h,
+                    "labels": {
+                        "detections": _fiftyone_rows(dets or [], w, h),
+                        "segmentations": _fiftyone_rows(segs or [], w, h),
+                    },
+                }
+            )
+    return {
+        "tool": "fiftyone",
+        "version": _version("fiftyone"),
+        "database": {
+            "server_version": foo.get_db_client().server_info()["version"],
+            "uri": fo.config.database_uri,
+            "mongod": mongod["path"],
+            "fiftyone_db_bin_dir": foc.FIFTYONE_DB_BIN_DIR,
+            "db_dir": str(Path(db_dir).resolve()),
+            "pid": mongod["pid"],
+        },
+        "datasets": sorted(names),
+        "listed": sorted(fo.list_datasets()),
+        "samples": samples,
+    }
+
+
+def _fiftyone_mongod_path() -> Path:
+    """The ``mongod`` FiftyOne itself would start: ``fiftyone/db/bin/mongod`` of the installed
+    ``fiftyone.db`` package (found without importing FiftyOne, which reads its config on
+    import)."""
+    from importlib.util import find_spec
+
+    spec = find_spec("fiftyone")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("fiftyone is not installed")
+    return Path(next(iter(spec.submodule_search_locations))) / "db" / "bin" / "mongod"
+
+
+def _start_mongod(path: Path, db_dir: Path, timeout_s: float = 120.0) -> dict[str, Any]:
+    """Start ``mongod`` on ``db_dir`` (created), a free port of 127.0.0.1, and wait until it
+    answers; it is stopped (SIGTERM, a clean shutdown) at interpreter exit, after every
+    ``atexit`` handler registered later (FiftyOne's) has run."""
+    import pymongo
+
+    db_dir.mkdir(parents=True, exist_ok=True)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    log = db_dir / "mongod.log"
+    args = [str(path), "--dbpath", str(db_dir), "--port", str(port)]
+    args += ["--bind_ip", "127.0.0.1", "--nounixsocket", "--logpath", str(log)]
+    # A test-sized store: no 3 x 100 MB preallocated journal files, a 256 MB cache.
+    args += ["--wiredTigerEngineConfigString=log=(prealloc=false,file_max=10MB)"]
+    args += ["--wiredTigerCacheSizeGB", "0.25"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    uri = f"mongodb://127.0.0.1:{port}"
+
+    def stop() -> None:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=60)
+
+    atexit.register(stop)
+    client: Any = pymongo.MongoClient(uri, serverSelectionTimeoutMS=500)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            out = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
+            raise RuntimeError(f"{path} exited with {proc.returncode}: {out[-2000:]}")
+        try:
+            client.admin.command("ping")
+            break
+        except pymongo.errors.PyMongoError:
+            if time.monotonic() > deadline:
+                raise
+    client.close()
+    return {"path": str(path), "uri": uri, "pid": proc.pid}
 
 
 def _ultralytics_env(work: str) -> None:
@@ -264,6 +390,7 @@ TOOLS: dict[str, Callable[..., dict[str, Any]]] = {
     "datumaro-tfrecord": datumaro_tfrecord,
     "datumaro-yolo": datumaro_yolo,
     "fiftyone-coco": fiftyone_coco,
+    "fiftyone-dataset": fiftyone_dataset,
     "ultralytics-read": ultralytics_read,
     "ultralytics-train": ultralytics_train,
     "odapi-protos": odapi_protos,
