@@ -37,7 +37,6 @@ from robcompose.recipe import load_recipe  # noqa: E402
 
 Client = gradio_client.Client
 handle_file = gradio_client.handle_file
-AppError = gradio_client.exceptions.AppError
 
 HEADERS = ["#", "u (px)", "v (px)", "X (cm)", "Y (cm)"]
 
@@ -80,7 +79,15 @@ def _click(client: Any, set_name: str, frame: str, rows: list[list[Any]], x: int
 
 def _fit(client: Any, set_name: str, frame: str, rows: list[list[Any]], height: Any = None) -> Any:
     """Fit with a 10 cm grid step: ``(report line, check picture, camera block YAML)``."""
-    return client.predict(set_name, frame, _table(rows), height, 10.0, api_name="/calibrate_fit")
+    out = client.predict(set_name, frame, _table(rows), height, 10.0, api_name="/calibrate_fit")
+    return out[:3]
+
+
+def _problem(line: str) -> str:
+    """The text of a status line's error (it starts with the view's problem marker)."""
+    assert line.startswith("**Problem:** "), line
+    assert ".cache" not in line, line  # never an internal upload path
+    return line.removeprefix("**Problem:** ")
 
 
 def _mark_centre(shown: np.ndarray, x: float, y: float, r: int) -> tuple[float, float]:
@@ -131,8 +138,11 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
 
     rows: list[list[Any]] = []
     for x, y in CORNERS_PX:
-        rows, picture, _, _ = _click(client, "calibration", "lab_floor.png", rows, int(x), int(y))
+        rows, picture, _, _, line, *_ = _click(
+            client, "calibration", "lab_floor.png", rows, int(x), int(y)
+        )
         rows = _rows(rows)
+        assert line.startswith(f"Point #{len(rows)} at"), line
     assert [r[0] for r in rows] == [1, 2, 3, 4]
     assert [(r[1], r[2]) for r in rows] == CORNERS_PX  # a 400x300 picture is sent as is
     # The marks are drawn where clicked: the cross and ring around each point (the number
@@ -143,8 +153,9 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
         assert abs(cx - x) < 0.5
         assert abs(cy - y) < 0.5
 
-    with pytest.raises(AppError, match=r"point #1: type its floor X and Y"):
-        _fit(client, "calibration", "lab_floor.png", rows)
+    # An error is one line in the Fit status line (no pop-up); the Fit after it replaces it.
+    report, check, block = _fit(client, "calibration", "lab_floor.png", rows)
+    assert _problem(report).startswith("point #1: type its floor X and Y")
     for row, (x_cm, y_cm) in zip(rows, CORNERS_CM, strict=True):
         row[3], row[4] = x_cm, y_cm
     report, check, block = _fit(client, "calibration", "lab_floor.png", rows, 250.0)
@@ -160,7 +171,7 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     assert all(_near(line, u, v) for u, v in along)
     assert not _near(line, *map_h(H_TRUE, np.array([[45.0, 35.0]]))[0])  # a square's middle
 
-    status, saved_block = client.predict(
+    status, saved_block, _ = client.predict(
         "calibration", "lab_floor.png", _table(rows), 250.0, False, api_name="/calibrate_save"
     )
     assert saved_block == block
@@ -168,7 +179,7 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     assert "Saved `calibration/lab_floor.yaml`" in status
     text = saved.read_text()
     assert block in text  # the file holds the block shown in the view
-    again, _ = client.predict(
+    again, *_ = client.predict(
         "calibration", "lab_floor.png", _table(rows), 250.0, False, api_name="/calibrate_save"
     )
     assert "unchanged" in again
@@ -210,10 +221,10 @@ def test_clicks_fit_the_true_homography_and_save_a_recipe_camera(
     # A different calibration is not written over the saved one without "overwrite".
     moved = [list(r) for r in rows]
     moved[0][1] += 1.0
-    with pytest.raises(AppError, match=r"calibration/lab_floor\.yaml: exists with another"):
-        client.predict(
-            "calibration", "lab_floor.png", _table(moved), 250.0, False, api_name="/calibrate_save"
-        )
+    refused, *_ = client.predict(
+        "calibration", "lab_floor.png", _table(moved), 250.0, False, api_name="/calibrate_save"
+    )
+    assert _problem(refused).startswith("calibration/lab_floor.yaml: exists with another")
     assert saved.read_text() == text
     client.predict(
         "calibration", "lab_floor.png", _table(moved), 250.0, True, api_name="/calibrate_save"
@@ -233,7 +244,7 @@ def test_zoom_clicks_and_typed_values_reach_sub_pixel(served: tuple[Any, Path, P
     truth = map_h(H_TRUE, floor)
     rows: list[list[Any]] = []
     for u, v in truth:
-        rows, _, zoom, focus = _click(
+        rows, _, zoom, focus, *_ = _click(
             client, "calibration", "lab_floor.png", rows, round(u), round(v)
         )
         rows = _rows(rows)
@@ -255,14 +266,14 @@ def test_zoom_clicks_and_typed_values_reach_sub_pixel(served: tuple[Any, Path, P
 
     # Points #1-#3 refined by a click on their zoom at the true corner (to a zoom pixel).
     for k in (1, 2, 3):
-        zoomed = client.predict(
+        zoomed, _ = client.predict(
             "calibration", "lab_floor.png", _table(rows), k, api_name="/calibrate_zoom"
         )
         assert _image(zoomed).shape == (400, 400, 3)
         x0, y0 = int(np.floor(rows[k - 1][1])) - 20, int(np.floor(rows[k - 1][2])) - 20
         u, v = truth[k - 1]
         index = [round((u - x0) * 10), round((v - y0) * 10)]
-        rows, _, _, focus = _select(
+        rows, _, _, focus, *_ = _select(
             client, "/calibrate_zoom_click", index, "calibration", "lab_floor.png", _table(rows), k
         )
         rows = _rows(rows)
@@ -272,7 +283,7 @@ def test_zoom_clicks_and_typed_values_reach_sub_pixel(served: tuple[Any, Path, P
     # Points #4-#6 typed exactly.
     for row, (u, v) in list(zip(rows, truth, strict=True))[3:]:
         row[1], row[2] = float(u), float(v)
-    picture, _ = client.predict(
+    picture, *_ = client.predict(
         "calibration", "lab_floor.png", _table(rows), None, api_name="/calibrate_edit"
     )
     for u, v in truth[3:]:  # the marks follow the typed values
@@ -284,10 +295,10 @@ def test_zoom_clicks_and_typed_values_reach_sub_pixel(served: tuple[Any, Path, P
     grid = grid_cm()
     assert np.abs(map_h(_homography(block), grid) - map_h(H_TRUE, grid)).max() < 0.1
     assert "height_cm" not in block  # no height typed: the block has none (saving needs it)
-    with pytest.raises(AppError, match=r"camera height \(cm\): is required"):
-        client.predict(
-            "calibration", "lab_floor.png", _table(rows), None, False, api_name="/calibrate_save"
-        )
+    refused, *_ = client.predict(
+        "calibration", "lab_floor.png", _table(rows), None, False, api_name="/calibrate_save"
+    )
+    assert _problem(refused).startswith("camera height (cm): is required")
     undone, *_ = client.predict(
         "calibration", "lab_floor.png", _table(rows), 6, api_name="/calibrate_undo"
     )
@@ -310,7 +321,7 @@ def test_scaled_picture_maps_clicks_to_the_backgrounds_pixels(
     )
     assert _image(picture).shape == (1200, 1600, 3)
     assert "2000x1500 px (sent at 80%" in info
-    rows, picture, _, _ = _click(client, "big", "wide.png", [], 800, 333)
+    rows, picture, *_ = _click(client, "big", "wide.png", [], 800, 333)
     assert _rows(rows) == [[1, 1000.0, 416.25, None, None]]
     cx, cy = _mark_centre(_image(picture), 800.0, 333.0, 12)
     assert abs(cx - 800.0) < 0.5
@@ -323,19 +334,21 @@ def test_too_few_and_collinear_points_are_one_line_errors(
     client, _, board = served
     client.predict(handle_file(board), api_name="/calibrate_upload")
     three = [[1, 62.0, 48.0, 0.0, 0.0], [2, 338.0, 35.0, 80.0, 0.0], [3, 371.0, 262.0, 80, 60]]
-    with pytest.raises(AppError) as err:
-        _fit(client, "calibration", "lab_floor.png", three)
-    assert str(err.value) == "points: need at least 4 points, got 3: click more floor marks"
+    report = _fit(client, "calibration", "lab_floor.png", three)[0]
+    assert _problem(report) == "points: need at least 4 points, got 3: click more floor marks"
     collinear = [*three[:2], [3, 200.0, 41.5, 40.0, 0.0], [4, 30.0, 247.0, 0.0, 60.0]]
-    with pytest.raises(AppError) as err:
-        _fit(client, "calibration", "lab_floor.png", collinear)
-    assert str(err.value) == (
+    report = _fit(client, "calibration", "lab_floor.png", collinear)[0]
+    assert _problem(report) == (
         "points: floor points #1, #2, #3 lie on one line: mark points spread over the floor"
     )
     bad = [*three, [4, 30.0, "abc", 0.0, 60.0]]
-    with pytest.raises(AppError) as err:
-        _fit(client, "calibration", "lab_floor.png", bad)
-    assert str(err.value) == "point #4 v (px): not a number: 'abc'"
+    report = _fit(client, "calibration", "lab_floor.png", bad)[0]
+    assert _problem(report) == "point #4 v (px): not a number: 'abc'"
+    # The same bad cell typed in the table: the points line says it.
+    line = client.predict(
+        "calibration", "lab_floor.png", _table(bad), None, api_name="/calibrate_edit"
+    )[2]
+    assert _problem(line) == "point #4 v (px): not a number: 'abc'"
 
 
 def test_bad_upload_and_missing_background_are_one_line_errors(
@@ -344,15 +357,24 @@ def test_bad_upload_and_missing_background_are_one_line_errors(
     client, project, _ = served
     fake = tmp_path / "fake.png"
     fake.write_bytes(b"<html>not an image</html>")
-    with pytest.raises(AppError, match=r"^fake\.png: cannot decode") as refused:
-        client.predict(handle_file(fake), api_name="/calibrate_upload")
-    assert ".cache" not in str(refused.value)  # the file as the user named it, no upload path
+    *_, box, info = client.predict(handle_file(fake), api_name="/calibrate_upload")
+    # The file as the user named it, no upload path; the refused file leaves the box.
+    assert _problem(info).startswith("fake.png: cannot decode")
+    assert box is None
     assert not (project / "uploads" / "calibration" / "fake.png").exists()
-    with pytest.raises(AppError) as err:
-        client.predict("calibration", "gone.png", _table([]), None, api_name="/calibrate_show")
-    assert str(err.value) == "background calibration/gone.png: no such frame in the set"
-    with pytest.raises(AppError, match=r"^background set 'x/\.\.': must be a plain name"):
-        client.predict("x/..", "a.png", _table([]), None, api_name="/calibrate_show")
+    info = client.predict("calibration", "gone.png", _table([]), None, api_name="/calibrate_show")[
+        2
+    ]
+    assert _problem(info) == "background calibration/gone.png: no such frame in the set"
+    info = client.predict("x/..", "a.png", _table([]), None, api_name="/calibrate_show")[2]
+    assert _problem(info).startswith("background set 'x/..': must be a plain name")
+    # No saved points for this background: the points line says so; a click replaces it.
+    (project / "uploads" / "uncalibrated").mkdir(parents=True)
+    cv2.imwrite(str(project / "uploads" / "uncalibrated" / "b.png"), draw_board((400, 300), H_TRUE))
+    line = client.predict("uncalibrated", "b.png", api_name="/calibrate_load")[4]
+    assert _problem(line) == "calibration/b.yaml: no saved calibration for this background"
+    line = _click(client, "uncalibrated", "b.png", [], 62, 48)[4]
+    assert line == "Point #1 at (62.0, 48.0) px: type its floor X, Y (cm) in the table."
 
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
@@ -373,7 +395,7 @@ def test_real_overhead_photo_clicks_and_zoom(served: tuple[Any, Path, Path]) -> 
     assert "1920x1080 px (sent at 83%" in info
     assert _image(picture).shape == (900, 1600, 3)
     assert zoom is None  # no point yet
-    rows, _, zoom, focus = _click(client, "arena", ARENA.name, [], 1001, 457)
+    rows, _, zoom, focus, *_ = _click(client, "arena", ARENA.name, [], 1001, 457)
     assert _rows(rows) == [[1, 1201.2, 548.4, None, None]]
     assert focus == 1
     photo = cv2.imread(str(ARENA))

@@ -47,11 +47,11 @@ from robcompose.compose.calibration import (
     parse_marks,
     read_marked_points,
 )
-from robcompose.errors import InputError
+from robcompose.errors import InputError, RobcomposeError
 from robcompose.images import Image, encode_image, read_image, write_bytes_atomic
 from robcompose.workbench.display import to_rgb
 from robcompose.workbench.project import Project, clean_upload_name, safe_name
-from robcompose.workbench.views.common import need, user_errors
+from robcompose.workbench.views.common import need, problem, reports
 from robcompose.workbench.views.frames import FramesPanel
 
 CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
@@ -462,6 +462,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
                 undo = gr.Button("Remove last", size="sm", elem_id="calibrate-undo")
                 clear = gr.Button("Clear", size="sm", elem_id="calibrate-clear")
                 load = gr.Button("Load saved points", size="sm", elem_id="calibrate-load")
+            points_line = gr.Markdown(elem_classes=["wb-status"], elem_id="calibrate-points")
             focus = gr.Number(
                 None,
                 precision=0,
@@ -521,12 +522,18 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             k,
         )
 
-    @user_errors
-    def on_set(set_name: str | None, frame: str | None) -> Any:
-        names = [p.name for p in project.frames(set_name)] if set_name else []
-        return gr.update(choices=names, value=frame if frame in names else next(iter(names), None))
+    # Errors go to the status line beside the control that caused them (``reports``), no
+    # pop-up. A change of the points makes the Fit and Save lines stale: they are cleared;
+    # Fit and Save clear the points line (and Fit the Save line) the same way.
+    root = project.root
 
-    @user_errors
+    @reports(root, 2, status=1)
+    def on_set(set_name: str | None, frame: str | None) -> tuple[Any, str]:
+        names = [p.name for p in project.frames(set_name)] if set_name else []
+        value = frame if frame in names else next(iter(names), None)
+        return gr.update(choices=names, value=value), describe(project, set_name, value)
+
+    @reports(root, 3, status=2)
     def on_frame(
         set_name: str | None, frame: str | None, rows: Any, k: float | None
     ) -> tuple[Any, Any, str]:
@@ -536,9 +543,13 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             describe(project, set_name, frame),
         )
 
-    @user_errors
     def on_upload(upload: str | None) -> tuple[Any, ...]:
-        name = import_background(project, upload)
+        try:
+            name = import_background(project, upload)
+        except RobcomposeError as exc:
+            # Nothing was copied; the refused file leaves the box (a new drop is a new try).
+            skip = [gr.skip()] * (len(panel_dropdowns) + 2)
+            return (*skip, None, problem(exc, root))
         choices = project.frame_sets()
         others = [gr.update(choices=choices) for _ in panel_dropdowns]
         frames = [p.name for p in project.frames(UPLOAD_SET)]
@@ -547,83 +558,103 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             gr.update(choices=choices, value=UPLOAD_SET),
             gr.update(choices=frames, value=name),
             None,
+            f"Added `{name}` to set `{UPLOAD_SET}`.",
         )
 
-    @user_errors
+    def points_changed(
+        set_name: str | None, frame: str | None, marks: list[Mark], k: int | None, line: str
+    ) -> tuple[Any, ...]:
+        """(table, picture, zoom, zoomed point #, points line, Fit line, Save line)."""
+        return (*shown(set_name, frame, marks, k), line, "", "")
+
+    def where_point(marks: list[Mark], k: int) -> str:
+        m = marks[k - 1]
+        return f"Point #{k} at ({m.u:.1f}, {m.v:.1f}) px"
+
+    @reports(root, 7, status=4)
     def on_click(
         set_name: str | None, frame: str | None, rows: Any, evt: gr.SelectData
     ) -> tuple[Any, ...]:
         marks = add_click(project, set_name, frame, rows, evt.index)
-        return shown(set_name, frame, marks, len(marks))
+        line = f"{where_point(marks, len(marks))}: type its floor X, Y (cm) in the table."
+        return points_changed(set_name, frame, marks, len(marks), line)
 
-    @user_errors
+    @reports(root, 7, status=4)
     def on_zoom_click(
         set_name: str | None, frame: str | None, rows: Any, k: float | None, evt: gr.SelectData
     ) -> tuple[Any, ...]:
         marks = move_by_zoom(project, set_name, frame, rows, k, evt.index)
-        return shown(set_name, frame, marks, int(k) if k is not None else None)
+        line = f"{where_point(marks, int(k or 0))} (moved in the zoom)."
+        return points_changed(set_name, frame, marks, int(k) if k is not None else None, line)
 
-    @user_errors
+    @reports(root, 2, status=1)
     def on_focus(set_name: str | None, frame: str | None, rows: Any, k: float | None) -> Any:
-        return zoom_view(project, set_name, frame, rows, k)
+        return zoom_view(project, set_name, frame, rows, k), ""
 
-    @user_errors
+    @reports(root, 5, status=2)
     def on_edit(
         set_name: str | None, frame: str | None, rows: Any, k: float | None
-    ) -> tuple[Any, Any]:
+    ) -> tuple[Any, ...]:
         # The table is not sent back: rewriting it would disturb the cell being typed in.
-        return render(project, set_name, frame, rows), zoom_view(project, set_name, frame, rows, k)
+        picture = render(project, set_name, frame, rows)
+        return picture, zoom_view(project, set_name, frame, rows, k), "", "", ""
 
-    @user_errors
+    @reports(root, 7, status=4)
     def on_undo(
         set_name: str | None, frame: str | None, rows: Any, k: float | None
     ) -> tuple[Any, ...]:
-        return shown(set_name, frame, table_marks(rows)[:-1], int(k) if k is not None else None)
+        marks = table_marks(rows)
+        line = f"Removed point #{len(marks)}." if marks else "No point to remove."
+        focus_k = int(k) if k is not None else None
+        return points_changed(set_name, frame, marks[:-1], focus_k, line)
 
-    @user_errors
+    @reports(root, 7, status=4)
     def on_clear(set_name: str | None, frame: str | None) -> tuple[Any, ...]:
-        return shown(set_name, frame, [], None)
+        return points_changed(set_name, frame, [], None, "All points removed.")
 
-    @user_errors
+    @reports(root, 7, status=4)
     def on_load(set_name: str | None, frame: str | None) -> tuple[Any, ...]:
-        return shown(set_name, frame, load_marks(project, set_name, frame), None)
+        marks = load_marks(project, set_name, frame)
+        line = f"Loaded {len(marks)} saved points."
+        return points_changed(set_name, frame, marks, None, line)
 
-    @user_errors
+    @reports(root, 5, status=0)
     def on_fit(
         set_name: str | None,
         frame: str | None,
         rows: Any,
         height_cm: float | None,
         grid_cm: float | None,
-    ) -> tuple[str, Any, str]:
+    ) -> tuple[Any, ...]:
         background = read_image(background_path(project, set_name, frame))
         fit = fit_table(table_marks(rows))
         drawn = check_image(background, fit, grid_cm)
         block = camera_block_yaml(fit.h, check_height(height_cm))
-        return error_report(fit), picture_file(project, drawn), block
+        return error_report(fit), picture_file(project, drawn), block, "", ""
 
-    @user_errors
+    @reports(root, 3, status=0)
     def on_save(
         set_name: str | None,
         frame: str | None,
         rows: Any,
         height_cm: float | None,
         overwrite: bool,
-    ) -> tuple[str, str]:
+    ) -> tuple[str, str, str]:
         message = save_calibration(project, set_name, frame, rows, height_cm, overwrite)
         fit = fit_table(table_marks(rows))
-        return message, camera_block_yaml(fit.h, check_height(height_cm))
+        return message, camera_block_yaml(fit.h, check_height(height_cm)), ""
 
     # The dropdowns registered before this view (the other views' set choices) follow an
     # upload, as they follow the frames panel's imports.
     panel_dropdowns = [d for d in frame_panel.dropdowns if d is not set_choice]
     where = [set_choice, frame_choice]
     marks_out = [table, image, zoom, focus]
-    set_choice.change(on_set, where, [frame_choice])
-    frame_panel.after_import(on_set, where, [frame_choice])  # the shown set may gain frames
+    lines = [points_line, report, status]
+    set_choice.change(on_set, where, [frame_choice, info])
+    frame_panel.after_import(on_set, where, [frame_choice, info])  # the set may gain frames
     # The folder may have changed since the page was built: refresh the frame list and
     # the picture on every page load (the set choices follow the frames panel's refresh).
-    demo.load(on_set, where, [frame_choice]).then(
+    demo.load(on_set, where, [frame_choice, info]).then(
         on_frame, [*where, table, focus], [image, zoom, info]
     )
     frame_choice.change(
@@ -632,22 +663,30 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     upload.upload(
         on_upload,
         [upload],
-        [*panel_dropdowns, set_choice, frame_choice, upload],
+        [*panel_dropdowns, set_choice, frame_choice, upload, info],
         api_name="calibrate_upload",
     )
-    image.select(on_click, [*where, table], marks_out, api_name="calibrate_click")
-    zoom.select(on_zoom_click, [*where, table, focus], marks_out, api_name="calibrate_zoom_click")
-    focus.input(on_focus, [*where, table, focus], [zoom], api_name="calibrate_zoom")
-    table.input(on_edit, [*where, table, focus], [image, zoom], api_name="calibrate_edit")
-    undo.click(on_undo, [*where, table, focus], marks_out, api_name="calibrate_undo")
-    clear.click(on_clear, where, marks_out, api_name="calibrate_clear")
-    load.click(on_load, where, marks_out, api_name="calibrate_load")
+    image.select(on_click, [*where, table], [*marks_out, *lines], api_name="calibrate_click")
+    zoom.select(
+        on_zoom_click,
+        [*where, table, focus],
+        [*marks_out, *lines],
+        api_name="calibrate_zoom_click",
+    )
+    focus.input(on_focus, [*where, table, focus], [zoom, points_line], api_name="calibrate_zoom")
+    table.input(on_edit, [*where, table, focus], [image, zoom, *lines], api_name="calibrate_edit")
+    undo.click(on_undo, [*where, table, focus], [*marks_out, *lines], api_name="calibrate_undo")
+    clear.click(on_clear, where, [*marks_out, *lines], api_name="calibrate_clear")
+    load.click(on_load, where, [*marks_out, *lines], api_name="calibrate_load")
     fit_button.click(
         on_fit,
         [*where, table, height, grid],
-        [report, check, block],
+        [report, check, block, points_line, status],
         api_name="calibrate_fit",
     )
     save_button.click(
-        on_save, [*where, table, height, overwrite], [status, block], api_name="calibrate_save"
+        on_save,
+        [*where, table, height, overwrite],
+        [status, block, points_line],
+        api_name="calibrate_save",
     )

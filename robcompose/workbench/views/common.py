@@ -22,19 +22,6 @@ PROBLEM = "**Problem:** "
 _CACHE_PATH = re.compile(r"(?:(?:/[^\s/`'\"]+)*/)?\.cache/(?:gradio/)?[^\s/`'\"]+/")
 
 
-def user_errors(fn: F) -> F:
-    """Show a :class:`RobcomposeError` as a one-line ``gr.Error`` toast (no traceback)."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except RobcomposeError as exc:
-            raise gr.Error(str(exc), print_exception=False) from exc
-
-    return wrapper  # type: ignore[return-value]
-
-
 def clean(text: str, root: Path) -> str:
     """``text`` without internal paths: upload-folder prefixes dropped (``fake.png``, not
     ``.cache/<hash>/fake.png``) and the project folder written as relative paths."""
