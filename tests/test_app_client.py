@@ -566,7 +566,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     _upload(client, "multi", paths)
     settings = (*SETTINGS[:-2], "3", None)
     run = ("multi-bg", "multi", "ball", "red", 0.0, "", *settings)
-    items, zooms, crops, table, status, blob, *fields, robot_table = client.predict(
+    items, zooms, crops, table, status, blob, *fields, robot_table, _ = client.predict(
         *run, api_name="/auto_segment"
     )
     # Robot #1 is selected, its fields hold the view's labels (no crop of "ball" yet).
@@ -598,9 +598,9 @@ def test_auto_crop_several_robots_assigned_one_by_one(
         if f != 0:
             continue
         kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
-        t, i, h, line = client.predict(number, "ball", "red", 0.0, api_name="/auto_pick")
+        t, i, h, line, _ = client.predict(number, "ball", "red", 0.0, api_name="/auto_pick")
         assert (t, i, h) == ("ball", "red", 0.0), line
-        crops, table, line = client.predict(number, kind, who, heading, api_name="/auto_assign")
+        crops, table, line, _ = client.predict(number, kind, who, heading, api_name="/auto_assign")
         assert f"Robot #{number}" in line
     assert len(_gallery(crops)) == 3
     assert (
@@ -614,18 +614,18 @@ def test_auto_crop_several_robots_assigned_one_by_one(
         if f != 1:
             continue
         kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
-        t, i, h, line = client.predict(number, kind, who, 0.0, api_name="/auto_pick")
+        t, i, h, line, _ = client.predict(number, kind, who, 0.0, api_name="/auto_pick")
         assert (t, i) == (kind, who)
         assert "suggested by registration" in line, line
         assert heading_difference(h, heading) < 3.0, (number, h, heading)
         client.predict(number, t, i, h, api_name="/auto_assign")
     # Unassigned robots are not saved; assigning again restores the robot.
-    crops, table, line = client.predict(6, "", "", 0.0, api_name="/auto_unassign")
+    crops, table, line, _ = client.predict(6, "", "", 0.0, api_name="/auto_unassign")
     assert "#6 will not be saved" in line
     assert len(_gallery(crops)) == 5
     assert _rows(table)[5][4:] == ["", "", ""]
     f, j = truth_of[6]
-    t, i, h, _ = client.predict(
+    t, i, h, *_ = client.predict(
         6, MULTI_ROBOTS[f][j][0], MULTI_ROBOTS[f][j][1], 0.0, api_name="/auto_pick"
     )
     client.predict(6, t, i, h, api_name="/auto_assign")
@@ -660,6 +660,126 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     for f, frame in enumerate(rendered):
         mask = np.asarray(cv2.imread(str(project / "masks" / "multi" / f"multi_{f:03d}.png"), 0))
         assert iou(mask > 0, frame.silhouette) > 0.9
+
+
+def _click_frame(client: Any, picture: Any, point: tuple[float, float], number: int) -> Any:
+    """A click on the robot-picking frame picture at frame point ``point`` (px, corner
+    frame), as the browser sends it: gradio's ``index`` in the sent picture's pixels, which
+    may be larger or smaller than the frame. Returns ``/auto_click``'s outputs."""
+    sent = _image_file(picture)
+    frame_h, frame_w = 240, 320  # multi_recording's frames
+    index = [int(point[0] * sent.shape[1] / frame_w), int(point[1] * sent.shape[0] / frame_h)]
+    fn_index = next(i for i, e in client.endpoints.items() if e.api_name == "/auto_click")
+    call = client.endpoints[fn_index].make_end_to_end_fn(client.new_helper(fn_index))
+    return call(number, "ball", "red", 0.0, event_data={"index": index, "value": None})
+
+
+def _image_file(value: Any) -> np.ndarray:
+    return cv2.imread(str(value["path"] if isinstance(value, dict) else value))
+
+
+def _check_against_scene(
+    library: CropLibrary, rendered: list[Any], exact: set[int]
+) -> set[tuple[int, int]]:
+    """Every library crop of the multi-robot frames matched to its scene robot by its box:
+    type, identity, heading (exactly for frames ``exact``, else within 3 deg), the box
+    within 2 px of the silhouette's. Returns the (frame, robot) pairs found."""
+    found = set()
+    for record in [*library.select("ball"), *library.select("quad")]:
+        f = int(Path(record.source_frame).stem[-1])
+        x, y, w, h = record.source_box
+        j = _which([int(x), int(y), int(w), int(h)], f)
+        kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
+        assert (record.robot_type, record.identity) == (kind, who), (f, j)
+        tolerance = 1e-6 if f in exact else 3.0
+        assert heading_difference(record.source_heading_deg, heading) < tolerance, (f, j)
+        box = mask_to_box(rendered[f].silhouettes[j])
+        assert box is not None
+        tx, ty, tw, th = box
+        assert max(abs(x - tx), abs(y - ty), abs(x + w - tx - tw), abs(y + h - ty - th)) <= 2
+        found.add((f, j))
+    return found
+
+
+def test_auto_crop_click_on_the_frame_and_assign_all(tmp_path: Path) -> None:
+    """Robots picked by a click on the frame picture (on the robot, and beside it: the
+    nearest robot), frame 0 assigned one by one and saved; on frame 1 the quad is assigned,
+    then Assign all gives both balls ball/red with headings by registration, then the blue
+    one is corrected. Labels checked against the rendered scene."""
+    empty, paths, rendered = multi_recording(tmp_path / "multi")
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        client = Client(url, verbose=False, download_files=str(tmp_path / "downloads"))
+        _upload(client, "bg", empty)
+        _upload(client, "multi", paths)
+        run = ("bg", "multi", "ball", "red", 0.0, "", *SETTINGS[:-2], "3", None)
+        out = client.predict(*run, api_name="/auto_segment")
+        status, robot_table, picture = out[4], out[9], out[10]  # (the panel is no output)
+        assert "6 robots in 2 frames" in status, status
+        assert "Smallest robot 150 px (as set)" in status
+        sent = _image_file(picture)
+        assert sent.shape == (480, 640, 3)  # the 320x240 frame enlarged x2 for picking
+        number_of = {
+            (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5]))): int(r[0])
+            for r in _rows(robot_table)
+        }  # (frame, robot in MULTI_ROBOTS) -> its number
+
+        # Frame 0: a click on each robot's centre picks it; type its labels, Assign.
+        current = 1
+        for j, (kind, who, _, heading, centre) in enumerate(MULTI_ROBOTS[0]):
+            number, t, i, h, line, picture = _click_frame(client, picture, centre, current)
+            assert number == number_of[(0, j)], line
+            assert line.startswith(f"Robot #{number} (multi_000.png, ok)"), line
+            current = number
+            _, _, line, picture = client.predict(
+                number, kind, who, heading, api_name="/auto_assign"
+            )
+            assert f"{kind}/{who} at {heading:g}°" in line, line
+        # Beside the quad's arm, off its mask: still the quad, with the distance said.
+        cx, cy = MULTI_ROBOTS[0][2][4]
+        number, *_, line, _ = _click_frame(client, picture, (cx + 60.0, cy - 60.0), current)
+        assert number == number_of[(0, 2)]
+        assert "the robot nearest the click" in line, line
+        assert "Saved 3 crops" in client.predict(*run, api_name="/auto_save")
+
+        # Frame 1: the quad by a click (its heading by registration), then Assign all.
+        number, t, i, h, line, picture = _click_frame(
+            client, picture, MULTI_ROBOTS[1][2][4], number_of[(1, 0)]
+        )
+        assert number == number_of[(1, 2)]
+        assert "multi_001.png" in line  # the frame of the robot passed: frame 1
+        assert "suggested by registration" not in line  # "ball" crops: the form's type
+        t, i, h, line, _ = client.predict(number, "quad", "A", 0.0, api_name="/auto_pick")
+        assert "suggested by registration" in line, line
+        client.predict(number, t, i, h, api_name="/auto_assign")
+        crops, _, line, picture = client.predict(
+            number, "ball", "red", "the picked robot's frame", 0.0, api_name="/auto_assign_all"
+        )
+        assert len(_gallery(crops)) == 3 + 3  # frame 0's (still assigned) and frame 1's
+        assert line.startswith("Assigned 2 robots of multi_001.png as ball/red"), line
+        assert "(headings by registration)" in line, line
+        assert "6 of 6 robots assigned" in line, line  # frame 0 stays assigned
+        again = client.predict(
+            number, "ball", "red", "the picked robot's frame", 0.0, api_name="/auto_assign_all"
+        )[2]
+        assert again.startswith("No robot of multi_001.png left to assign"), again
+        blue = number_of[(1, 1)]
+        t, i, h, line, _ = client.predict(blue, "ball", "red", 0.0, api_name="/auto_pick")
+        assert (t, i) == ("ball", "red")
+        assert "assigned" in line
+        client.predict(blue, "ball", "blue", h, api_name="/auto_assign")
+        saved = client.predict(*run, api_name="/auto_save")
+        assert "Saved 3 crops; 3 not saved again" in saved, saved
+        # Assign all over every frame: nothing left; with no robot picked it still works.
+        line = client.predict(None, "ball", "red", "every frame", 0.0, api_name="/auto_assign_all")[
+            2
+        ]
+        assert line.startswith("No robot of every frame left to assign"), line
+
+    library = CropLibrary.open(project / "library")
+    assert len(library.records) == 6
+    found = _check_against_scene(library, rendered, exact={0})
+    assert found == {(f, j) for f in range(2) for j in range(3)}
 
 
 # -- library and alignment at scale ------------------------------------------------------------

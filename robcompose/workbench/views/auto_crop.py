@@ -73,17 +73,21 @@ def params_from(
     size_px: float | None = None,
 ) -> AutoCropParams:
     """The slider values, the robots-per-frame choice (:func:`robots_field`) and the robot
-    size (px; None or 0: unknown) as :class:`AutoCropParams` (invalid: InputError)."""
+    size (px; None or 0: unknown) as :class:`AutoCropParams` (invalid: InputError). A
+    smallest robot of 0 px is automatic (``min_area_px`` None: 2 % of the robot size
+    squared when the size is given, else the cropper's default); any other value is used
+    as given, with or without a size."""
     size = None if size_px is None or float(size_px) == 0 else float(size_px)
     if size is not None and not size >= 3:
         raise InputError(f"must be at least 3 px (or empty), got {size:g}", where="robot size")
+    smallest = None if min_area_px is None or int(min_area_px) == 0 else int(min_area_px)
     try:
         return AutoCropParams(
             noise_k=float(noise_k),
             morph_radius_px=int(morph_radius_px),
             shadow_min_ratio=float(shadow_min_ratio),
             shadow_max_chroma=float(shadow_max_chroma),
-            min_area_px=int(min_area_px),
+            min_area_px=smallest,
             robots=robots_field(robots),
             robot_size_px=size,
         )
@@ -171,9 +175,20 @@ def initial(run: CropRun, multi: bool) -> dict[int, Assignment]:
     return out
 
 
-def _label(image: Image, text: str, box: tuple[int, int, int, int], scale: float) -> None:
-    """Draw ``text`` (yellow on a black outline) just above ``box`` of ``image``, in place,
-    kept inside the image."""
+UNASSIGNED_BGR = (0, 255, 255)  # yellow numbers: robots not assigned (not saved)
+ASSIGNED_BGR = (80, 255, 80)  # green numbers: assigned robots
+PICKED_BGR = (255, 255, 0)  # cyan outline: the picked robot
+
+
+def _label(
+    image: Image,
+    text: str,
+    box: tuple[int, int, int, int],
+    scale: float,
+    colour: tuple[int, int, int] = UNASSIGNED_BGR,
+) -> None:
+    """Draw ``text`` (``colour`` on a black outline) just above ``box`` of ``image``, in
+    place, kept inside the image."""
     font = cv2.FONT_HERSHEY_SIMPLEX
     thick = max(1, round(2 * scale))
     (tw, th), base = cv2.getTextSize(text, font, scale, thick)
@@ -181,11 +196,55 @@ def _label(image: Image, text: str, box: tuple[int, int, int, int], scale: float
     tx = int(min(max(0, x), image.shape[1] - tw))
     ty = int(y - 3 if y - 3 - th >= 0 else min(image.shape[0] - base, y + h + th + 3))
     cv2.putText(image, text, (tx, ty), font, scale, (0, 0, 0), thick + 2, cv2.LINE_AA)
-    cv2.putText(image, text, (tx, ty), font, scale, (0, 255, 255), thick, cv2.LINE_AA)
+    cv2.putText(image, text, (tx, ty), font, scale, colour, thick, cv2.LINE_AA)
 
 
 NUMBERED_WIDTH = 640
 """Frames narrower than this (px) are shown enlarged when their robots are numbered."""
+
+
+def numbered_size(frame_shape: tuple[int, ...]) -> tuple[int, int]:
+    """Size ``(w, h)`` px of a numbered frame picture for a frame of ``(H, W, ...)``: the
+    frame shrunk to at most 800 px wide (:func:`fit_width`), then enlarged by a whole factor
+    (nearest) to at least :data:`NUMBERED_WIDTH` so its numbers stay legible."""
+    h, w = frame_shape[:2]
+    sw, sh = (w, h) if w <= 800 else (800, max(1, round(h * 800 / w)))
+    up = max(1, -(-NUMBERED_WIDTH // sw))
+    return sw * up, sh * up
+
+
+def numbered_frame(
+    run: CropRun,
+    name: str,
+    assigned: dict[int, Assignment] | None = None,
+    picked: int | None = None,
+) -> Image:
+    """Frame ``name`` of ``run`` (BGR, :func:`numbered_size`) with its robots' masks tinted
+    and each numbered robot's number drawn beside it (green: in ``assigned``, yellow: not);
+    robot ``picked``'s box outlined."""
+    numbers = {k: n for n, k in enumerate(numbered(run), 1)}
+    ks = [k for k, r in enumerate(run.results) if r.name == name]
+    frame = read_image(run.results[ks[0]].source)
+    mask = np.zeros(frame.shape[:2], bool)
+    for k in ks:
+        mask |= run.results[k].mask
+    shown = fit_width(tint_mask(frame, mask))
+    size = numbered_size(frame.shape)
+    if size != (shown.shape[1], shown.shape[0]):
+        shown = np.asarray(cv2.resize(shown, size, interpolation=cv2.INTER_NEAREST))
+    fx, fy = size[0] / frame.shape[1], size[1] / frame.shape[0]
+    scale = max(0.5, size[0] / 400)  # digits ~6 % of the width: legible in a tile
+    for k in (k for k in ks if k in numbers):
+        box = run.results[k].segmentation.box
+        assert box is not None  # numbered robots have one
+        x, y, w, h = round(box[0] * fx), round(box[1] * fy), round(box[2] * fx), round(box[3] * fy)
+        if numbers[k] == picked:
+            pad = max(2, round(2 * fx))
+            cv2.rectangle(shown, (x - pad, y - pad), (x + w + pad, y + h + pad), (0, 0, 0), 4)
+            cv2.rectangle(shown, (x - pad, y - pad), (x + w + pad, y + h + pad), PICKED_BGR, 2)
+        colour = ASSIGNED_BGR if assigned and numbers[k] in assigned else UNASSIGNED_BGR
+        _label(shown, str(numbers[k]), (x, y, w, h), scale, colour)
+    return np.ascontiguousarray(shown)
 
 
 def gallery(
@@ -203,28 +262,17 @@ def gallery(
         rows.append([result.name, status, ui_words(result.message, UI_WORDS)])
     for name, ks in by_frame.items():
         first = run.results[ks[0]]
-        frame = read_image(first.source)
-        mask = np.zeros(frame.shape[:2], bool)
-        for k in ks:
-            mask |= run.results[k].mask
-        shown = fit_width(tint_mask(frame, mask))
         mine = [k for k in ks if k in numbers]
         if multi and mine:
-            # Small frames enlarged by a whole factor (nearest) so the numbers stay legible.
-            up = max(1, -(-NUMBERED_WIDTH // shown.shape[1]))
-            if up > 1:
-                size = (shown.shape[1] * up, shown.shape[0] * up)
-                shown = np.asarray(cv2.resize(shown, size, interpolation=cv2.INTER_NEAREST))
-            f = shown.shape[1] / frame.shape[1]
-            scale = max(0.5, shown.shape[1] / 400)  # digits ~6 % of the width: legible in a tile
-            for k in mine:
-                box = run.results[k].segmentation.box
-                assert box is not None  # numbered robots have one
-                x, y, w, h = (round(v * f) for v in box)
-                _label(shown, str(numbers[k]), (x, y, w, h), scale)
+            shown = numbered_frame(run, name)
             listed = ", ".join(f"#{numbers[k]}" for k in mine)
             caption = f"{name}: {len(mine)} robot{'s' if len(mine) != 1 else ''} ({listed})"
         else:
+            frame = read_image(first.source)
+            mask = np.zeros(frame.shape[:2], bool)
+            for k in ks:
+                mask |= run.results[k].mask
+            shown = fit_width(tint_mask(frame, mask))
             caption = f"{name}: {first.status.replace('_', ' ')}"
         items.append((to_rgb(shown), caption))
     return items, rows
@@ -386,29 +434,68 @@ def pick(
         return a.robot_type, a.identity, a.heading_deg, f"{where}: assigned."
     kind = (robot_type or "").strip() or run.robot_type
     who = (identity or "").strip() or run.identity
-    fallback = r.heading_deg if r.heading_deg is not None else heading_deg
-    heading = float(fallback) if fallback is not None else 0.0
-    unaligned = r.segmentation.crop_bgra()
-    if unaligned is None:
+    if r.segmentation.crop_bgra() is None:
+        heading = _fallback(run, k, heading_deg)
         return kind, who, heading, f"{where}: touches the frame edge, its crop would be cut."
+    heading, _, note = suggested_heading(project, run, k, kind, who, heading_deg)
+    return kind, who, heading, f"{where}: {note}. Not saved until Assign and Save."
+
+
+def _fallback(run: CropRun, k: int, heading_deg: float | None) -> float:
+    """The heading of result ``k`` without a suggestion: the run's (the form's, or tracked),
+    else ``heading_deg``, else 0."""
+    fallback = run.results[k].heading_deg
+    fallback = fallback if fallback is not None else heading_deg
+    return float(fallback) if fallback is not None else 0.0
+
+
+def suggested_heading(
+    project: Project, run: CropRun, k: int, kind: str, who: str, heading_deg: float | None
+) -> tuple[float, bool, str]:
+    """Heading (degrees in the frame, to 0.1) of result ``k`` by registration against the
+    library's aligned crops of ``kind`` (``who``'s when it has any), else :func:`_fallback`;
+    whether registration gave it, and a note saying which."""
+    unaligned = run.results[k].segmentation.crop_bgra()
+    assert unaligned is not None  # callers refuse robots cut by the frame edge first
     s = suggest_from_reference(project.library(), unaligned, kind, who)
     if s.heading_deg is not None:
         return (
-            kind,
-            who,
             round(s.heading_deg, 1),
+            True,
             (
-                f"{where}: heading {s.heading_deg:.1f}° suggested by registration against "
-                f"{len(s.references)} aligned crops of {kind} (confidence {s.confidence:.2f}). "
-                "Not saved until Assign and Save."
+                f"heading {s.heading_deg:.1f}° suggested by registration against "
+                f"{len(s.references)} aligned crops of {kind} (confidence {s.confidence:.2f})"
             ),
         )
-    return (
-        kind,
-        who,
-        heading,
-        (f"{where}: the form's heading; no suggestion ({s.reason}). Not saved until Assign."),
-    )
+    note = f"the form's heading; no suggestion ({s.reason})"
+    return _fallback(run, k, heading_deg), False, note
+
+
+def robot_at(run: CropRun, number: int | None, index: Any) -> tuple[int, float]:
+    """The numbered robot nearest to a click on :func:`numbered_frame` of robot ``number``'s
+    frame: ``index`` is gradio's, in the sent picture's pixels (the browser's own scaling
+    undone by its frontend), mapped back by :func:`numbered_size`. Returns the robot's
+    number and the click's distance from its mask in frame pixels (0: on the robot)."""
+    if index is None or len(index) != 2:
+        raise InputError("click inside the frame picture", where="robot")
+    name = run.results[_robot(run, number)].name
+    shape = run.results[_robot(run, number)].mask.shape
+    sw, sh = numbered_size(shape)
+    # Pixel centres of the click and of the mask pixels, in frame px.
+    x = (float(index[0]) + 0.5) * shape[1] / sw
+    y = (float(index[1]) + 0.5) * shape[0] / sh
+    best: tuple[float, int] | None = None
+    for n, k in enumerate(numbered(run), 1):
+        r = run.results[k]
+        if r.name != name:
+            continue
+        ys, xs = np.nonzero(r.mask)
+        d = float(np.hypot(xs + 0.5 - x, ys + 0.5 - y).min())
+        if best is None or d < best[0]:
+            best = (d, n)
+    assert best is not None  # robot ``number`` is on this frame
+    distance, hit = best
+    return hit, 0.0 if distance <= 0.75 else distance
 
 
 def _robot(run: CropRun, number: int | float | None) -> int:
@@ -442,13 +529,67 @@ def assign(
     )
 
 
+ASSIGN_SCOPES = ("every frame", "the picked robot's frame")
+
+
+def assign_all(
+    project: Project,
+    run: CropRun,
+    assigned: dict[int, Assignment],
+    number: int | None,
+    robot_type: str,
+    identity: str,
+    scope: str,
+    heading_deg: float | None,
+) -> tuple[dict[int, Assignment], str]:
+    """``assigned`` plus every robot not assigned yet (of every frame, or of robot
+    ``number``'s frame with ``scope`` the second of :data:`ASSIGN_SCOPES`) given ``robot_type`` and
+    ``identity`` and each its own heading, suggested as :func:`pick` does (registration,
+    else the form's heading ``heading_deg``); robots cut by the frame edge are left out.
+    Returns the assignments and a status line."""
+    kind, who = need(robot_type, "robot type"), need(identity, "robot identity")
+    order = numbered(run)
+    if scope == ASSIGN_SCOPES[1]:
+        frame = run.results[_robot(run, number)].name
+        numbers = [n for n, k in enumerate(order, 1) if run.results[k].name == frame]
+        where = frame
+    elif scope in (None, "", ASSIGN_SCOPES[0]):
+        numbers, where = list(range(1, len(order) + 1)), "every frame"
+    else:
+        raise InputError(f"one of {', '.join(ASSIGN_SCOPES)}, got {scope!r}", where="assign all")
+    out, done, cut, fallback = dict(assigned), [], [], 0
+    for n in numbers:
+        k = order[n - 1]
+        if n in out:
+            continue
+        if run.results[k].segmentation.crop_bgra() is None:
+            cut.append(f"#{n}")
+            continue
+        heading, registered, _ = suggested_heading(project, run, k, kind, who, heading_deg)
+        fallback += not registered
+        out[n] = Assignment(kind, who, heading)
+        done.append(f"#{n} {heading:g}°")
+    if not done:
+        line = f"No robot of {where} left to assign."
+    else:
+        line = f"Assigned {len(done)} robots of {where} as {kind}/{who}: {', '.join(done)}"
+        line += (
+            f" ({fallback} without a registration suggestion took the form's heading: check them)."
+            if fallback
+            else " (headings by registration)."
+        )
+    if cut:
+        line += f" Not assigned, cut by the frame edge: {', '.join(cut)}."
+    return out, f"{line} {len(out)} of {len(order)} robots assigned (only those are saved)."
+
+
 SLIDERS = (
     # (AutoCropParams field, label, minimum, maximum, step)
     ("noise_k", "Threshold (noise sigmas)", 1.0, 12.0, 0.5),
     ("morph_radius_px", "Morphology: closing radius (px)", 0, 10, 1),
     ("shadow_min_ratio", "Shadow: darkest brightness ratio", 0.05, 0.95, 0.05),
     ("shadow_max_chroma", "Shadow: largest chroma change", 0.0, 0.5, 0.01),
-    ("min_area_px", "Smallest robot (px)", 10, 5000, 10),
+    ("min_area_px", "Smallest robot (px area; 0 = automatic)", 0, 5000, 10),
 )
 
 
@@ -488,7 +629,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
             gr.Slider(
                 lo,
                 hi,
-                value=defaults.min_area() if name == "min_area_px" else getattr(defaults, name),
+                value=0 if name == "min_area_px" else getattr(defaults, name),
                 step=step,
                 label=label,
                 elem_id=f"auto-{name.replace('_', '-')}",
@@ -528,20 +669,38 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     )
     with gr.Group(visible=False) as robot_panel:
         gr.Markdown(
-            "**Several robots per frame:** pick a robot by its number (or click its close-up), "
-            "set its type, identity and heading, press Assign. Save writes the assigned "
-            "robots only."
+            "**Several robots per frame:** pick a robot by clicking it on the frame (or by "
+            "its number, or its close-up), set its type, identity and heading, press Assign; "
+            "**Assign all** gives every robot not assigned yet the type and identity, each its "
+            "own heading by registration. Save writes the assigned robots only."
         )
         with gr.Row():
-            blob = gr.Dropdown([], value=None, label="Robot #", elem_id="auto-blob")
-            blob_type = gr.Textbox(label="Its type", elem_id="auto-blob-type")
-            blob_identity = gr.Textbox(label="Its identity", elem_id="auto-blob-identity")
-            blob_heading = gr.Number(
-                0, label="Its heading in the frame (°)", elem_id="auto-blob-heading"
-            )
-        with gr.Row():
-            assign_button = gr.Button("Assign", variant="secondary", elem_id="auto-assign")
-            drop_button = gr.Button("Do not save this robot", elem_id="auto-unassign")
+            with gr.Column(scale=3):
+                frame_pick = gr.Image(
+                    label="Click a robot to pick it (green: assigned, yellow: not; box: picked)",
+                    type="numpy",
+                    format="png",
+                    interactive=False,
+                    height=480,
+                    elem_id="auto-pick-frame",
+                )
+            with gr.Column(scale=2):
+                blob = gr.Dropdown([], value=None, label="Robot #", elem_id="auto-blob")
+                blob_type = gr.Textbox(label="Its type", elem_id="auto-blob-type")
+                blob_identity = gr.Textbox(label="Its identity", elem_id="auto-blob-identity")
+                blob_heading = gr.Number(
+                    0, label="Its heading in the frame (°)", elem_id="auto-blob-heading"
+                )
+                with gr.Row():
+                    assign_button = gr.Button("Assign", variant="secondary", elem_id="auto-assign")
+                    drop_button = gr.Button("Do not save this robot", elem_id="auto-unassign")
+                scope = gr.Radio(
+                    list(ASSIGN_SCOPES),
+                    value=ASSIGN_SCOPES[0],
+                    label="Assign all: the robots not assigned yet of",
+                    elem_id="auto-assign-scope",
+                )
+                assign_all_button = gr.Button("Assign all", elem_id="auto-assign-all")
         robot_table = gr.Dataframe(
             headers=["#", "frame", "box (x, y, w, h)", "status", "type", "identity", "heading"],
             value=[],
@@ -560,7 +719,15 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     # (the form values, the CropRun, {robot number: Assignment}) of the last Segment
     shown = gr.State(None)
 
-    @reports(project.root, 12, status=4)
+    def picture(run: CropRun, assigned: dict[int, Assignment], number: int | None) -> Any:
+        """The frame of robot ``number`` (else the first with a robot) for picking; RGB."""
+        order = numbered(run)
+        if not order:
+            return None
+        k = order[int(number) - 1] if number is not None and 1 <= number <= len(order) else order[0]
+        return to_rgb(numbered_frame(run, run.results[k].name, assigned, number))
+
+    @reports(project.root, 13, status=4)
     def on_run(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: Any) -> Any:
         params = params_from(*values)
         multi = params.robots != 1
@@ -571,12 +738,16 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         if multi:
             n = len(numbered(run))
             lines = [
-                f"{n} robots in {summary['frames']} frames, numbered on the frames: pick each "
-                "number, set its type, identity and heading, Assign (only assigned robots are "
-                "saved)."
+                f"{n} robots in {summary['frames']} frames, numbered on the frames: click each "
+                "(or pick its number), set its type, identity and heading, Assign, or Assign "
+                "all (only assigned robots are saved)."
             ]
         else:
             lines = [f"{summary['crops']} of {summary['frames']} frames ok (only those are saved)."]
+        how = "automatic" if params.min_area_px is None else "as set"
+        if params.min_area_px is None and params.robot_size_px is not None:
+            how += f": 2 % of the robot size {params.robot_size_px:g} px squared"
+        lines[0] += f" Smallest robot {params.min_area()} px ({how})."
         text = "\n\n".join(lines + [ui_words(w, UI_WORDS) for w in run.warnings])
         key = (b, f, t, i, h, g, k, *values)
         choices = robot_choices(run)
@@ -594,6 +765,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
             *fields_now,
             robot_rows(run, assigned),
             (key, run, assigned),
+            picture(run, assigned, first) if multi else None,
         )
 
     def current(last: Any) -> tuple[Any, CropRun, dict[int, Assignment]]:
@@ -602,13 +774,22 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         key, run, assigned = last
         return key, run, dict(assigned)
 
-    @reports(project.root, 4, status=3)
+    def picked(
+        run: CropRun, assigned: dict[int, Assignment], number: int, t: str, i: str, h: float,
+        note: str = "",
+    ) -> tuple[Any, ...]:  # fmt: skip
+        """(number, its fields, status line, frame picture) after robot ``number`` is picked."""
+        kind, who, heading, line = pick(project, run, assigned, number, t, i, h)
+        return number, kind, who, heading, line + note, picture(run, assigned, number)
+
+    @reports(project.root, 5, status=3)
     def on_pick(last: Any, number: int | None, t: str, i: str, h: float) -> Any:
         _, run, assigned = current(last)
-        return pick(project, run, assigned, number, t, i, h)
+        _robot(run, number)
+        return picked(run, assigned, int(number), t, i, h)[1:]  # type: ignore[arg-type]
 
     # Gradio passes the select event only to a parameter annotated gr.SelectData.
-    @reports(project.root, 5, status=4)
+    @reports(project.root, 6, status=4)
     def on_tile(last: Any, t: str, i: str, h: float, evt: gr.SelectData) -> Any:
         _, run, assigned = current(last)
         index = evt.index if isinstance(evt.index, int) else evt.index[0]
@@ -616,21 +797,58 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         number = tiles[index] if 0 <= index < len(tiles) else None
         if number is None:
             raise InputError("this close-up is a frame's blobs, not a robot", where="robot")
-        return (number, *pick(project, run, assigned, number, t, i, h))
+        return picked(run, assigned, number, t, i, h)
+
+    @reports(project.root, 6, status=4)
+    def on_frame_tile(last: Any, t: str, i: str, h: float, evt: gr.SelectData) -> Any:
+        """A click on a frame of the gallery: its first robot not assigned yet (else its
+        first) is picked, and the frame shown for clicking."""
+        _, run, assigned = current(last)
+        index = evt.index if isinstance(evt.index, int) else evt.index[0]
+        names = list(dict.fromkeys(r.name for r in run.results))
+        name = names[index] if 0 <= index < len(names) else None
+        mine = [n for n, k in enumerate(numbered(run), 1) if run.results[k].name == name]
+        if not mine:
+            raise InputError(f"no numbered robot on {name}", where="robot")
+        number = next((n for n in mine if n not in assigned), mine[0])
+        return picked(run, assigned, number, t, i, h)
+
+    @reports(project.root, 6, status=4)
+    def on_frame_click(
+        last: Any, number: int | None, t: str, i: str, h: float, evt: gr.SelectData
+    ) -> Any:
+        _, run, assigned = current(last)
+        hit, distance = robot_at(run, number, evt.index)
+        note = f" (the robot nearest the click, {distance:.0f} px away)" if distance else ""
+        return picked(run, assigned, hit, t, i, h, note)
+
+    def changed(
+        key: Any, run: CropRun, assigned: dict[int, Assignment], number: Any, line: str
+    ) -> tuple[Any, ...]:
+        """(crops to save, robot table, status line, state, frame picture) after a change."""
+        shown_number = int(number) if number is not None else None
+        return (
+            crops_to_save(run, assigned, True),
+            robot_rows(run, assigned),
+            line,
+            (key, run, assigned),
+            picture(run, assigned, shown_number),
+        )
 
     def changed_assignments(fn: Any) -> Any:
-        @reports(project.root, 4, status=2)
+        @reports(project.root, 5, status=2)
         def handler(last: Any, number: int | None, t: str, i: str, h: float) -> Any:
             key, run, assigned = current(last)
             assigned, message = fn(run, assigned, number, t, i, h)
-            return (
-                crops_to_save(run, assigned, True),
-                robot_rows(run, assigned),
-                message,
-                (key, run, assigned),
-            )
+            return changed(key, run, assigned, number, message)
 
         return handler
+
+    @reports(project.root, 5, status=2)
+    def on_assign_all(last: Any, number: int | None, t: str, i: str, where: str, h: float) -> Any:
+        key, run, assigned = current(last)
+        assigned, message = assign_all(project, run, assigned, number, t, i, where, h)
+        return changed(key, run, assigned, number, message)
 
     def unassign(
         run: CropRun, assigned: dict[int, Assignment], number: int | None, *_: Any
@@ -663,23 +881,34 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     ]  # fmt: skip
     run_outputs = [
         frames_out, zoom_out, crops_out, table, status, robot_panel, blob,
-        blob_type, blob_identity, blob_heading, robot_table, shown,
+        blob_type, blob_identity, blob_heading, robot_table, shown, frame_pick,
     ]  # fmt: skip
     run_button.click(on_run, run_inputs, run_outputs, api_name="auto_segment")
     for slider in sliders:
         slider.release(on_run, run_inputs, run_outputs)
     fields = [blob_type, blob_identity, blob_heading]
+    view_fields = [robot_type, identity, heading]
+    picked_outputs = [blob, *fields, status, frame_pick]
     blob.input(
-        on_pick, [shown, blob, robot_type, identity, heading], [*fields, status],
-        api_name="auto_pick",
-    )  # fmt: skip
-    zoom_out.select(on_tile, [shown, robot_type, identity, heading], [blob, *fields, status])
+        on_pick, [shown, blob, *view_fields], [*fields, status, frame_pick], api_name="auto_pick"
+    )
+    zoom_out.select(on_tile, [shown, *view_fields], picked_outputs)
+    frames_out.select(on_frame_tile, [shown, *view_fields], picked_outputs)
+    frame_pick.select(
+        on_frame_click, [shown, blob, *view_fields], picked_outputs, api_name="auto_click"
+    )
     edit_inputs = [shown, blob, *fields]
-    edit_outputs = [crops_out, robot_table, status, shown]
+    edit_outputs = [crops_out, robot_table, status, shown, frame_pick]
     assign_button.click(
         changed_assignments(assign), edit_inputs, edit_outputs, api_name="auto_assign"
     )
     drop_button.click(
         changed_assignments(unassign), edit_inputs, edit_outputs, api_name="auto_unassign"
+    )
+    assign_all_button.click(
+        on_assign_all,
+        [shown, blob, blob_type, blob_identity, scope, heading],
+        edit_outputs,
+        api_name="auto_assign_all",
     )
     hub.saved(save_button.click(on_save, [shown, *run_inputs], [status], api_name="auto_save"))
