@@ -666,6 +666,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         object_fit="contain",
         allow_preview=False,
         elem_id="auto-crops",
+        elem_classes=["wb-tiles"],
     )
     with gr.Group(visible=False) as robot_panel:
         gr.Markdown(

@@ -51,7 +51,7 @@ from robcompose.errors import InputError, RobcomposeError
 from robcompose.images import Image, encode_image, read_image, write_bytes_atomic
 from robcompose.workbench.display import to_rgb
 from robcompose.workbench.project import Project, clean_upload_name, safe_name
-from robcompose.workbench.views.common import need, problem, reports
+from robcompose.workbench.views.common import clear_problems, need, problem, reports
 from robcompose.workbench.views.frames import FramesPanel
 
 CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
@@ -650,43 +650,81 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     where = [set_choice, frame_choice]
     marks_out = [table, image, zoom, focus]
     lines = [points_line, report, status]
-    set_choice.change(on_set, where, [frame_choice, info])
+    every_line = [info, *lines]
+
+    def then_clear(event: Any, own: list[Any]) -> None:
+        """After ``event``, the problem shown in a line it did not write is cleared."""
+        others = [line for line in every_line if all(line is not o for o in own)]
+        event.then(clear_problems, others, others, show_progress="hidden")
+
+    then_clear(set_choice.change(on_set, where, [frame_choice, info]), [info])
     frame_panel.after_import(on_set, where, [frame_choice, info])  # the set may gain frames
     # The folder may have changed since the page was built: refresh the frame list and
     # the picture on every page load (the set choices follow the frames panel's refresh).
     demo.load(on_set, where, [frame_choice, info]).then(
         on_frame, [*where, table, focus], [image, zoom, info]
     )
-    frame_choice.change(
-        on_frame, [*where, table, focus], [image, zoom, info], api_name="calibrate_show"
+    then_clear(
+        frame_choice.change(
+            on_frame, [*where, table, focus], [image, zoom, info], api_name="calibrate_show"
+        ),
+        [info],
     )
-    upload.upload(
-        on_upload,
-        [upload],
-        [*panel_dropdowns, set_choice, frame_choice, upload, info],
-        api_name="calibrate_upload",
+    then_clear(
+        upload.upload(
+            on_upload,
+            [upload],
+            [*panel_dropdowns, set_choice, frame_choice, upload, info],
+            api_name="calibrate_upload",
+        ),
+        [info],
     )
-    image.select(on_click, [*where, table], [*marks_out, *lines], api_name="calibrate_click")
-    zoom.select(
-        on_zoom_click,
-        [*where, table, focus],
-        [*marks_out, *lines],
-        api_name="calibrate_zoom_click",
+    then_clear(
+        image.select(on_click, [*where, table], [*marks_out, *lines], api_name="calibrate_click"),
+        lines,
     )
-    focus.input(on_focus, [*where, table, focus], [zoom, points_line], api_name="calibrate_zoom")
-    table.input(on_edit, [*where, table, focus], [image, zoom, *lines], api_name="calibrate_edit")
-    undo.click(on_undo, [*where, table, focus], [*marks_out, *lines], api_name="calibrate_undo")
-    clear.click(on_clear, where, [*marks_out, *lines], api_name="calibrate_clear")
-    load.click(on_load, where, [*marks_out, *lines], api_name="calibrate_load")
-    fit_button.click(
-        on_fit,
-        [*where, table, height, grid],
-        [report, check, block, points_line, status],
-        api_name="calibrate_fit",
+    then_clear(
+        zoom.select(
+            on_zoom_click,
+            [*where, table, focus],
+            [*marks_out, *lines],
+            api_name="calibrate_zoom_click",
+        ),
+        lines,
     )
-    save_button.click(
-        on_save,
-        [*where, table, height, overwrite],
-        [status, block, points_line],
-        api_name="calibrate_save",
+    then_clear(
+        focus.input(
+            on_focus, [*where, table, focus], [zoom, points_line], api_name="calibrate_zoom"
+        ),
+        [points_line],
+    )
+    then_clear(
+        table.input(
+            on_edit, [*where, table, focus], [image, zoom, *lines], api_name="calibrate_edit"
+        ),
+        lines,
+    )
+    for button, fn, inputs, name in (
+        (undo, on_undo, [*where, table, focus], "calibrate_undo"),
+        (clear, on_clear, where, "calibrate_clear"),
+        (load, on_load, where, "calibrate_load"),
+    ):
+        then_clear(button.click(fn, inputs, [*marks_out, *lines], api_name=name), lines)
+    then_clear(
+        fit_button.click(
+            on_fit,
+            [*where, table, height, grid],
+            [report, check, block, points_line, status],
+            api_name="calibrate_fit",
+        ),
+        lines,
+    )
+    then_clear(
+        save_button.click(
+            on_save,
+            [*where, table, height, overwrite],
+            [status, block, points_line],
+            api_name="calibrate_save",
+        ),
+        [status, points_line],
     )

@@ -55,6 +55,14 @@ def reports(root: Path, outputs: int, status: int = -1) -> Callable[[F], F]:
     return decorate
 
 
+def clear_problems(*lines: str | None) -> Any:
+    """Outputs for the status lines of a view that an action did not write: a line showing
+    a problem is emptied (an error shows until the next action), any other is left as it
+    is (``gr.skip()``). Chain it after the action: ``event.then(clear_problems, L, L)``."""
+    out = ["" if (line or "").startswith(PROBLEM) else gr.skip() for line in lines]
+    return out[0] if len(out) == 1 else tuple(out)
+
+
 def ui_words(text: str, words: tuple[tuple[str, str], ...]) -> str:
     """``text`` (a library message) with each command-line phrase of ``words`` replaced by
     the view's own control for it: ``(("use --overwrite", "tick 'Replace ...'"), ...)``,

@@ -94,6 +94,7 @@ def build(
         object_fit="contain",
         allow_preview=False,
         elem_id="library-gallery",
+        elem_classes=["wb-tiles"],
     )
     selected = gr.Dropdown(
         [],
