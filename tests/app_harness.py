@@ -21,6 +21,9 @@ import cv2
 import numpy as np
 from scenes import RobotSpec, Scene, SceneFrame
 
+from robcompose.crops.library import CropLibrary
+from robcompose.geometry import heading_difference, mask_to_box
+
 SIZE = (160, 120)  # frame width, height: small, so the app and the browser stay quick
 
 
@@ -154,3 +157,41 @@ def multi_recording(folder: Path) -> tuple[list[Path], list[Path], list[SceneFra
         write_frames(folder / "frames", [r.image for r in rendered], "multi"),
         rendered,
     )
+
+
+def which_multi_robot(box: list[int], frame: int) -> int:
+    """Index in ``MULTI_ROBOTS[frame]`` of the robot whose true centre lies in ``box``
+    (``x, y, w, h`` px)."""
+    x, y, w, h = box
+    inside = [
+        j
+        for j, (*_, (cx, cy)) in enumerate(MULTI_ROBOTS[frame])
+        if x <= cx < x + w and y <= cy < y + h
+    ]
+    assert len(inside) == 1, (box, frame)
+    return inside[0]
+
+
+def multi_labels_match(
+    library: CropLibrary, rendered: list[SceneFrame], exact: set[int]
+) -> set[tuple[int, int]]:
+    """Every library crop of the ``MULTI_ROBOTS`` frames matched to its scene robot by its
+    box: type and identity, heading (exactly for the frames in ``exact``, typed; else within
+    3 deg), the box within 2 px of the rendered silhouette's. Returns the (frame, robot)
+    pairs found."""
+    found = set()
+    for record in [*library.select("ball"), *library.select("quad")]:
+        f = int(Path(record.source_frame).stem[-1])
+        x, y, w, h = record.source_box
+        j = which_multi_robot([int(x), int(y), int(w), int(h)], f)
+        kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
+        assert (record.robot_type, record.identity) == (kind, who), (f, j)
+        tolerance = 1e-6 if f in exact else 3.0
+        error = heading_difference(record.source_heading_deg, heading)
+        assert error < tolerance, (f, j, record.source_heading_deg, heading)
+        box = mask_to_box(rendered[f].silhouettes[j])
+        assert box is not None
+        tx, ty, tw, th = box
+        assert max(abs(x - tx), abs(y - ty), abs(x + w - tx - tw), abs(y + h - ty - th)) <= 2
+        found.add((f, j))
+    return found

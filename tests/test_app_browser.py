@@ -32,7 +32,14 @@ import yaml
 pytest.importorskip("gradio")
 sync_api = pytest.importorskip("playwright.sync_api")
 
-from app_harness import MULTI_ROBOTS, multi_recording, recording, scene, served_app  # noqa: E402
+from app_harness import (  # noqa: E402
+    MULTI_ROBOTS,
+    multi_labels_match,
+    multi_recording,
+    recording,
+    scene,
+    served_app,
+)
 from calib_board import H_TRUE, draw_board, map_h  # noqa: E402
 from scenes import RobotSpec, Scene  # noqa: E402
 
@@ -258,10 +265,25 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
     (project / "calibration" / "floor.yaml").write_text(
         yaml.safe_dump({"marked_points": pairs}, default_flow_style=None)
     )
+    fake = tmp_path / "fake.png"
+    fake.write_bytes(b"<html>not an image</html>")
     with served_app(project) as url:
         page.goto(url)
         page.get_by_role("tab", name="Calibrate camera").click()
         _wait_text(page, "#calibrate-info", "2000x1500 px (sent at 80%")
+        # A rejected upload: one line under the background choice, no pop-up, no internal
+        # path; the picture stays. Load saved points (the next action) clears it.
+        page.locator("#calibrate-upload input[type=file]").set_input_files([str(fake)])
+        line = _wait_text(page, "#calibrate-info", "cannot decode")
+        assert line.startswith("Problem: fake.png: cannot decode"), line
+        assert ".cache" not in line
+        _no_error_badges(page)
+        _timed(page, "load saved points", "#calibrate-load", "#calibrate-points", "Loaded 5")
+        page.wait_for_function(
+            "!document.querySelector('#calibrate-info').innerText.includes('Problem')"
+        )
+        page.locator("#calibrate-clear").click()
+        _wait_text(page, "#calibrate-points", "All points removed")
         page.wait_for_function(
             "document.querySelector('#calibrate-image img')?.complete"
             " && document.querySelector('#calibrate-image img').naturalWidth === 1600"
@@ -303,14 +325,16 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
         page.wait_for_function(
             "/\\n30\\n20\\n/.test(document.querySelector('#calibrate-table').innerText)"
         )
-        page.locator("#calibrate-fit").click()
-        toast = page.locator(".toast-body").first
-        toast.wait_for()
-        assert "points: need at least 4 points, got 1" in toast.inner_text()
-        page.locator(".toast-close").first.click()
-        page.wait_for_function("document.querySelector('.toast-body') === null")
+        # Fit with one point: the error in Fit's status line, shown once, no pop-up.
+        _timed(page, "fit with one point", "#calibrate-fit", "#calibrate-errors", "Problem")
+        line = page.locator("#calibrate-errors").inner_text()
+        assert line == "Problem: points: need at least 4 points, got 1: click more floor marks"
+        assert page.get_by_text("need at least 4 points").count() == 1
+        _no_error_badges(page)
 
+        # The next action (Load saved points) clears it.
         page.locator("#calibrate-load").click()
+        page.wait_for_function("document.querySelector('#calibrate-errors').innerText === ''")
         page.wait_for_function(
             "(pattern) => new RegExp(pattern).test("
             "document.querySelector('#calibrate-table').innerText)",
@@ -489,7 +513,7 @@ def test_several_robots_per_frame_in_a_browser(page: Any, tmp_path: Path) -> Non
         wanted = {1: MULTI_ROBOTS[0][0], 2: MULTI_ROBOTS[0][2], 3: MULTI_ROBOTS[0][1]}
         start = time.perf_counter()
         page.locator("#auto-zoom .thumbnail-item").nth(1).click()
-        _wait_text(page, "#auto-status", "Robot #2 (multi_000.png, ok)")
+        _wait_text(page, "#auto-robot-status", "Robot #2 (multi_000.png, ok)")
         print(f"[browser] click a close-up to pick robot 2: {time.perf_counter() - start:.2f} s")
         assert (
             page.locator("#auto-blob-type input, #auto-blob-type textarea").first.input_value()
@@ -499,22 +523,21 @@ def test_several_robots_per_frame_in_a_browser(page: Any, tmp_path: Path) -> Non
             if number != 2:
                 start = time.perf_counter()
                 _pick(page, "auto-blob", f"#{number} multi_000.png")
-                _wait_text(page, "#auto-status", f"Robot #{number} (multi_000.png, ok)")
+                _wait_text(page, "#auto-robot-status", f"Robot #{number} (multi_000.png, ok)")
                 print(f"[browser] pick robot {number}: {time.perf_counter() - start:.2f} s")
             kind, who, _, heading, _ = wanted[number]
             _fill(page, "auto-blob-type", kind)
             _fill(page, "auto-blob-identity", who)
             _fill(page, "auto-blob-heading", f"{heading:g}")
             _timed(
-                page, f"assign robot {number}", "#auto-assign", "#auto-status",
+                page, f"assign robot {number}", "#auto-assign", "#auto-robot-status",
                 f"Robot #{number} (multi_000.png): {kind}/{who} at {heading:g}°",
             )  # fmt: skip
-        _wait_text(page, "#auto-status", "3 of 3 robots assigned")
+        _wait_text(page, "#auto-robot-status", "3 of 3 robots assigned")
         page.wait_for_function(
             "document.querySelectorAll('#auto-crops .thumbnail-item').length === 3"
         )
         _wait_text(page, "#auto-robot-table", "quad")
-        _shot(page, tmp_path, "workbench-auto-crop-multi")
         _timed(page, "save 3 robots", "#auto-save", "#auto-status", "Saved 3 crops")
         _no_error_badges(page)
     library = CropLibrary.open(project / "library")
@@ -536,6 +559,126 @@ def test_several_robots_per_frame_in_a_browser(page: Any, tmp_path: Path) -> Non
     mask = np.asarray(cv2.imread(str(project / "masks" / "three" / "multi_000.png"), 0)) > 0
     truth = rendered[0].silhouette
     assert (mask & truth).sum() / (mask | truth).sum() > 0.9
+
+
+def _status_change(page: Any, before: str, start: str) -> str:
+    """Wait until the Auto crop status line differs from ``before`` and starts with
+    ``start``; its text."""
+    page.wait_for_function(
+        "([old, start]) => { const t = document.querySelector('#auto-robot-status').innerText;"
+        " return t !== old && t.startsWith(start); }",
+        arg=[before, start],
+    )
+    return _wait_text(page, "#auto-robot-status", start)
+
+
+def _picture_ready(page: Any) -> None:
+    page.wait_for_function(
+        "() => { const i = document.querySelector('#auto-pick-frame img');"
+        " return i && i.complete && i.naturalWidth > 0; }"
+    )
+
+
+def _click_robot(page: Any, centre: tuple[float, float], frame: str) -> int:
+    """Click frame point ``centre`` (px of the 320x240 frame) on the picking picture; wait
+    for the pick; print the time; return the picked robot's number."""
+    _picture_ready(page)
+    natural = page.evaluate("document.querySelector('#auto-pick-frame img').naturalWidth")
+    before = page.locator("#auto-robot-status").inner_text()
+    start = time.perf_counter()
+    _click_picture(page, "#auto-pick-frame", np.asarray(centre) * natural / 320.0)
+    line = _status_change(page, before, "Robot #")
+    elapsed = time.perf_counter() - start
+    found = re.match(r"Robot #(\d+) \(([^,]+), ok\)", line)
+    assert found is not None, line
+    assert found.group(2) == frame, line
+    print(f"[browser] click robot #{found.group(1)} on the frame: {elapsed:.2f} s")
+    _picture_ready(page)
+    return int(found.group(1))
+
+
+def test_click_on_the_frame_and_assign_all_in_a_browser(page: Any, tmp_path: Path) -> None:
+    """Two frames of three robots (robots per frame 3). Frame 0: each robot picked by a
+    click on it in the frame picture, labelled, Assign; Save. Frame 1 (picked by its
+    tile): the quad by a click, Suggest for its type, Assign; then Assign all gives both
+    balls ball/red with headings by registration, and the blue one is corrected; Save.
+    The library's labels are checked against the rendered scene. Prints the times."""
+    empty, paths, rendered = multi_recording(tmp_path / "multi")
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        page.goto(url)
+        page.locator("#frames-add").wait_for()
+        _upload(page, "empty", empty)
+        _upload(page, "two", paths)
+        _pick(page, "auto-background", "empty")
+        _pick(page, "auto-frames", "two")
+        _fill(page, "auto-type", "ball")
+        _fill(page, "auto-identity", "red")
+        _pick(page, "auto-robots", "3")
+        _timed(page, "segment 2 frames", "#auto-run", "#auto-status", "6 robots in 2 frames")
+        assert "Smallest robot 20 px (automatic)" in page.locator("#auto-status").inner_text()
+
+        # Frame 0: click each robot on the frame picture, give it its labels, Assign.
+        for kind, who, _, heading, centre in MULTI_ROBOTS[0]:
+            number = _click_robot(page, centre, "multi_000.png")
+            _fill(page, "auto-blob-type", kind)
+            _fill(page, "auto-blob-identity", who)
+            _fill(page, "auto-blob-heading", f"{heading:g}")
+            _timed(
+                page, f"assign robot {number}", "#auto-assign", "#auto-robot-status",
+                f"Robot #{number} (multi_000.png): {kind}/{who} at {heading:g}°",
+            )  # fmt: skip
+        _timed(page, "save frame 0", "#auto-save", "#auto-status", "Saved 3 crops")
+
+        # Frame 1: its tile in the frames gallery shows it for picking.
+        before = page.locator("#auto-robot-status").inner_text()
+        start = time.perf_counter()
+        page.locator("#auto-gallery .thumbnail-item").nth(1).click()
+        _status_change(page, before, "Robot #")
+        print(f"[browser] click frame 1's tile: {time.perf_counter() - start:.2f} s")
+        kind, who, _, heading, centre = MULTI_ROBOTS[1][2]
+        number = _click_robot(page, centre, "multi_001.png")
+        _fill(page, "auto-blob-type", kind)
+        _fill(page, "auto-blob-identity", who)
+        _timed(
+            page, "suggest for the quad", "#auto-suggest", "#auto-robot-status",
+            f"Robot #{number} as quad/A: heading",
+        )  # fmt: skip
+        _timed(page, "assign the quad", "#auto-assign", "#auto-robot-status", "quad/A at")
+        # Assign all with no identity: one line in the panel, no pop-up; the next replaces it.
+        _fill(page, "auto-blob-type", "ball")
+        _fill(page, "auto-blob-identity", "")
+        _timed(
+            page, "assign all refused", "#auto-assign-all", "#auto-robot-status",
+            "Problem: robot identity: must not be empty",
+        )  # fmt: skip
+        _no_error_badges(page)
+        _fill(page, "auto-blob-identity", "red")
+        page.locator("#auto-assign-scope").get_by_text("the picked robot's frame").click()
+        _timed(
+            page, "assign all", "#auto-assign-all", "#auto-robot-status",
+            "Assigned 2 robots of multi_001.png as ball/red",
+        )  # fmt: skip
+        assert "(headings by registration)" in page.locator("#auto-robot-status").inner_text()
+        page.wait_for_function(
+            "document.querySelectorAll('#auto-crops .thumbnail-item').length === 6"
+        )
+        _picture_ready(page)
+        # The tile click opened the frames gallery's large preview: close it for the shot.
+        page.locator("#auto-gallery button[aria-label='Close']").first.click()
+        page.locator("#auto-gallery .grid-wrap").wait_for()
+        _shot(page, tmp_path, "workbench-auto-crop-multi")
+        # The blue ball got ball/red: pick it by a click, correct its identity, Assign.
+        number = _click_robot(page, MULTI_ROBOTS[1][1][4], "multi_001.png")
+        assert "assigned" in page.locator("#auto-robot-status").inner_text()
+        _fill(page, "auto-blob-identity", "blue")
+        _timed(page, "re-assign as blue", "#auto-assign", "#auto-robot-status", "ball/blue at")
+        _timed(page, "save frame 1", "#auto-save", "#auto-status", "3 not saved again")
+        _no_error_badges(page)
+    library = CropLibrary.open(project / "library")
+    assert len(library.records) == 6
+    found = multi_labels_match(library, rendered, exact={0})
+    assert found == {(f, j) for f in range(2) for j in range(3)}
 
 
 # -- the Manual mask painter -----------------------------------------------------------------

@@ -23,7 +23,15 @@ import yaml
 pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
 
-from app_harness import MULTI_ROBOTS, multi_recording, recording, scene, served_app  # noqa: E402
+from app_harness import (  # noqa: E402
+    MULTI_ROBOTS,
+    multi_labels_match,
+    multi_recording,
+    recording,
+    scene,
+    served_app,
+)
+from app_harness import which_multi_robot as _which  # noqa: E402
 from scenes import RobotSpec, marker_heading  # noqa: E402
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
@@ -541,18 +549,6 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
 
 
-def _which(box: list[int], frame: int) -> int:
-    """Index in ``MULTI_ROBOTS[frame]`` of the robot whose true centre lies in ``box``."""
-    x, y, w, h = box
-    inside = [
-        j
-        for j, (*_, (cx, cy)) in enumerate(MULTI_ROBOTS[frame])
-        if x <= cx < x + w and y <= cy < y + h
-    ]
-    assert len(inside) == 1, (box, frame)
-    return inside[0]
-
-
 def test_auto_crop_several_robots_assigned_one_by_one(
     served: tuple[Any, Path, dict], tmp_path: Path
 ) -> None:
@@ -566,7 +562,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     _upload(client, "multi", paths)
     settings = (*SETTINGS[:-2], "3", None)
     run = ("multi-bg", "multi", "ball", "red", 0.0, "", *settings)
-    items, zooms, crops, table, status, blob, *fields, robot_table, _ = client.predict(
+    items, zooms, crops, table, status, blob, *fields, robot_table, _, _ = client.predict(
         *run, api_name="/auto_segment"
     )
     # Robot #1 is selected, its fields hold the view's labels (no crop of "ball" yet).
@@ -678,29 +674,6 @@ def _image_file(value: Any) -> np.ndarray:
     return cv2.imread(str(value["path"] if isinstance(value, dict) else value))
 
 
-def _check_against_scene(
-    library: CropLibrary, rendered: list[Any], exact: set[int]
-) -> set[tuple[int, int]]:
-    """Every library crop of the multi-robot frames matched to its scene robot by its box:
-    type, identity, heading (exactly for frames ``exact``, else within 3 deg), the box
-    within 2 px of the silhouette's. Returns the (frame, robot) pairs found."""
-    found = set()
-    for record in [*library.select("ball"), *library.select("quad")]:
-        f = int(Path(record.source_frame).stem[-1])
-        x, y, w, h = record.source_box
-        j = _which([int(x), int(y), int(w), int(h)], f)
-        kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
-        assert (record.robot_type, record.identity) == (kind, who), (f, j)
-        tolerance = 1e-6 if f in exact else 3.0
-        assert heading_difference(record.source_heading_deg, heading) < tolerance, (f, j)
-        box = mask_to_box(rendered[f].silhouettes[j])
-        assert box is not None
-        tx, ty, tw, th = box
-        assert max(abs(x - tx), abs(y - ty), abs(x + w - tx - tw), abs(y + h - ty - th)) <= 2
-        found.add((f, j))
-    return found
-
-
 def test_auto_crop_click_on_the_frame_and_assign_all(tmp_path: Path) -> None:
     """Robots picked by a click on the frame picture (on the robot, and beside it: the
     nearest robot), frame 0 assigned one by one and saved; on frame 1 the quad is assigned,
@@ -778,7 +751,7 @@ def test_auto_crop_click_on_the_frame_and_assign_all(tmp_path: Path) -> None:
 
     library = CropLibrary.open(project / "library")
     assert len(library.records) == 6
-    found = _check_against_scene(library, rendered, exact={0})
+    found = multi_labels_match(library, rendered, exact={0})
     assert found == {(f, j) for f in range(2) for j in range(3)}
 
 

@@ -47,6 +47,7 @@ from robcompose.workbench.mask_tools import focus_box
 from robcompose.workbench.project import Project
 from robcompose.workbench.views.common import (
     LibraryHub,
+    clear_problems,
     heading_field,
     need,
     reports,
@@ -639,6 +640,8 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     with gr.Row():
         run_button = gr.Button("Segment", elem_id="auto-run")
         save_button = gr.Button("Save accepted crops", variant="primary", elem_id="auto-save")
+    # Segment's and Save's status line, under their buttons (the robot panel has its own).
+    status = gr.Markdown(elem_classes=["wb-status"], elem_id="auto-status")
     frames_out = gr.Gallery(
         label="Mask (magenta) on every frame",
         format="png",
@@ -671,9 +674,9 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     with gr.Group(visible=False) as robot_panel:
         gr.Markdown(
             "**Several robots per frame:** pick a robot by clicking it on the frame (or by "
-            "its number, or its close-up), set its type, identity and heading, press Assign; "
-            "**Assign all** gives every robot not assigned yet the type and identity, each its "
-            "own heading by registration. Save writes the assigned robots only."
+            "its number, or its close-up), set its type, identity and heading, press Assign. "
+            "Assign all gives every robot not assigned yet the type and identity typed here, "
+            "each its own heading by registration. Save writes the assigned robots only."
         )
         with gr.Row():
             with gr.Column(scale=3):
@@ -693,8 +696,9 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
                     0, label="Its heading in the frame (°)", elem_id="auto-blob-heading"
                 )
                 with gr.Row():
+                    suggest_button = gr.Button("Suggest heading", elem_id="auto-suggest")
                     assign_button = gr.Button("Assign", variant="secondary", elem_id="auto-assign")
-                    drop_button = gr.Button("Do not save this robot", elem_id="auto-unassign")
+                    drop_button = gr.Button("Do not save it", elem_id="auto-unassign")
                 scope = gr.Radio(
                     list(ASSIGN_SCOPES),
                     value=ASSIGN_SCOPES[0],
@@ -702,6 +706,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
                     elem_id="auto-assign-scope",
                 )
                 assign_all_button = gr.Button("Assign all", elem_id="auto-assign-all")
+        robot_status = gr.Markdown(elem_classes=["wb-status"], elem_id="auto-robot-status")
         robot_table = gr.Dataframe(
             headers=["#", "frame", "box (x, y, w, h)", "status", "type", "identity", "heading"],
             value=[],
@@ -716,7 +721,6 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         label="Per-frame status",
         elem_id="auto-table",
     )
-    status = gr.Markdown(elem_classes=["wb-status"], elem_id="auto-status")
     # (the form values, the CropRun, {robot number: Assignment}) of the last Segment
     shown = gr.State(None)
 
@@ -728,7 +732,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         k = order[int(number) - 1] if number is not None and 1 <= number <= len(order) else order[0]
         return to_rgb(numbered_frame(run, run.results[k].name, assigned, number))
 
-    @reports(project.root, 13, status=4)
+    @reports(project.root, 14, status=4)
     def on_run(b: str, f: str, t: str, i: str, h: float, g: str, k: bool, *values: Any) -> Any:
         params = params_from(*values)
         multi = params.robots != 1
@@ -767,6 +771,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
             robot_rows(run, assigned),
             (key, run, assigned),
             picture(run, assigned, first) if multi else None,
+            "",  # the robot panel's line: a new run, nothing picked by hand yet
         )
 
     def current(last: Any) -> tuple[Any, CropRun, dict[int, Assignment]]:
@@ -799,6 +804,20 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         if number is None:
             raise InputError("this close-up is a frame's blobs, not a robot", where="robot")
         return picked(run, assigned, number, t, i, h)
+
+    @reports(project.root, 2, status=1)
+    def on_suggest(last: Any, number: int | None, t: str, i: str, h: float) -> Any:
+        """The heading of the picked robot by registration against crops of the type and
+        identity typed for it (after a pick suggested one for the view's type)."""
+        _, run, _ = current(last)
+        k = _robot(run, number)
+        if run.results[k].segmentation.crop_bgra() is None:
+            raise InputError(f"robot #{number} touches the frame edge", where="robot")
+        kind, who = need(t, "robot type"), need(i, "robot identity")
+        heading, registered, note = suggested_heading(project, run, k, kind, who, h)
+        if not registered:
+            return gr.skip(), f"Robot #{number}: heading field kept; as {kind}/{who}: {note}."
+        return heading, f"Robot #{number} as {kind}/{who}: {note}. Not saved until Assign."
 
     @reports(project.root, 6, status=4)
     def on_frame_tile(last: Any, t: str, i: str, h: float, evt: gr.SelectData) -> Any:
@@ -882,34 +901,58 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     ]  # fmt: skip
     run_outputs = [
         frames_out, zoom_out, crops_out, table, status, robot_panel, blob,
-        blob_type, blob_identity, blob_heading, robot_table, shown, frame_pick,
+        blob_type, blob_identity, blob_heading, robot_table, shown, frame_pick, robot_status,
     ]  # fmt: skip
     run_button.click(on_run, run_inputs, run_outputs, api_name="auto_segment")
     for slider in sliders:
         slider.release(on_run, run_inputs, run_outputs)
+    # The robot panel's actions write its own line and clear a problem shown in Segment's
+    # and Save's line; Save clears one in the panel's (Segment rewrites both).
     fields = [blob_type, blob_identity, blob_heading]
     view_fields = [robot_type, identity, heading]
-    picked_outputs = [blob, *fields, status, frame_pick]
-    blob.input(
-        on_pick, [shown, blob, *view_fields], [*fields, status, frame_pick], api_name="auto_pick"
+    picked_outputs = [blob, *fields, robot_status, frame_pick]
+
+    def in_panel(event: Any) -> None:
+        event.then(clear_problems, [status], [status], show_progress="hidden")
+
+    in_panel(
+        blob.input(
+            on_pick,
+            [shown, blob, *view_fields],
+            [*fields, robot_status, frame_pick],
+            api_name="auto_pick",
+        )
     )
-    zoom_out.select(on_tile, [shown, *view_fields], picked_outputs)
-    frames_out.select(on_frame_tile, [shown, *view_fields], picked_outputs)
-    frame_pick.select(
-        on_frame_click, [shown, blob, *view_fields], picked_outputs, api_name="auto_click"
+    in_panel(zoom_out.select(on_tile, [shown, *view_fields], picked_outputs))
+    in_panel(
+        suggest_button.click(
+            on_suggest,
+            [shown, blob, *fields],
+            [blob_heading, robot_status],
+            api_name="auto_suggest",
+        )
+    )
+    in_panel(frames_out.select(on_frame_tile, [shown, *view_fields], picked_outputs))
+    in_panel(
+        frame_pick.select(
+            on_frame_click, [shown, blob, *view_fields], picked_outputs, api_name="auto_click"
+        )
     )
     edit_inputs = [shown, blob, *fields]
-    edit_outputs = [crops_out, robot_table, status, shown, frame_pick]
-    assign_button.click(
-        changed_assignments(assign), edit_inputs, edit_outputs, api_name="auto_assign"
+    edit_outputs = [crops_out, robot_table, robot_status, shown, frame_pick]
+    for button, fn, name in (
+        (assign_button, changed_assignments(assign), "auto_assign"),
+        (drop_button, changed_assignments(unassign), "auto_unassign"),
+    ):
+        in_panel(button.click(fn, edit_inputs, edit_outputs, api_name=name))
+    in_panel(
+        assign_all_button.click(
+            on_assign_all,
+            [shown, blob, blob_type, blob_identity, scope, heading],
+            edit_outputs,
+            api_name="auto_assign_all",
+        )
     )
-    drop_button.click(
-        changed_assignments(unassign), edit_inputs, edit_outputs, api_name="auto_unassign"
-    )
-    assign_all_button.click(
-        on_assign_all,
-        [shown, blob, blob_type, blob_identity, scope, heading],
-        edit_outputs,
-        api_name="auto_assign_all",
-    )
-    hub.saved(save_button.click(on_save, [shown, *run_inputs], [status], api_name="auto_save"))
+    saved = save_button.click(on_save, [shown, *run_inputs], [status], api_name="auto_save")
+    saved.then(clear_problems, [robot_status], [robot_status], show_progress="hidden")
+    hub.saved(saved)
