@@ -279,9 +279,8 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
         assert ".cache" not in line
         _no_error_badges(page)
         _timed(page, "load saved points", "#calibrate-load", "#calibrate-points", "Loaded 5")
-        page.wait_for_function(
-            "!document.querySelector('#calibrate-info').innerText.includes('Problem')"
-        )
+        _wait_text(page, "#calibrate-info", "2000x1500 px")  # the description is back
+        assert "Problem" not in page.locator("#calibrate-info").inner_text()
         page.locator("#calibrate-clear").click()
         _wait_text(page, "#calibrate-points", "All points removed")
         page.wait_for_function(

@@ -28,8 +28,9 @@ document.addEventListener("keydown", (event) => {
 </script>
 """
 
-# Crop galleries (elem_classes "wb-tiles"): the block label sits over the first row and each
-# caption over its tile's bottom; room is made for both so every crop shows whole.
+# Frame and crop galleries (elem_classes "wb-tiles"): the block label sits over the first
+# row and each caption over its tile's bottom; room is made for both so every picture and
+# crop shows whole.
 CSS = """
 .wb-status {font-family: monospace;}
 .wb-tiles .grid-wrap {padding-top: 2.4rem;}

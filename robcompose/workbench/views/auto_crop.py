@@ -10,10 +10,12 @@ and every frame's mask into ``masks/<set>/`` (:func:`robcompose.crops.save_masks
 
 With several robots per frame (``robots`` N or auto: :func:`robcompose.crops.segment_robots`)
 every robot of the run gets a number, drawn on its frame and in its close-up's caption; the
-user picks a number (the dropdown or a click on the close-up), sets its type, identity and
-heading (defaults: the view's type and identity, the heading suggested by registration
-against the library's aligned crops of the type, else the view's heading) and presses
-Assign. Save then writes the assigned robots only (:class:`Assignment`).
+user picks a robot (a click on it in the frame picture, :func:`robot_at`; the dropdown; a
+click on its close-up), sets its type, identity and heading (defaults: the view's type and
+identity, the heading suggested by registration against the library's aligned crops of the
+type, else the view's heading) and presses Assign, or Assign all (:func:`assign_all`: every
+robot not assigned yet, each its own suggested heading). Save then writes the assigned
+robots only (:class:`Assignment`).
 """
 
 from __future__ import annotations
@@ -650,6 +652,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         height=440,
         object_fit="contain",  # the frames' own aspect, nothing cut off
         elem_id="auto-gallery",
+        elem_classes=["wb-tiles"],
     )
     zoom_out = gr.Gallery(
         label="Close-up of each robot (magenta: its mask; x k = enlargement)",
@@ -659,6 +662,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         height=330,
         object_fit="contain",
         elem_id="auto-zoom",
+        elem_classes=["wb-tiles"],
     )
     crops_out = gr.Gallery(
         label="Crops to be saved (aligned: front to the right, arrow = heading 0)",
@@ -822,8 +826,11 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     @reports(project.root, 6, status=4)
     def on_frame_tile(last: Any, t: str, i: str, h: float, evt: gr.SelectData) -> Any:
         """A click on a frame of the gallery: its first robot not assigned yet (else its
-        first) is picked, and the frame shown for clicking."""
-        _, run, assigned = current(last)
+        first) is picked, and the frame shown for clicking (one robot per frame: nothing, the
+        tile only opens the gallery's preview)."""
+        key, run, assigned = current(last)
+        if params_from(*key[7:]).robots == 1:
+            return tuple(gr.skip() for _ in range(6))
         index = evt.index if isinstance(evt.index, int) else evt.index[0]
         names = list(dict.fromkeys(r.name for r in run.results))
         name = names[index] if 0 <= index < len(names) else None

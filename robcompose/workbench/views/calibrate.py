@@ -18,6 +18,10 @@ float: within half a sent pixel plus the click's own error (about one screen pix
 sub-pixel placement the zoom shows :data:`ZOOM_WINDOW_PX` background pixels around one point
 enlarged :data:`ZOOM` times (nearest); a click there moves the point to ``origin + index /
 ZOOM``, i.e. to a tenth of a background pixel. ``u, v`` can also be typed in the table.
+
+Errors: one line in the status line beside the control (background, points, Fit, Save;
+:func:`robcompose.workbench.views.common.reports`), never a pop-up; the next action anywhere
+in the view clears it (:func:`robcompose.workbench.views.common.clear_problems`).
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ from robcompose.errors import InputError, RobcomposeError
 from robcompose.images import Image, encode_image, read_image, write_bytes_atomic
 from robcompose.workbench.display import to_rgb
 from robcompose.workbench.project import Project, clean_upload_name, safe_name
-from robcompose.workbench.views.common import clear_problems, need, problem, reports
+from robcompose.workbench.views.common import PROBLEM, clear_problems, need, problem, reports
 from robcompose.workbench.views.frames import FramesPanel
 
 CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
@@ -650,12 +654,22 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     where = [set_choice, frame_choice]
     marks_out = [table, image, zoom, focus]
     lines = [points_line, report, status]
-    every_line = [info, *lines]
+
+    @reports(root, 1)
+    def restore_info(set_name: str | None, frame: str | None, line: str | None) -> Any:
+        """The background line back to its description if it shows a problem."""
+        if not (line or "").startswith(PROBLEM):
+            return gr.skip()
+        return describe(project, set_name, frame)
 
     def then_clear(event: Any, own: list[Any]) -> None:
-        """After ``event``, the problem shown in a line it did not write is cleared."""
-        others = [line for line in every_line if all(line is not o for o in own)]
-        event.then(clear_problems, others, others, show_progress="hidden")
+        """After ``event``, the problem shown in a line it did not write is cleared (the
+        background line shows its description again)."""
+        others = [line for line in lines if all(line is not o for o in own)]
+        if others:
+            event.then(clear_problems, others, others, show_progress="hidden")
+        if all(info is not o for o in own):
+            event.then(restore_info, [*where, info], [info], show_progress="hidden")
 
     then_clear(set_choice.change(on_set, where, [frame_choice, info]), [info])
     frame_panel.after_import(on_set, where, [frame_choice, info])  # the set may gain frames
