@@ -238,6 +238,15 @@ def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dic
     assert "sequence set: must not be empty" in _status(
         client, "auto-bg2", None, "sphero", "red", 0.0, "", *SETTINGS, api_name="/auto_segment"
     )
+    # Smallest robot 0 is automatic: the default without a robot size, 2 % of its square
+    # with one; a value set is used as set. The status line says which.
+    auto = (*SETTINGS[:5], 0, "1")
+    ran = _status(client, *run, "red", 0.0, "", *auto, None, api_name="/auto_segment")
+    assert "Smallest robot 20 px (automatic)." in ran, ran
+    ran = _status(client, *run, "red", 0.0, "", *auto, 40, api_name="/auto_segment")
+    assert "Smallest robot 32 px (automatic: 2 % of the robot size 40 px squared)." in ran, ran
+    ran = _status(client, *run, "red", 0.0, "", *SETTINGS[:-1], 40, api_name="/auto_segment")
+    assert "Smallest robot 150 px (as set)." in ran, ran
 
 
 # -- manual mask ---------------------------------------------------------------------------
