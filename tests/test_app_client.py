@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -242,11 +243,24 @@ def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dic
     # with one; a value set is used as set. The status line says which.
     auto = (*SETTINGS[:5], 0, "1")
     ran = _status(client, *run, "red", 0.0, "", *auto, None, api_name="/auto_segment")
-    assert "Smallest robot 20 px (automatic)." in ran, ran
+    assert "Smallest robot 20 px (automatic: the default)." in ran, ran  # no robot seen
     ran = _status(client, *run, "red", 0.0, "", *auto, 40, api_name="/auto_segment")
     assert "Smallest robot 32 px (automatic: 2 % of the robot size 40 px squared)." in ran, ran
     ran = _status(client, *run, "red", 0.0, "", *SETTINGS[:-1], 40, api_name="/auto_segment")
     assert "Smallest robot 150 px (as set)." in ran, ran
+    # With robots in the frames and no size: a quarter of the robot area they show (crop
+    # auto's rule), in the view's words. The 25-px disc covers about 490 px.
+    _upload(client, "auto-seq2", frames["moving"])
+    ran = _status(
+        client, "auto-bg2", "auto-seq2", "sphero", "red", 0.0, "", *auto, None,
+        api_name="/auto_segment",
+    )  # fmt: skip
+    found = re.search(r"Smallest robot \(automatic\) (\d+) px: 0\.25 of the (\d+)-px robot", ran)
+    assert found is not None, ran
+    least, area = int(found.group(1)), int(found.group(2))
+    assert 400 < area < 650
+    assert abs(least - area / 4) <= 1
+    assert "--" not in ran
 
 
 # -- manual mask ---------------------------------------------------------------------------

@@ -294,8 +294,27 @@ UI_WORDS = (
     ("raise --max-area or give --size", "give the “Robot size”"),
     ("raise --noise-k", "raise the threshold"),
     ("--roi/--ignore region", "excluded region"),
+    ("give --min-area or --size to set it", "set “Smallest robot” or give the “Robot size”"),
     ("--min-area", "“Smallest robot”"),
 )
+
+
+def smallest_robot_line(params: AutoCropParams, run: CropRun) -> str:
+    """What the run took as the smallest robot (px area) and why: as set, from the robot
+    size, from the robots its frames show (the run's note, :func:`robcompose.crops.
+    adapt_min_area`), or the default."""
+    least = params.min_area()
+    if params.min_area_px is not None:
+        return f" Smallest robot {least} px (as set)."
+    if params.robot_size_px is not None:
+        size = params.robot_size_px
+        return f" Smallest robot {least} px (automatic: 2 % of the robot size {size:g} px squared)."
+    for note in run.notes:
+        if note.startswith("smallest robot"):
+            return (
+                f" Smallest robot (automatic){ui_words(note, UI_WORDS)[len('smallest robot') :]}."
+            )
+    return f" Smallest robot {least} px (automatic: the default)."
 
 
 def closeup_numbers(run: CropRun, multi: bool) -> list[int | None]:
@@ -753,11 +772,10 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
             ]
         else:
             lines = [f"{summary['crops']} of {summary['frames']} frames ok (only those are saved)."]
-        how = "automatic" if params.min_area_px is None else "as set"
-        if params.min_area_px is None and params.robot_size_px is not None:
-            how += f": 2 % of the robot size {params.robot_size_px:g} px squared"
-        lines[0] += f" Smallest robot {params.min_area()} px ({how})."
-        text = "\n\n".join(lines + [ui_words(w, UI_WORDS) for w in run.warnings])
+        lines[0] += smallest_robot_line(params, run)
+        notes = [n for n in run.notes if not n.startswith("smallest robot")]
+        said = [ui_words(w, UI_WORDS) for w in (*notes, *run.warnings)]
+        text = "\n\n".join(lines + said)
         key = (b, f, t, i, h, g, k, *values)
         choices = robot_choices(run)
         first = choices[0][1] if multi and choices else None
