@@ -497,11 +497,12 @@ def robot_at(run: CropRun, number: int | None, index: Any) -> tuple[int, float]:
     """The numbered robot nearest to a click on :func:`numbered_frame` of robot ``number``'s
     frame: ``index`` is gradio's, in the sent picture's pixels (the browser's own scaling
     undone by its frontend), mapped back by :func:`numbered_size`. Returns the robot's
-    number and the click's distance from its mask in frame pixels (0: on the robot)."""
+    number and the click's distance from its mask in frame pixels (0: on the robot, within
+    the click's rounding to a sent pixel)."""
     if index is None or len(index) != 2:
         raise InputError("click inside the frame picture", where="robot")
-    name = run.results[_robot(run, number)].name
-    shape = run.results[_robot(run, number)].mask.shape
+    picked = run.results[_robot(run, number)]
+    name, shape = picked.name, picked.mask.shape
     sw, sh = numbered_size(shape)
     # Pixel centres of the click and of the mask pixels, in frame px.
     x = (float(index[0]) + 0.5) * shape[1] / sw
