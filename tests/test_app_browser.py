@@ -615,7 +615,9 @@ def test_click_on_the_frame_and_assign_all_in_a_browser(page: Any, tmp_path: Pat
         _fill(page, "auto-identity", "red")
         _pick(page, "auto-robots", "3")
         _timed(page, "segment 2 frames", "#auto-run", "#auto-status", "6 robots in 2 frames")
-        assert "Smallest robot 20 px (automatic)" in page.locator("#auto-status").inner_text()
+        # Two frames: too few to take the smallest robot from them (3 needed), the default.
+        status = page.locator("#auto-status").inner_text()
+        assert "Smallest robot 20 px (automatic: the default)" in status
 
         # Frame 0: click each robot on the frame picture, give it its labels, Assign.
         for kind, who, _, heading, centre in MULTI_ROBOTS[0]:
