@@ -22,19 +22,6 @@ PROBLEM = "**Problem:** "
 _CACHE_PATH = re.compile(r"(?:(?:/[^\s/`'\"]+)*/)?\.cache/(?:gradio/)?[^\s/`'\"]+/")
 
 
-def user_errors(fn: F) -> F:
-    """Show a :class:`RobcomposeError` as a one-line ``gr.Error`` toast (no traceback)."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except RobcomposeError as exc:
-            raise gr.Error(str(exc), print_exception=False) from exc
-
-    return wrapper  # type: ignore[return-value]
-
-
 def clean(text: str, root: Path) -> str:
     """``text`` without internal paths: upload-folder prefixes dropped (``fake.png``, not
     ``.cache/<hash>/fake.png``) and the project folder written as relative paths."""
@@ -66,6 +53,14 @@ def reports(root: Path, outputs: int, status: int = -1) -> Callable[[F], F]:
         return wrapper  # type: ignore[return-value]
 
     return decorate
+
+
+def clear_problems(*lines: str | None) -> Any:
+    """Outputs for the status lines of a view that an action did not write: a line showing
+    a problem is emptied (an error shows until the next action), any other is left as it
+    is (``gr.skip()``). Chain it after the action: ``event.then(clear_problems, L, L)``."""
+    out = ["" if (line or "").startswith(PROBLEM) else gr.skip() for line in lines]
+    return out[0] if len(out) == 1 else tuple(out)
 
 
 def ui_words(text: str, words: tuple[tuple[str, str], ...]) -> str:
