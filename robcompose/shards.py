@@ -141,8 +141,8 @@ class ShardWriter:
                     for name in exporters
                 }
                 for index in range(shard.start, shard.stop):
-                    frame, sample, plan = self.compositor.render(index)
-                    data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
+                    with self.compositor.rendered(index) as (frame, sample, plan):
+                        data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
                     target = image_path(tmp, sample.split, sample.file_name)
                     target.parent.mkdir(parents=True, exist_ok=True)
                     target.write_bytes(data)

@@ -190,3 +190,44 @@ def test_label_properties(
         rec = assets.library.get(p.crop_id)
         # Visible pixels never exceed the pasted crop's pixels (plus bilinear edge spread).
         assert inst.area <= p.scale**2 * opaque + 2 * p.scale * (rec.width + rec.height) + 4
+
+
+def test_in_place_render_equals_fresh_frame_and_restores_cache(tmp_path: Path) -> None:
+    """A plain image drawn on its cached background in place (``Compositor.rendered``) has
+    the pixels of one drawn on a fresh copy, and leaves the cache as decoded, also when the
+    reader fails inside the block."""
+    from robcompose.compose.compositor import Compositor
+    from robcompose.images import read_image
+
+    # Backgrounds at exactly the output size (260 x 190), so they are cached at it.
+    data = base_recipe(
+        tmp_path,
+        image_size=[260, 190],
+        backgrounds=[{"name": "noise", "path": "bg_noise"}],
+        robots_per_image=[2, 3],
+        robot_types={"arrow": {"size_px": [60, 120]}, "disc": {"size_px": [30, 60]}},
+        allow_truncation=True,
+    )
+    recipe = recipe_from(tmp_path, data)
+    fresh, borrowing = Compositor(recipe), Compositor(recipe)
+    decoded = {p.name: read_image(p) for p in sorted((tmp_path / "bg_noise").glob("*.png"))}
+    borrowed = 0
+    for i in range(12):
+        expected, expected_sample, _ = fresh.render(i)
+        with borrowing.rendered(i) as (frame, sample, _):
+            cached = borrowing.assets._bg_cache.get(("noise", sample.background_file))
+            borrowed += cached is not None and frame is cached
+            assert np.array_equal(frame, expected)
+            assert sample == expected_sample
+    assert borrowed == 12  # every image took the in-place path
+    name = borrowing.plan(3).background_file
+
+    def failing_reader() -> None:
+        with borrowing.rendered(3) as (frame, _, _):
+            assert not np.array_equal(frame, decoded[name])  # drawn on
+            raise RuntimeError("reader failed")
+
+    with pytest.raises(RuntimeError, match="reader"):
+        failing_reader()
+    for (_, file_name), image in borrowing.assets._bg_cache.items():
+        assert np.array_equal(image, decoded[file_name])

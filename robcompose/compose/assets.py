@@ -313,11 +313,20 @@ class Assets:
     def background_frame(self, source: str, file_name: str, fx: float, fy: float) -> Image:
         """A fresh ``image_size`` frame (BGR uint8) cut from the background at window
         position ``fx``, ``fy`` in [0, 1]; safe to draw on."""
+        return self.frame_for(source, file_name, fx, fy)[0]
+
+    def frame_for(
+        self, source: str, file_name: str, fx: float, fy: float, *, borrow: bool = False
+    ) -> tuple[Image, bool]:
+        """As :meth:`background_frame`; with ``borrow``, a cached background of exactly the
+        output size is returned itself, not copied. Returns ``(frame, borrowed)``: when
+        ``borrowed`` the frame is the cache's own array, which the caller must give back
+        unchanged (see :class:`robcompose.compose.render.InPlace`)."""
         out_w, out_h = self.recipe.image_size
         image, shared = self.background(source, file_name)
-        if not shared and image.shape[:2] == (out_h, out_w):
-            return image  # decoded for this frame alone: no copy needed
-        return window(image, fx, fy, out_w, out_h)
+        if image.shape[:2] == (out_h, out_w) and (borrow or not shared):
+            return image, shared  # the cache's own (borrowed), or decoded for this frame alone
+        return window(image, fx, fy, out_w, out_h), False
 
 
 _REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4))

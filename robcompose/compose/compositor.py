@@ -3,12 +3,13 @@ a run (:class:`Compositor`), or one image alone (:func:`render_image`)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+from collections.abc import Iterator, Mapping
 
 from robcompose.compose.assets import Assets, BackgroundFiles
 from robcompose.compose.plan import ImagePlan
 from robcompose.compose.planner import Planner
-from robcompose.compose.render import render
+from robcompose.compose.render import InPlace, render
 from robcompose.dataset import DatasetInfo
 from robcompose.images import Image
 from robcompose.recipe import Recipe
@@ -34,6 +35,19 @@ class Compositor:
         plan = self.planner.plan(index)
         frame, sample = render(plan, self.assets)
         return frame, sample, plan
+
+    @contextlib.contextmanager
+    def rendered(self, index: int) -> Iterator[tuple[Image, Sample, ImagePlan]]:
+        """As :meth:`render`, for a caller that only reads the frame inside the ``with``
+        block (encodes it): a plain image may be drawn on its cached background in place,
+        which is restored when the block exits (an error included). Same pixels."""
+        undo = InPlace()
+        try:
+            plan = self.planner.plan(index)
+            frame, sample = render(plan, self.assets, in_place=undo)
+            yield frame, sample, plan
+        finally:
+            undo.restore()
 
     def dataset_info(self) -> DatasetInfo:
         r = self.recipe

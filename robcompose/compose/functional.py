@@ -230,27 +230,32 @@ def roi_mask_to_rle(x0: int, y0: int, mask: BoolMask, frame_w: int, frame_h: int
     h, w = mask.shape
     sl = clip_roi(x0, y0, w, h, frame_w, frame_h)
     total = frame_w * frame_h
-    if sl is None or not mask[sl[2], sl[3]].any():
-        counts = [total]
-    else:
+    counts = [total]
+    if sl is not None:
         fr, fc, lr, lc = sl
+        ph = lr.stop - lr.start
+        # COCO RLE runs over the column-major flattening of the frame, zeros first. The
+        # part inside the frame, transposed (one row per frame column) with a zero before
+        # and after each column, so one flat comparison finds every run boundary (OpenCV's
+        # transpose and border, and a bool comparison: several times faster than np.diff).
         part = mask[lr, lc]
-        ph = part.shape[0]
-        # COCO RLE runs over the column-major flattening of the frame, zeros first. Each
-        # column gets a zero above and below, so one flat diff finds every run boundary.
-        padded = np.zeros((part.shape[1], ph + 2), np.int8)
-        padded[:, 1:-1] = part.T
-        col, row = np.divmod(np.flatnonzero(np.diff(padded.ravel())), ph + 2)
-        flat = (fc.start + col) * frame_h + (fr.start + row)
-        # A run ending at the bottom of a column that continues at the top of the next one
-        # gives the same boundary twice: drop both so the run is one, as pycocotools does.
-        dup = np.flatnonzero(flat[1:] == flat[:-1])  # sorted: duplicates are neighbours
-        if dup.size:
-            flat = np.delete(flat, np.concatenate([dup, dup + 1]))
-        # A last run that ends at the frame's end has no zeros after it (no trailing 0).
-        tail = [] if flat[-1] == total else [total]
-        bounds = np.concatenate([[0], flat, tail])
-        counts = np.diff(bounds).tolist()
+        part = part.view(np.uint8) if part.dtype == np.bool_ else (part != 0).view(np.uint8)
+        columns = cv2.copyMakeBorder(cv2.transpose(part), 0, 0, 1, 1, cv2.BORDER_CONSTANT, value=0)
+        padded = columns.ravel()
+        edges = np.flatnonzero(padded[1:] != padded[:-1])
+        if edges.size:
+            col, row = np.divmod(edges, ph + 2)
+            flat = (fc.start + col) * frame_h + (fr.start + row)
+            # A run ending at the bottom of a column that continues at the top of the next
+            # one gives the same boundary twice: drop both so the run is one, as pycocotools
+            # does.
+            dup = np.flatnonzero(flat[1:] == flat[:-1])  # sorted: duplicates are neighbours
+            if dup.size:
+                flat = np.delete(flat, np.concatenate([dup, dup + 1]))
+            # A last run that ends at the frame's end has no zeros after it (no trailing 0).
+            tail = [] if flat[-1] == total else [total]
+            bounds = np.concatenate([[0], flat, tail])
+            counts = np.diff(bounds).tolist()
     rle = mask_utils.frPyObjects({"size": [frame_h, frame_w], "counts": counts}, frame_h, frame_w)
     return {"size": [frame_h, frame_w], "counts": rle["counts"].decode("ascii")}
 

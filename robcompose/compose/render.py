@@ -68,13 +68,61 @@ def image_file_name(index: int, suffix: str) -> str:
     return f"{index:06d}{suffix}"
 
 
-def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
-    """Composite ``plan``'s robots onto its background; the frame is BGR ``(H, W, 3)``."""
+class InPlace:
+    """The undo log of a frame drawn in place on a cached background (:func:`render` with
+    ``in_place``): the frame pixels each paste covered, saved before it pasted, so that
+    :meth:`restore` gives the cached background back exactly. It saves the copy of the
+    whole ``(H, W, 3)`` frame (5.8 MB at 1600 x 1200) that rendering onto a fresh frame
+    costs, for a copy of each robot's ROI."""
+
+    def __init__(self) -> None:
+        self.frame: Image | None = None
+        self._patches: list[tuple[slice, slice, Image]] = []
+
+    def save(self, rows: slice, cols: slice) -> None:
+        """Keep the frame's pixels ``[rows, cols]`` before they are drawn on."""
+        assert self.frame is not None
+        self._patches.append((rows, cols, self.frame[rows, cols].copy()))
+
+    def restore(self) -> None:
+        """Put every saved patch back, latest first (so overlapping pastes end with the
+        background's own pixels); the log is then empty."""
+        if self.frame is not None:
+            for rows, cols, patch in reversed(self._patches):
+                self.frame[rows, cols] = patch
+        self._patches.clear()
+        self.frame = None
+
+
+def _plain(plan: ImagePlan) -> bool:
+    """Whether every pixel the plan changes lies in its robots' ROIs (plain alpha pasting:
+    no decoy, shadow or effect, which draw elsewhere too)."""
+    return not plan.decoys and plan.shadow is None and all(r.effects is None for r in plan.robots)
+
+
+def render(
+    plan: ImagePlan, assets: Assets, *, in_place: InPlace | None = None
+) -> tuple[Image, Sample]:
+    """Composite ``plan``'s robots onto its background; the frame is BGR ``(H, W, 3)``.
+
+    With ``in_place``, a plain plan whose background is cached at exactly the output size is
+    drawn on the cached background itself: the frame is valid until ``in_place.restore()``,
+    which the caller must call (in a ``finally``) before the next render. Same pixels either
+    way."""
     recipe = assets.recipe
     width, height = recipe.image_size
-    frame = assets.background_frame(
-        plan.background_source, plan.background_file, plan.window_x, plan.window_y
+    frame, borrowed = assets.frame_for(
+        plan.background_source,
+        plan.background_file,
+        plan.window_x,
+        plan.window_y,
+        borrow=in_place is not None and _plain(plan),
     )
+    undo: InPlace | None = None
+    if borrowed:
+        assert in_place is not None
+        undo = in_place
+        undo.frame = frame
     below = [(d, _paste_decoy(frame, d, plan.shadow, assets)) for d in plan.decoys if not d.above]
     pasted: list[tuple[int, int, BoolMask]] = []
     for robot in plan.robots:
@@ -88,6 +136,10 @@ def render(plan: ImagePlan, assets: Assets) -> tuple[Image, Sample]:
         )
         # The label mask, from the robot's own warped alpha before any effect.
         pasted.append((x0, y0, local[..., 3] > crop.alpha_threshold))
+        if undo is not None:
+            sl = clip_roi(x0, y0, local.shape[1], local.shape[0], width, height)
+            if sl is not None:
+                undo.save(sl[0], sl[1])
         size = robot.scale * max(crop.record.width, crop.record.height)
         _paste(
             frame,
