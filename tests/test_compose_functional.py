@@ -13,6 +13,7 @@ from pycocotools import mask as mask_utils
 
 from robcompose.compose.assets import Assets, decode_for_size, probe_image_size
 from robcompose.compose.functional import (
+    alpha_mask,
     composite_premultiplied,
     cover_size,
     premultiply,
@@ -58,6 +59,16 @@ def test_roi_rle_equals_full_mask_encode(
     got = roi_mask_to_rle(x0, y0, local, frame_w, frame_h)
     assert got["size"] == [frame_h, frame_w]
     assert got["counts"] == expected["counts"].decode("ascii")
+
+
+def test_alpha_mask_is_alpha_above_threshold() -> None:
+    rng = np.random.default_rng(3)
+    local = rng.integers(0, 256, (23, 31, 4), dtype=np.uint8)
+    local[0, :4, 3] = (0, 127, 128, 255)
+    for threshold in (0, 1, 127, 128, 254, 255):
+        got = alpha_mask(local, threshold)
+        assert got.dtype == np.bool_
+        assert np.array_equal(got, local[..., 3] > threshold)
 
 
 def test_composite_only_touches_roi_and_blends() -> None:

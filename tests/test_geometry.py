@@ -123,6 +123,29 @@ def test_mask_to_box_covers_whole_pixels() -> None:
     assert g.mask_to_box(mask) == (3.0, 2.0, 7.0, 6.0)
 
 
+@given(
+    shape=st.tuples(st.integers(1, 40), st.integers(1, 40)),
+    seed=st.integers(0, 10_000),
+    density=st.floats(0.0, 0.2),
+    step=st.integers(1, 3),
+)
+def test_mask_to_box_equals_extreme_pixels(
+    shape: tuple[int, int], seed: int, density: float, step: int
+) -> None:
+    """The box of any mask (bool or uint8, contiguous or a strided view) spans its first
+    and last nonzero column and row, measured here by np.nonzero."""
+    rng = np.random.default_rng(seed)
+    full = rng.random((shape[0] * step, shape[1] * step)) < density
+    mask = full[::step, ::step]
+    rows, cols = np.nonzero(mask)
+    expected = None
+    if rows.size:
+        x0, x1, y0, y1 = cols.min(), cols.max(), rows.min(), rows.max()
+        expected = (float(x0), float(y0), float(x1 - x0 + 1), float(y1 - y0 + 1))
+    assert g.mask_to_box(mask) == expected
+    assert g.mask_to_box(mask.astype(np.uint8) * 200) == expected
+
+
 def test_box_iou() -> None:
     assert g.box_iou([0, 0, 10, 10], [0, 0, 10, 10]) == pytest.approx(1)
     assert g.box_iou([0, 0, 10, 10], [5, 0, 10, 10]) == pytest.approx(50 / 150)

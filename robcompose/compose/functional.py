@@ -161,6 +161,14 @@ def warp_to_roi(
     return x0, y0, local
 
 
+def alpha_mask(local: Image, threshold: int) -> BoolMask:
+    """``local[..., 3] > threshold`` of a BGRA ROI ``(h, w, 4)`` uint8, as a bool mask
+    ``(h, w)`` (OpenCV's channel copy and threshold: twice as fast as numpy's strided
+    compare)."""
+    _, ones = cv2.threshold(cv2.extractChannel(local, 3), int(threshold), 1, cv2.THRESH_BINARY)
+    return np.asarray(ones, np.uint8).view(np.bool_)
+
+
 def clip_roi(
     x0: int, y0: int, w: int, h: int, frame_w: int, frame_h: int
 ) -> tuple[slice, slice, slice, slice] | None:

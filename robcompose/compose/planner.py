@@ -96,7 +96,7 @@ class _Placed:
 
     @property
     def total(self) -> int:
-        return int(self.mask.sum())
+        return int(np.count_nonzero(self.mask))
 
     def inside(self, width: int, height: int) -> bool:
         """Whether the whole ROI lies inside the frame (no pixel can be cut off)."""
@@ -334,7 +334,7 @@ class Planner:
                 total = new.total
                 if total == 0:
                     continue
-                in_frame = int(inside_frame(new.x0, new.y0, new.mask, width, height).sum())
+                in_frame = np.count_nonzero(inside_frame(new.x0, new.y0, new.mask, width, height))
                 if in_frame < r.min_visible_fraction * total:
                     continue
                 if total - in_frame > r.max_truncated_fraction * total:
@@ -360,10 +360,10 @@ class Planner:
             covered = p.covered.copy()
             covered[pa] |= new.mask[pb]
             total = p.total
-            hidden = int((p.mask & covered).sum())
+            hidden = np.count_nonzero(p.mask & covered)
             if hidden > r.max_occlusion * total:
                 return False
-            visible = int(inside_frame(p.x0, p.y0, p.mask & ~covered, width, height).sum())
+            visible = np.count_nonzero(inside_frame(p.x0, p.y0, p.mask & ~covered, width, height))
             if visible < r.min_visible_fraction * total:
                 return False
         return True
@@ -406,11 +406,11 @@ class Planner:
                         pa, pb = ov
                         c[pa] |= mask[pb] & p.mask[pa]
                         total = p.total
-                        if int(c.sum()) > spec.max_robot_cover * total:
+                        if np.count_nonzero(c) > spec.max_robot_cover * total:
                             ok = False
                             break
                         seen = p.mask & ~p.covered & ~c
-                        visible = int(inside_frame(p.x0, p.y0, seen, width, height).sum())
+                        visible = np.count_nonzero(inside_frame(p.x0, p.y0, seen, width, height))
                         if visible < r.min_visible_fraction * total:
                             ok = False
                             break

@@ -44,6 +44,7 @@ from robcompose.compose.blend import (
 from robcompose.compose.decoys import DECOY_ALPHA_THRESHOLD, DECOY_CATEGORY
 from robcompose.compose.functional import (
     BoolMask,
+    alpha_mask,
     clip_roi,
     composite_premultiplied,
     inside_frame,
@@ -135,7 +136,7 @@ def render(
             robot.homography,
         )
         # The label mask, from the robot's own warped alpha before any effect.
-        pasted.append((x0, y0, local[..., 3] > crop.alpha_threshold))
+        pasted.append((x0, y0, alpha_mask(local, crop.alpha_threshold)))
         if undo is not None:
             sl = clip_roi(x0, y0, local.shape[1], local.shape[0], width, height)
             if sl is not None:
@@ -165,7 +166,7 @@ def render(
     for k, (item, (x0, y0, mask)) in enumerate(layers):
         if isinstance(item, DecoyPlacement) and not label_decoys:
             continue
-        total = int(mask.sum())
+        total = int(np.count_nonzero(mask))
         whole = inside_frame(x0, y0, mask, width, height)
         visible = whole.copy()
         for _, later in layers[k + 1 :]:
@@ -173,7 +174,7 @@ def render(
             if ov is not None:
                 mine, theirs = ov
                 visible[mine] &= ~later[2][theirs]
-        area = int(visible.sum())
+        area = int(np.count_nonzero(visible))
         box = mask_to_box(visible)
         amodal = mask_to_box(whole)
         if area == 0 or box is None or amodal is None or total == 0:
@@ -200,7 +201,9 @@ def render(
                 segmentation=roi_mask_to_rle(x0, y0, visible, width, height),
                 visible_fraction=min(1.0, area / total),
                 crop_id=crop_id,
-                truncated=bool(int(whole.sum()) < total) if recipe.allow_truncation else None,
+                truncated=bool(np.count_nonzero(whole) < total)
+                if recipe.allow_truncation
+                else None,
                 floor_position_cm=None if floor is None else floor[:3],
                 floor_heading_deg=None if floor is None else floor[3],
             )
@@ -230,7 +233,7 @@ def _paste_decoy(
     x0, y0, local = warp_to_roi(
         pixels, decoy.scale, decoy.rotation_deg, (decoy.center_x, decoy.center_y)
     )
-    mask = local[..., 3] > DECOY_ALPHA_THRESHOLD
+    mask = alpha_mask(local, DECOY_ALPHA_THRESHOLD)
     light = light if assets.recipe.decoys.blend else None
     size = decoy.scale * max(pixels.shape[:2])
     _paste(frame, x0, y0, local, decoy.effects, light, size, DECOY_ALPHA_THRESHOLD, None)
