@@ -7,9 +7,11 @@
    YOLO OBB, TFRecord, stage 2): peak RSS of the parent, 1,000 vs 10,000 images, and the
    assembly's (one process) time per image.
 4. Throughput at the paper's frame size (1600 x 1200 JPEG q90, 200 images): 1 worker vs
-   ``--workers`` forked workers vs the same spawned, in interleaved rounds (medians), as
-   images per second (wall, start-up included) and images per CPU-second of the whole
-   process tree (``RUSAGE_SELF`` + ``RUSAGE_CHILDREN`` after every worker was waited for;
+   ``--workers`` forked workers vs the same spawned vs ``--workers`` independent one-worker
+   runs of ``1/--workers`` of the images each, started together (no executor at all: what
+   that many processes get from this machine, the bound for the workers), in interleaved
+   rounds (medians), as images per second (wall, start-up included) and images per
+   CPU-second of the whole process tree (``RUSAGE_SELF`` + ``RUSAGE_CHILDREN`` after every worker was waited for;
    Ray actors as they report), the start-up CPU and the load average; with ``--ray`` also
    the Ray executor on a local instance it starts, with ``--ray-address`` on a running
    cluster (``ray start --head``).
@@ -32,6 +34,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +104,9 @@ def timed_assemble(*args, **kwargs):
 pipeline._assemble = timed_assemble
 recipe = parse_recipe(json.loads(sys.argv[1]))
 address = sys.argv[6] if len(sys.argv) > 6 else None
+start_at = float(os.environ.get("BENCH_START_AT", "0"))
+while time.time() < start_at:  # runs started together begin generating together
+    time.sleep(0.005)
 t0 = time.perf_counter()
 cpu0 = resource.getrusage(resource.RUSAGE_SELF)
 result = generate(recipe, sys.argv[2], workers=int(sys.argv[3]), executor=executor,
@@ -120,7 +126,8 @@ print(json.dumps({"wall_s": wall, "cpu_s": cpu if executor == "local" else stats
                   "cache_peak_mb": stats.cache.peak_bytes / 2**20,
                   "rss_parent_kb": me.ru_maxrss,
                   "rss_children_kb": max([*peaks.values(), kids.ru_maxrss]),
-                  "assembly_s": assembly[0], "bytes_per_image": size / recipe.count}))
+                  "assembly_s": assembly[0], "bytes_per_image": size / recipe.count,
+                  "end": time.time()}))
 """
 
 
@@ -177,6 +184,41 @@ def run(
     result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
     shutil.rmtree(out, ignore_errors=True)
     return result
+
+
+def run_pair(data: dict[str, Any], out: Path, k: int) -> dict[str, Any]:
+    """``k`` independent one-worker ``generate`` runs of ``1/k`` of the images each, started
+    together (each in its own interpreter, generating from the same instant): what ``k``
+    processes on this machine get without any executor, the bound for ``k`` workers. CPU
+    is the sum of all, wall from the common start to the last end."""
+    half = {**data, "count": data["count"] // k}
+    start_at = time.time() + 4.0  # both interpreters import and wait for this instant
+    env = {**os.environ, "BENCH_START_AT": repr(start_at)}
+    argv = [sys.executable, "-c", CHILD, json.dumps(half)]
+    procs = [
+        subprocess.Popen(
+            [*argv, str(out / str(j)), "1", "local", "auto"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for j in range(k)
+    ]
+    rows = []
+    for proc in procs:
+        stdout, stderr = proc.communicate()
+        if proc.returncode != 0:
+            raise SystemExit(stderr)
+        rows.append(json.loads(stdout.strip().splitlines()[-1]))
+    shutil.rmtree(out, ignore_errors=True)
+    return {
+        "wall_s": max(r["end"] for r in rows) - start_at,
+        "cpu_s": sum(r["cpu_s"] for r in rows),
+        "startup_cpu_s": sum(r["startup_cpu_s"] for r in rows),
+        "start_method": f"{k} processes",
+        "bytes_per_image": rows[0]["bytes_per_image"],
+    }
 
 
 def peak_mb(r: dict[str, float]) -> float:
@@ -254,6 +296,7 @@ def throughput(args: argparse.Namespace, tmp: Path) -> None:
         ("local, 1 worker", "local", 1, "auto", None),
         (f"local, {w} forked", "local", w, "auto", None),
         (f"local, {w} spawned", "local", w, "spawn", None),
+        (f"{w} independent 1-worker runs", "pair", w, "auto", None),
     ]
     if args.ray or args.ray_address:
         try:
@@ -277,7 +320,10 @@ def throughput(args: argparse.Namespace, tmp: Path) -> None:
     for k in range(args.rounds):
         for name, ex, workers, start, address in configs:
             out = tmp / f"speed_{k}_{len(rows[name])}_{ex}_{workers}_{start}"
-            rows[name].append(run(speed_recipe(n, bg, ex), out, workers, ex, start, address))
+            if ex == "pair":
+                rows[name].append(run_pair(speed_recipe(n, bg, "local"), out, workers))
+            else:
+                rows[name].append(run(speed_recipe(n, bg, ex), out, workers, ex, start, address))
     load1 = os.getloadavg()
 
     def med(name: str, f: Any) -> float:
@@ -292,7 +338,7 @@ def throughput(args: argparse.Namespace, tmp: Path) -> None:
             f" [{r0['start_method']}], {r0['bytes_per_image'] / 1024:.0f} KiB per image"
         )
     one = rows["local, 1 worker"]
-    for name in (f"local, {w} forked", f"local, {w} spawned"):
+    for name in (f"local, {w} forked", f"local, {w} spawned", f"{w} independent 1-worker runs"):
         eff = [o["cpu_s"] / r["cpu_s"] for o, r in zip(one, rows[name], strict=True)]
         wall = [o["wall_s"] / r["wall_s"] for o, r in zip(one, rows[name], strict=True)]
         print(
