@@ -11,10 +11,10 @@
    runs of ``1/--workers`` of the images each, started together (no executor at all: what
    that many processes get from this machine, the bound for the workers), in interleaved
    rounds (medians), as images per second (wall, start-up included) and images per
-   CPU-second of the whole process tree (``RUSAGE_SELF`` + ``RUSAGE_CHILDREN`` after every worker was waited for;
-   Ray actors as they report), the start-up CPU and the load average; with ``--ray`` also
-   the Ray executor on a local instance it starts, with ``--ray-address`` on a running
-   cluster (``ray start --head``).
+   CPU-second of the whole process tree (``RUSAGE_SELF`` + ``RUSAGE_CHILDREN`` after every
+   worker was waited for; Ray actors as they report), the start-up CPU and the load
+   average; with ``--ray`` also the Ray executor on a local instance it starts, with
+   ``--ray-address`` on a running cluster (``ray start --head``).
 
 Every run is a fresh subprocess (``ru_maxrss`` of itself and its waited-for children), on
 the built-in demo crops and code-generated backgrounds. Run:

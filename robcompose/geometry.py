@@ -31,6 +31,11 @@ HEADING_BINS = 360
 
 def normalize_heading(heading_deg: ArrayLike) -> FloatArray | float:
     """Wrap degrees into [0, 360). Scalars in, float out; arrays in, arrays out."""
+    if type(heading_deg) is float:
+        # Python's float % is numpy's float64 mod (fmod, then the divisor's sign), without
+        # the array round trip (a robot's label calls this once per instance).
+        w = heading_deg % 360.0
+        return 0.0 if w >= 360.0 else w
     wrapped = np.mod(np.asarray(heading_deg, dtype=np.float64), 360.0)
     # np.mod(-1e-17, 360) == 360.0 in floating point; fold that back to 0.
     wrapped = np.where(wrapped >= 360.0, 0.0, wrapped)

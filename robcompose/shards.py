@@ -19,7 +19,7 @@ from typing import Any
 
 from robcompose.compose.assets import BackgroundFiles
 from robcompose.compose.compositor import Compositor
-from robcompose.dataset import image_path
+from robcompose.dataset import split_images_dir
 from robcompose.errors import OutputError
 from robcompose.export import get_exporter
 from robcompose.export.base import Exporter
@@ -140,12 +140,17 @@ class ShardWriter:
                     name: stack.enter_context((tmp / f"{name}.parts").open("wb"))
                     for name in exporters
                 }
+                folders: dict[str, str] = {}  # split -> its images folder, made once
                 for index in range(shard.start, shard.stop):
                     with self.compositor.rendered(index) as (frame, sample, plan):
                         data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
-                    target = image_path(tmp, sample.split, sample.file_name)
-                    target.parent.mkdir(parents=True, exist_ok=True)
-                    target.write_bytes(data)
+                    folder = folders.get(sample.split)
+                    if folder is None:
+                        folder = str(split_images_dir(tmp, sample.split))
+                        os.makedirs(folder, exist_ok=True)
+                        folders[sample.split] = folder
+                    with open(os.path.join(folder, sample.file_name), "wb") as f:
+                        f.write(data)
                     spans: dict[str, Span] = {}
                     for name, exporter in exporters.items():
                         part = exporter.shard_part(sample)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from robcompose import geometry as g
@@ -28,6 +28,22 @@ def test_vector_round_trip(h: float) -> None:
     v = g.heading_to_vector(h)
     assert g.heading_difference(g.vector_to_heading(v[0], v[1]), h) < 1e-9
     assert 0 <= g.normalize_heading(h) < 360
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False, width=64))
+@example(-1e-17)
+@example(-0.0)
+@example(-360.0)
+@example(719.9999999999999)
+def test_normalize_heading_float_equals_array_path(h: float) -> None:
+    """The plain-float shortcut gives the numpy path's value bit for bit (labels depend on
+    it), including -0.0 and values that round up to 360."""
+    via_numpy = g.normalize_heading(np.array([h]))[0]
+    got = g.normalize_heading(h)
+    assert type(got) is float
+    assert got == via_numpy
+    assert np.signbit(got) == np.signbit(via_numpy)
+    assert 0 <= got < 360
 
 
 @given(headings, headings, headings)

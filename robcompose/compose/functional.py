@@ -246,8 +246,8 @@ def roi_mask_to_rle(x0: int, y0: int, mask: BoolMask, frame_w: int, frame_h: int
         # part inside the frame, transposed (one row per frame column) with a zero before
         # and after each column, so one flat comparison finds every run boundary (OpenCV's
         # transpose and border, and a bool comparison: several times faster than np.diff).
-        part = mask[lr, lc]
-        part = part.view(np.uint8) if part.dtype == np.bool_ else (part != 0).view(np.uint8)
+        inside = mask[lr, lc]
+        part: Image = (inside if inside.dtype == np.bool_ else inside != 0).view(np.uint8)
         columns = cv2.copyMakeBorder(cv2.transpose(part), 0, 0, 1, 1, cv2.BORDER_CONSTANT, value=0)
         padded = columns.ravel()
         edges = np.flatnonzero(padded[1:] != padded[:-1])

@@ -151,7 +151,8 @@ def render(
             plan.shadow,
             size,
             crop.alpha_threshold,
-            crop.colour,
+            # Statistics only the effects read (computed once per crop, on first use).
+            None if robot.effects is None else crop.colour,
         )
     above = [(d, _paste_decoy(frame, d, plan.shadow, assets)) for d in plan.decoys if d.above]
 
