@@ -259,6 +259,12 @@ def _check_opaque(path: Path, data: NDArray[np.uint8]) -> None:
 
 def encode_image(image: Image, suffix: str, *, jpeg_quality: int = 95) -> bytes:
     """Encode to ``.png`` or ``.jpg`` bytes (deterministic for equal input)."""
+    return encode_image_buffer(image, suffix, jpeg_quality=jpeg_quality).tobytes()
+
+
+def encode_image_buffer(image: Image, suffix: str, *, jpeg_quality: int = 95) -> Image:
+    """As :func:`encode_image`, the encoded file as OpenCV's own 1-D uint8 buffer (no copy
+    into a ``bytes``; any ``write`` takes it)."""
     params: list[int] = []
     if suffix.lower() in (".jpg", ".jpeg"):
         params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
@@ -267,7 +273,7 @@ def encode_image(image: Image, suffix: str, *, jpeg_quality: int = 95) -> bytes:
     ok, buf = cv2.imencode(suffix, image, params)
     if not ok:
         raise OutputError(f"cannot encode image as {suffix}")
-    return buf.tobytes()
+    return np.asarray(buf, np.uint8).reshape(-1)
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:

@@ -23,7 +23,7 @@ from robcompose.dataset import split_images_dir
 from robcompose.errors import OutputError
 from robcompose.export import get_exporter
 from robcompose.export.base import Exporter
-from robcompose.images import encode_image
+from robcompose.images import encode_image_buffer
 from robcompose.recipe import Recipe
 from robcompose.records import Instance, Sample
 
@@ -143,7 +143,9 @@ class ShardWriter:
                 folders: dict[str, str] = {}  # split -> its images folder, made once
                 for index in range(shard.start, shard.stop):
                     with self.compositor.rendered(index) as (frame, sample, plan):
-                        data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
+                        data = encode_image_buffer(
+                            frame, r.image_suffix, jpeg_quality=r.jpeg_quality
+                        )
                     folder = folders.get(sample.split)
                     if folder is None:
                         folder = str(split_images_dir(tmp, sample.split))
