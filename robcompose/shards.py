@@ -152,7 +152,7 @@ class ShardWriter:
                         os.makedirs(folder, exist_ok=True)
                         folders[sample.split] = folder
                     with open(os.path.join(folder, sample.file_name), "wb") as f:
-                        f.write(data)
+                        f.write(data.data)  # the buffer itself, no copy
                     spans: dict[str, Span] = {}
                     for name, exporter in exporters.items():
                         part = exporter.shard_part(sample)
