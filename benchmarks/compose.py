@@ -22,6 +22,13 @@ per CPU-second from the run summary:
 
     .venv/bin/python benchmarks/compose.py --cache [--distinct 500]
 
+With ``--sections`` it measures instead where a generate worker's CPU goes: ``ShardWriter.run``
+over ``--images`` (200) images with the functions it calls wrapped in CPU timers (plan, render
+and its kernels, encode, COCO part, ``samples.jsonl`` line; the rest is the frame's file
+write), next to the encode-only ceiling, in ms per image:
+
+    .venv/bin/python benchmarks/compose.py --sections [--images 200]
+
 With ``--options`` it measures instead the cost of each realism option (docs/realism.md)
 relative to plain alpha pasting, all in the same run with interleaved rounds, both for plan +
 render alone and for plan + render + JPEG encode (cached backgrounds):
@@ -232,6 +239,65 @@ def _options_main(args: argparse.Namespace) -> None:
     )
 
 
+def _sections_main(args: argparse.Namespace) -> None:
+    """CPU ms per image of each step of ``ShardWriter.run`` (wrapped timers, this process)."""
+    import robcompose.compose.assets as assets_mod
+    import robcompose.compose.compositor as compositor_mod
+    import robcompose.compose.planner as planner_mod
+    import robcompose.compose.render as render_mod
+    import robcompose.export.coco as coco_mod
+    import robcompose.shards as shards_mod
+
+    spent: dict[str, float] = {}
+
+    def timed(owner: Any, name: str, label: str) -> None:
+        inner = getattr(owner, name)
+
+        def wrapper(*a: Any, **k: Any) -> Any:
+            t0 = time.process_time()
+            try:
+                return inner(*a, **k)
+            finally:
+                spent[label] = spent.get(label, 0.0) + time.process_time() - t0
+
+        setattr(owner, name, wrapper)
+
+    kernels = ("warp_to_roi", "_paste", "roi_mask_to_rle", "mask_to_box")
+    for name in kernels:
+        timed(render_mod, name, name)
+    timed(compositor_mod, "render", "render")
+    timed(shards_mod, "encode_image_buffer", "encode")
+    timed(shards_mod, "sample_to_json", "samples.jsonl line")
+    timed(coco_mod.COCOExporter, "shard_part", "COCO part")
+    timed(assets_mod.Assets, "frame_for", "background frame")
+    timed(planner_mod.Planner, "plan", "plan")
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "bg"
+        paths = _backgrounds(folder, args.backgrounds)
+        writer = _Writer(folder, Path(tmp) / "partial")
+        writer.run(args.backgrounds)  # warm-up: caches filled
+        spent.clear()
+        rate = writer.run(args.images)
+        ceiling = _ceiling(read_image(paths[0]), 60)
+    n = args.images
+    total = 1000 / rate
+    print(
+        f"ShardWriter.run, {n} images at {W}x{H} JPEG q{QUALITY}: {total:.2f} ms per image (CPU);"
+        f" encode-only ceiling {1000 / ceiling:.2f} ms; ratio {rate / ceiling:.2f}"
+    )
+    inner = ("background frame", *kernels)
+    rest = total - sum(1000 * spent[k] / n for k in ("encode", "plan", "render"))
+    rest -= sum(1000 * spent[k] / n for k in ("COCO part", "samples.jsonl line"))
+    rows = [(k, 1000 * spent[k] / n) for k in ("encode", "plan", "render")]
+    rows += [(f"  {k}", 1000 * spent.get(k, 0.0) / n) for k in inner]
+    other = spent["render"] - sum(spent.get(k, 0.0) for k in inner)
+    rows += [("  masks, labels (the rest of render)", 1000 * other / n)]
+    rows += [(k, 1000 * spent[k] / n) for k in ("COCO part", "samples.jsonl line")]
+    rows += [("frame file write, folders (the rest)", rest)]
+    for label, ms in rows:
+        print(f"{label:40s} {ms:6.3f} ms")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=int, default=40, help="images per round and mode")
@@ -239,6 +305,7 @@ def main() -> None:
     parser.add_argument("--backgrounds", type=int, default=8)
     parser.add_argument("--options", action="store_true", help="cost of each realism option")
     parser.add_argument("--cache", action="store_true", help="the background cache")
+    parser.add_argument("--sections", action="store_true", help="a worker's CPU by step")
     parser.add_argument("--distinct", type=int, default=500, help="backgrounds for --cache")
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -247,6 +314,11 @@ def main() -> None:
         return
     if args.cache:
         _cache_main(args)
+        return
+    if args.sections:
+        if args.images == parser.get_default("images"):
+            args.images = 200
+        _sections_main(args)
         return
     floors, cached, uncached, ceilings, shards = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
