@@ -40,7 +40,9 @@ class Compositor:
     def rendered(self, index: int) -> Iterator[tuple[Image, Sample, ImagePlan]]:
         """As :meth:`render`, for a caller that only reads the frame inside the ``with``
         block (encodes it): a plain image may be drawn on its cached background in place,
-        which is restored when the block exits (an error included). Same pixels."""
+        which is restored when the block exits (an error included). Same pixels. One
+        block at a time per compositor: another render inside it may draw on the same
+        cached background."""
         undo = InPlace()
         try:
             plan = self.planner.plan(index)
