@@ -266,7 +266,7 @@ def _sections_main(args: argparse.Namespace) -> None:
     for name in kernels:
         timed(render_mod, name, name)
     timed(compositor_mod, "render", "render")
-    timed(shards_mod, "encode_image_buffer", "encode")
+    timed(shards_mod, "encode_image", "encode")
     timed(shards_mod, "sample_to_json", "samples.jsonl line")
     timed(coco_mod.COCOExporter, "shard_part", "COCO part")
     timed(assets_mod.Assets, "frame_for", "background frame")

@@ -259,12 +259,6 @@ def _check_opaque(path: Path, data: NDArray[np.uint8]) -> None:
 
 def encode_image(image: Image, suffix: str, *, jpeg_quality: int = 95) -> bytes:
     """Encode to ``.png`` or ``.jpg`` bytes (deterministic for equal input)."""
-    return encode_image_buffer(image, suffix, jpeg_quality=jpeg_quality).tobytes()
-
-
-def encode_image_buffer(image: Image, suffix: str, *, jpeg_quality: int = 95) -> Image:
-    """As :func:`encode_image`, the encoded file as OpenCV's own 1-D uint8 buffer (no copy
-    into a ``bytes``; any ``write`` takes it)."""
     params: list[int] = []
     if suffix.lower() in (".jpg", ".jpeg"):
         params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
@@ -273,7 +267,7 @@ def encode_image_buffer(image: Image, suffix: str, *, jpeg_quality: int = 95) ->
     ok, buf = cv2.imencode(suffix, image, params)
     if not ok:
         raise OutputError(f"cannot encode image as {suffix}")
-    return np.asarray(buf, np.uint8).reshape(-1)
+    return buf.tobytes()
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:

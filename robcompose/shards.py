@@ -23,7 +23,7 @@ from robcompose.dataset import split_images_dir
 from robcompose.errors import OutputError
 from robcompose.export import get_exporter
 from robcompose.export.base import Exporter
-from robcompose.images import encode_image_buffer
+from robcompose.images import encode_image
 from robcompose.recipe import Recipe
 from robcompose.records import Instance, Sample
 
@@ -140,19 +140,16 @@ class ShardWriter:
                     name: stack.enter_context((tmp / f"{name}.parts").open("wb"))
                     for name in exporters
                 }
-                folders: dict[str, str] = {}  # split -> its images folder, made once
+                folders: dict[str, Path] = {}  # split -> its images folder, made once
                 for index in range(shard.start, shard.stop):
                     with self.compositor.rendered(index) as (frame, sample, plan):
-                        data = encode_image_buffer(
-                            frame, r.image_suffix, jpeg_quality=r.jpeg_quality
-                        )
+                        data = encode_image(frame, r.image_suffix, jpeg_quality=r.jpeg_quality)
                     folder = folders.get(sample.split)
                     if folder is None:
-                        folder = str(split_images_dir(tmp, sample.split))
-                        os.makedirs(folder, exist_ok=True)
+                        folder = split_images_dir(tmp, sample.split)
+                        folder.mkdir(parents=True, exist_ok=True)
                         folders[sample.split] = folder
-                    with open(os.path.join(folder, sample.file_name), "wb") as f:
-                        f.write(data.data)  # the buffer itself, no copy
+                    (folder / sample.file_name).write_bytes(data)
                     spans: dict[str, Span] = {}
                     for name, exporter in exporters.items():
                         part = exporter.shard_part(sample)
