@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from robcompose import geometry as g
@@ -28,6 +28,22 @@ def test_vector_round_trip(h: float) -> None:
     v = g.heading_to_vector(h)
     assert g.heading_difference(g.vector_to_heading(v[0], v[1]), h) < 1e-9
     assert 0 <= g.normalize_heading(h) < 360
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False, width=64))
+@example(-1e-17)
+@example(-0.0)
+@example(-360.0)
+@example(719.9999999999999)
+def test_normalize_heading_float_equals_array_path(h: float) -> None:
+    """The plain-float shortcut gives the numpy path's value bit for bit (labels depend on
+    it), including -0.0 and values that round up to 360."""
+    via_numpy = g.normalize_heading(np.array([h]))[0]
+    got = g.normalize_heading(h)
+    assert type(got) is float
+    assert got == via_numpy
+    assert np.signbit(got) == np.signbit(via_numpy)
+    assert 0 <= got < 360
 
 
 @given(headings, headings, headings)
@@ -121,6 +137,29 @@ def test_mask_to_box_covers_whole_pixels() -> None:
     assert g.mask_to_box(mask) == (3.0, 2.0, 1.0, 1.0)
     mask[7, 9] = True
     assert g.mask_to_box(mask) == (3.0, 2.0, 7.0, 6.0)
+
+
+@given(
+    shape=st.tuples(st.integers(1, 40), st.integers(1, 40)),
+    seed=st.integers(0, 10_000),
+    density=st.floats(0.0, 0.2),
+    step=st.integers(1, 3),
+)
+def test_mask_to_box_equals_extreme_pixels(
+    shape: tuple[int, int], seed: int, density: float, step: int
+) -> None:
+    """The box of any mask (bool or uint8, contiguous or a strided view) spans its first
+    and last nonzero column and row, measured here by np.nonzero."""
+    rng = np.random.default_rng(seed)
+    full = rng.random((shape[0] * step, shape[1] * step)) < density
+    mask = full[::step, ::step]
+    rows, cols = np.nonzero(mask)
+    expected = None
+    if rows.size:
+        x0, x1, y0, y1 = cols.min(), cols.max(), rows.min(), rows.max()
+        expected = (float(x0), float(y0), float(x1 - x0 + 1), float(y1 - y0 + 1))
+    assert g.mask_to_box(mask) == expected
+    assert g.mask_to_box(mask.astype(np.uint8) * 200) == expected
 
 
 def test_box_iou() -> None:
