@@ -611,16 +611,25 @@ def test_auto_crop_several_robots_assigned_one_by_one(
 
     refused = client.predict(*run, api_name="/auto_save")
     assert "no robot assigned" in refused
-    # Frame 0: the defaults are the view's type, identity and heading (no crop of these
-    # types yet, so no suggestion); each robot gets its own labels.
+    # Frame 0: the defaults are the view's type and identity. The first robot has no crop
+    # of its type to register against (the form's heading); a later ball registers against
+    # the ball assigned before it in this run. Each robot gets its own labels.
+    balls = 0
     for number, (f, j) in sorted(truth_of.items()):
         if f != 0:
             continue
         kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
         t, i, h, line, _ = client.predict(number, "ball", "red", 0.0, api_name="/auto_pick")
-        assert (t, i, h) == ("ball", "red", 0.0), line
+        assert (t, i) == ("ball", "red"), line
+        if number == 1:
+            assert h == 0.0, line
+            assert "no suggestion" in line, line
+        elif kind == "ball":
+            assert f"against 0 aligned crops of ball and {balls} assigned robot" in line, line
+            assert heading_difference(h, heading) < 3.0, (number, h, heading)
         crops, table, line, _ = client.predict(number, kind, who, heading, api_name="/auto_assign")
         assert f"Robot #{number}" in line
+        balls += kind == "ball"
     assert len(_gallery(crops)) == 3
     assert (
         "heading: must be in [0, 360)"
@@ -958,3 +967,44 @@ def test_report_view_library_and_dataset(served: tuple[Any, Path, dict]) -> None
     status, *_ = client.predict("datasets/none", api_name="/report_build")
     assert status.startswith("**Problem:**")
     assert "no such library or dataset" in status
+
+
+def test_assign_all_registers_against_robots_assigned_before_any_save(tmp_path: Path) -> None:
+    """An empty library: frame 0's robots get their headings typed, nothing is saved; then
+    frame 1's quad is picked (its heading suggested by registration against frame 0's
+    assigned quad) and Assign all gives frame 1's balls headings by registration against
+    frame 0's assigned balls. Without the robots assigned in the run as references there is
+    nothing to register against and every heading would be the form's 0."""
+    empty, paths, rendered = multi_recording(tmp_path / "multi")
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        client = Client(url, verbose=False, download_files=str(tmp_path / "downloads"))
+        _upload(client, "bg", empty)
+        _upload(client, "multi", paths)
+        run = ("bg", "multi", "ball", "red", 0.0, "", *SETTINGS[:-2], "3", None)
+        robot_table = client.predict(*run, api_name="/auto_segment")[9]
+        number_of = {
+            (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5]))): int(r[0])
+            for r in _rows(robot_table)
+        }
+        for j, (kind, who, _, heading, _) in enumerate(MULTI_ROBOTS[0]):
+            client.predict(number_of[(0, j)], kind, who, heading, api_name="/auto_assign")
+
+        quad = number_of[(1, 2)]
+        t, i, h, line, _ = client.predict(quad, "quad", "A", 0.0, api_name="/auto_pick")
+        assert "against 0 aligned crops of quad and 1 assigned robot" in line, line
+        assert heading_difference(h, MULTI_ROBOTS[1][2][3]) < 3.0, (h, line)
+        client.predict(quad, t, i, h, api_name="/auto_assign")
+        line = client.predict(
+            quad, "ball", "red", "the picked robot's frame", 0.0, api_name="/auto_assign_all"
+        )[2]
+        assert line.startswith("Assigned 2 robots of multi_001.png as ball/red"), line
+        assert "(headings by registration)" in line, line
+        blue = number_of[(1, 1)]
+        t, i, h, _, _ = client.predict(blue, "ball", "red", 0.0, api_name="/auto_pick")
+        client.predict(blue, "ball", "blue", h, api_name="/auto_assign")
+        assert "Saved 6 crops" in client.predict(*run, api_name="/auto_save")
+
+    library = CropLibrary.open(project / "library")
+    found = multi_labels_match(library, rendered, exact={0})
+    assert found == {(f, j) for f in range(2) for j in range(3)}

@@ -17,6 +17,7 @@ from robcompose.crops import (
     AutoCropParams,
     BackgroundModel,
     CropLibrary,
+    ExtraReference,
     NewCrop,
     align_crop,
     heading_by_registration,
@@ -142,6 +143,40 @@ def test_without_aligned_crops_the_axis_gives_two_candidates(tmp_path: Path) -> 
     assert angle_error(a + 180.0, b) < 1e-6
     # The principal axis of the 200 x 120 base: one of the two is the truth.
     assert min(angle_error(a, 30.0), angle_error(b, 30.0)) < 3.0
+
+
+def test_extra_references_not_in_the_library_are_registered_against(tmp_path: Path) -> None:
+    # The workbench's robots assigned in a run: aligned crops not saved yet. The library
+    # holds only another identity's crop (a wrong heading on purpose): the identity's own
+    # extra crop is used, and alone.
+    library = CropLibrary.open(tmp_path / "lib", create=True)
+    scene, model = _scene("medium")
+    wrong = align_crop(_crop(scene, model, "medium", 100.0, seed=3), 10.0)  # 90 deg off
+    library.add(
+        [
+            NewCrop(
+                rgba=wrong,
+                robot_type="copter",
+                identity="B",
+                method="auto",
+                source_frame="f.png",
+                source_box=(0.0, 0.0, 10.0, 10.0),
+                source_heading_deg=10.0,
+            )
+        ]
+    )
+    mine = ExtraReference("#1", "A", align_crop(_crop(scene, model, "medium", 40.0, seed=1), 40.0))
+    crop = _crop(scene, model, "medium", 250.0, seed=2)
+    s = suggest_from_reference(library, crop, "copter", "A", extra=[mine])
+    assert s.references == ("#1",)
+    assert s.heading_deg is not None
+    assert angle_error(s.heading_deg, 250.0) < 2.0
+    # Without an extra crop of its identity, the library's type crop is all there is.
+    other = ExtraReference("#2", "C", mine.rgba)
+    assert set(suggest_from_reference(library, crop, "copter", "A", extra=[other]).references) == {
+        library.records[0].id,
+        "#2",
+    }
 
 
 def test_align_from_reference_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

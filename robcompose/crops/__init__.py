@@ -18,6 +18,7 @@ The public API (what the CLI and the web app call):
 """
 
 from robcompose.crops.align import (
+    ExtraReference,
     HeadingSuggestion,
     align_crop,
     align_from_reference,
@@ -71,6 +72,7 @@ __all__ = [
     "BackgroundModel",
     "CropLibrary",
     "CropRun",
+    "ExtraReference",
     "Frame",
     "FrameResult",
     "FrameSegmentation",

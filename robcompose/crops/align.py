@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -396,6 +397,16 @@ def reference_crops(
     return same
 
 
+class ExtraReference(NamedTuple):
+    """An aligned crop (BGRA, heading 0) that is not in the library yet, e.g. a robot the
+    workbench user has just given a heading: ``name`` (shown as its reference id) and
+    ``identity``."""
+
+    name: str
+    identity: str
+    rgba: Image
+
+
 def suggest_from_reference(
     library: CropLibrary,
     crop: Image,
@@ -403,13 +414,24 @@ def suggest_from_reference(
     identity: str | None = None,
     *,
     exclude: Sequence[str] = (),
+    extra: Sequence[ExtraReference] = (),
 ) -> HeadingSuggestion:
     """The heading suggestion the workbench's Suggest and ``crop align --from-reference``
     give for an unaligned ``crop``: by registration against the library's aligned crops of
-    the type (and identity), or, for a type with none yet, the principal-axis guess as two
+    the type (and identity) plus ``extra`` ones of the type, the identity's alone when
+    either has any; or, for a type with none yet, the principal-axis guess as two
     candidates ``h`` and ``h + 180`` (no heading chosen: the axis has no sign)."""
     refs = reference_crops(library, robot_type, identity, exclude=exclude)
-    if not refs:
+    in_library = identity is not None and any(r.identity == identity for r in refs)
+    more = [e for e in extra if identity is not None and e.identity == identity]
+    if more and not in_library:
+        refs = []  # the identity's own crops are only among the extra ones
+    elif not more and not in_library:
+        more = list(extra)
+    # The extra ones first (the camera and light of now), at most MAX_REFERENCES in all.
+    more = more[:MAX_REFERENCES]
+    refs = refs[: MAX_REFERENCES - len(more)]
+    if not refs and not more:
         h = suggest_heading(crop)
         return HeadingSuggestion(
             None,
@@ -419,7 +441,8 @@ def suggest_from_reference(
             f"no aligned crop of type {robot_type!r} yet: the principal axis gives two "
             "candidates; pick the front",
         )
-    return heading_by_registration(crop, [library.load_rgba(r) for r in refs], [r.id for r in refs])
+    images = [library.load_rgba(r) for r in refs] + [e.rgba for e in more]
+    return heading_by_registration(crop, images, [r.id for r in refs] + [e.name for e in more])
 
 
 def align_from_reference(

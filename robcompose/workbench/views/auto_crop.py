@@ -32,6 +32,7 @@ from robcompose.crops import (
     AutoCropParams,
     BackgroundModel,
     CropRun,
+    ExtraReference,
     HeadingPlan,
     align_crop,
     auto_crop,
@@ -459,7 +460,7 @@ def pick(
     if r.segmentation.crop_bgra() is None:
         heading = _fallback(run, k, heading_deg)
         return kind, who, heading, f"{where}: touches the frame edge, its crop would be cut."
-    heading, _, note = suggested_heading(project, run, k, kind, who, heading_deg)
+    heading, _, note = suggested_heading(project, run, k, kind, who, heading_deg, assigned)
     return kind, who, heading, f"{where}: {note}. Not saved until Assign and Save."
 
 
@@ -472,21 +473,38 @@ def _fallback(run: CropRun, k: int, heading_deg: float | None) -> float:
 
 
 def suggested_heading(
-    project: Project, run: CropRun, k: int, kind: str, who: str, heading_deg: float | None
+    project: Project,
+    run: CropRun,
+    k: int,
+    kind: str,
+    who: str,
+    heading_deg: float | None,
+    assigned: dict[int, Assignment] | None = None,
 ) -> tuple[float, bool, str]:
     """Heading (degrees in the frame, to 0.1) of result ``k`` by registration against the
-    library's aligned crops of ``kind`` (``who``'s when it has any), else :func:`_fallback`;
-    whether registration gave it, and a note saying which."""
+    library's aligned crops of ``kind`` and the robots of ``kind`` already ``assigned`` in
+    this run (aligned with their assigned headings; ``who``'s when there are any), else
+    :func:`_fallback`; whether registration gave it, and a note saying which."""
     unaligned = run.results[k].segmentation.crop_bgra()
     assert unaligned is not None  # callers refuse robots cut by the frame edge first
-    s = suggest_from_reference(project.library(), unaligned, kind, who)
+    order = numbered(run)
+    extra = []
+    for n, a in sorted((assigned or {}).items()):
+        crop = run.results[order[n - 1]].segmentation.crop_bgra()
+        if a.robot_type == kind and order[n - 1] != k and crop is not None:
+            extra.append(ExtraReference(f"#{n}", a.identity, align_crop(crop, a.heading_deg)))
+    s = suggest_from_reference(project.library(), unaligned, kind, who, extra=extra)
     if s.heading_deg is not None:
+        session = sum(r.startswith("#") for r in s.references)
+        against = f"{len(s.references) - session} aligned crops of {kind}"
+        if session:
+            against += f" and {session} assigned robot{'s' if session > 1 else ''}"
         return (
             round(s.heading_deg, 1),
             True,
             (
                 f"heading {s.heading_deg:.1f}° suggested by registration against "
-                f"{len(s.references)} aligned crops of {kind} (confidence {s.confidence:.2f})"
+                f"{against} (confidence {s.confidence:.2f})"
             ),
         )
     note = f"the form's heading; no suggestion ({s.reason})"
@@ -588,7 +606,9 @@ def assign_all(
         if run.results[k].segmentation.crop_bgra() is None:
             cut.append(f"#{n}")
             continue
-        heading, registered, _ = suggested_heading(project, run, k, kind, who, heading_deg)
+        heading, registered, _ = suggested_heading(
+            project, run, k, kind, who, heading_deg, assigned
+        )
         fallback += not registered
         out[n] = Assignment(kind, who, heading)
         done.append(f"#{n} {heading:g}°")
@@ -832,12 +852,12 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     def on_suggest(last: Any, number: int | None, t: str, i: str, h: float) -> Any:
         """The heading of the picked robot by registration against crops of the type and
         identity typed for it (after a pick suggested one for the view's type)."""
-        _, run, _ = current(last)
+        _, run, assigned = current(last)
         k = _robot(run, number)
         if run.results[k].segmentation.crop_bgra() is None:
             raise InputError(f"robot #{number} touches the frame edge", where="robot")
         kind, who = need(t, "robot type"), need(i, "robot identity")
-        heading, registered, note = suggested_heading(project, run, k, kind, who, h)
+        heading, registered, note = suggested_heading(project, run, k, kind, who, h, assigned)
         if not registered:
             return gr.skip(), f"Robot #{number}: heading field kept; as {kind}/{who}: {note}."
         return heading, f"Robot #{number} as {kind}/{who}: {note}. Not saved until Assign."
