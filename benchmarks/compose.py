@@ -10,8 +10,9 @@ masks, RLE labels) + JPEG encode, in one process, OpenCV single-threaded, with
 
 and, as a generate worker does it (``ShardWriter.run``: plan, render, encode, write the frame
 and its ``samples.jsonl`` line), next to the **encode-only ceiling**: encoding one 1600x1200
-frame per image at the recipe's quality and nothing else. Prints images per CPU-second for
-each and the ratios. Run:
+frame per image at the recipe's quality and nothing else (one background frame again and
+again, and as a control the worker's own composites, rendered beforehand, each once).
+Prints images per CPU-second for each and the ratios. Run:
 
     .venv/bin/python benchmarks/compose.py [--images 40] [--rounds 3]
 
@@ -79,11 +80,22 @@ def _backgrounds(folder: Path, n: int) -> list[Path]:
 
 
 def _ceiling(frame: np.ndarray, n: int) -> float:
-    """Encode-only: images per CPU-second of encoding one 1600x1200 frame per image."""
+    """Encode-only: images per CPU-second of encoding one 1600x1200 frame per image (the
+    same background frame ``n`` times)."""
     t0 = time.process_time()
     for _ in range(n):
         encode_image(frame, ".jpg", jpeg_quality=QUALITY)
     return n / (time.process_time() - t0)
+
+
+def _ceiling_of(frames: list[np.ndarray]) -> float:
+    """Encode-only: images per CPU-second of encoding each of ``frames`` once (the very
+    composites a worker writes, rendered beforehand: their content, each cold in the CPU
+    caches as the worker's is)."""
+    t0 = time.process_time()
+    for frame in frames:
+        encode_image(frame, ".jpg", jpeg_quality=QUALITY)
+    return len(frames) / (time.process_time() - t0)
 
 
 class _Writer:
@@ -320,7 +332,7 @@ def main() -> None:
             args.images = 200
         _sections_main(args)
         return
-    floors, cached, uncached, ceilings, shards = [], [], [], [], []
+    floors, cached, uncached, ceilings, own, shards = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "bg"
         paths = _backgrounds(folder, args.backgrounds)
@@ -337,6 +349,12 @@ def main() -> None:
             cached.append(with_cache.run(args.images))
             uncached.append(without.run(args.images))
             ceilings.append(_ceiling(frame, args.images))
+            composites = [
+                render(with_cache.planner.plan(i), with_cache.assets)[0].copy()
+                for i in range(writer.next, writer.next + args.images)
+            ]
+            own.append(_ceiling_of(composites))
+            del composites
             shards.append(writer.run(args.images))
     f, c, u = (float(np.median(v)) for v in (floors, cached, uncached))
     e, w = float(np.median(ceilings)), float(np.median(shards))
@@ -362,6 +380,13 @@ def main() -> None:
         f"ratio compose / encode-only: {float(np.median(per)):.2f},"
         f" worker / encode-only: {float(np.median(per_w)):.2f}  (target >= 0.8);"
         f" per round {', '.join(f'{a:.2f}/{b:.2f}' for a, b in zip(per, per_w, strict=True))}"
+    )
+    o = float(np.median(own))
+    per_o = [ww / oo for ww, oo in zip(shards, own, strict=True)]
+    print(f"encode-only, the worker's own frames once each: {o:7.2f}")
+    print(
+        f"ratio worker / encode of its own frames: {float(np.median(per_o)):.2f}"
+        f" (target >= 0.8); per round {', '.join(f'{a:.2f}' for a in per_o)}"
     )
     print(
         f"beyond the encode: {1000 / c - 1000 / e:.2f} ms per image (compose),"
