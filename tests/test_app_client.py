@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -23,7 +24,15 @@ import yaml
 pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
 
-from app_harness import MULTI_ROBOTS, multi_recording, recording, scene, served_app  # noqa: E402
+from app_harness import (  # noqa: E402
+    MULTI_ROBOTS,
+    multi_labels_match,
+    multi_recording,
+    recording,
+    scene,
+    served_app,
+)
+from app_harness import which_multi_robot as _which  # noqa: E402
 from scenes import RobotSpec, marker_heading  # noqa: E402
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
@@ -230,6 +239,28 @@ def test_auto_crop_bad_settings_are_one_line_errors(served: tuple[Any, Path, dic
     assert "sequence set: must not be empty" in _status(
         client, "auto-bg2", None, "sphero", "red", 0.0, "", *SETTINGS, api_name="/auto_segment"
     )
+    # Smallest robot 0 is automatic: the default without a robot size, 2 % of its square
+    # with one; a value set is used as set. The status line says which.
+    auto = (*SETTINGS[:5], 0, "1")
+    ran = _status(client, *run, "red", 0.0, "", *auto, None, api_name="/auto_segment")
+    assert "Smallest robot 20 px (automatic: the default)." in ran, ran  # no robot seen
+    ran = _status(client, *run, "red", 0.0, "", *auto, 40, api_name="/auto_segment")
+    assert "Smallest robot 32 px (automatic: 2 % of the robot size 40 px squared)." in ran, ran
+    ran = _status(client, *run, "red", 0.0, "", *SETTINGS[:-1], 40, api_name="/auto_segment")
+    assert "Smallest robot 150 px (as set)." in ran, ran
+    # With robots in the frames and no size: a quarter of the robot area they show (crop
+    # auto's rule), in the view's words. The 25-px disc covers about 490 px.
+    _upload(client, "auto-seq2", frames["moving"])
+    ran = _status(
+        client, "auto-bg2", "auto-seq2", "sphero", "red", 0.0, "", *auto, None,
+        api_name="/auto_segment",
+    )  # fmt: skip
+    found = re.search(r"Smallest robot \(automatic\) (\d+) px: 0\.25 of the (\d+)-px robot", ran)
+    assert found is not None, ran
+    least, area = int(found.group(1)), int(found.group(2))
+    assert 400 < area < 650
+    assert abs(least - area / 4) <= 1
+    assert "--" not in ran
 
 
 # -- manual mask ---------------------------------------------------------------------------
@@ -541,18 +572,6 @@ def test_auto_crop_tracks_a_turning_robot(served: tuple[Any, Path, dict], tmp_pa
         assert heading_difference(marker_heading(library.load_rgba(record), "small"), 0) < 6.0
 
 
-def _which(box: list[int], frame: int) -> int:
-    """Index in ``MULTI_ROBOTS[frame]`` of the robot whose true centre lies in ``box``."""
-    x, y, w, h = box
-    inside = [
-        j
-        for j, (*_, (cx, cy)) in enumerate(MULTI_ROBOTS[frame])
-        if x <= cx < x + w and y <= cy < y + h
-    ]
-    assert len(inside) == 1, (box, frame)
-    return inside[0]
-
-
 def test_auto_crop_several_robots_assigned_one_by_one(
     served: tuple[Any, Path, dict], tmp_path: Path
 ) -> None:
@@ -566,7 +585,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     _upload(client, "multi", paths)
     settings = (*SETTINGS[:-2], "3", None)
     run = ("multi-bg", "multi", "ball", "red", 0.0, "", *settings)
-    items, zooms, crops, table, status, blob, *fields, robot_table = client.predict(
+    items, zooms, crops, table, status, blob, *fields, robot_table, _, _ = client.predict(
         *run, api_name="/auto_segment"
     )
     # Robot #1 is selected, its fields hold the view's labels (no crop of "ball" yet).
@@ -592,16 +611,25 @@ def test_auto_crop_several_robots_assigned_one_by_one(
 
     refused = client.predict(*run, api_name="/auto_save")
     assert "no robot assigned" in refused
-    # Frame 0: the defaults are the view's type, identity and heading (no crop of these
-    # types yet, so no suggestion); each robot gets its own labels.
+    # Frame 0: the defaults are the view's type and identity. The first robot has no crop
+    # of its type to register against (the form's heading); a later ball registers against
+    # the ball assigned before it in this run. Each robot gets its own labels.
+    balls = 0
     for number, (f, j) in sorted(truth_of.items()):
         if f != 0:
             continue
         kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
-        t, i, h, line = client.predict(number, "ball", "red", 0.0, api_name="/auto_pick")
-        assert (t, i, h) == ("ball", "red", 0.0), line
-        crops, table, line = client.predict(number, kind, who, heading, api_name="/auto_assign")
+        t, i, h, line, _ = client.predict(number, "ball", "red", 0.0, api_name="/auto_pick")
+        assert (t, i) == ("ball", "red"), line
+        if number == 1:
+            assert h == 0.0, line
+            assert "no suggestion" in line, line
+        elif kind == "ball":
+            assert f"against 0 aligned crops of ball and {balls} assigned robot" in line, line
+            assert heading_difference(h, heading) < 3.0, (number, h, heading)
+        crops, table, line, _ = client.predict(number, kind, who, heading, api_name="/auto_assign")
         assert f"Robot #{number}" in line
+        balls += kind == "ball"
     assert len(_gallery(crops)) == 3
     assert (
         "heading: must be in [0, 360)"
@@ -614,18 +642,18 @@ def test_auto_crop_several_robots_assigned_one_by_one(
         if f != 1:
             continue
         kind, who, _, heading, _ = MULTI_ROBOTS[f][j]
-        t, i, h, line = client.predict(number, kind, who, 0.0, api_name="/auto_pick")
+        t, i, h, line, _ = client.predict(number, kind, who, 0.0, api_name="/auto_pick")
         assert (t, i) == (kind, who)
         assert "suggested by registration" in line, line
         assert heading_difference(h, heading) < 3.0, (number, h, heading)
         client.predict(number, t, i, h, api_name="/auto_assign")
     # Unassigned robots are not saved; assigning again restores the robot.
-    crops, table, line = client.predict(6, "", "", 0.0, api_name="/auto_unassign")
+    crops, table, line, _ = client.predict(6, "", "", 0.0, api_name="/auto_unassign")
     assert "#6 will not be saved" in line
     assert len(_gallery(crops)) == 5
     assert _rows(table)[5][4:] == ["", "", ""]
     f, j = truth_of[6]
-    t, i, h, _ = client.predict(
+    t, i, h, *_ = client.predict(
         6, MULTI_ROBOTS[f][j][0], MULTI_ROBOTS[f][j][1], 0.0, api_name="/auto_pick"
     )
     client.predict(6, t, i, h, api_name="/auto_assign")
@@ -660,6 +688,103 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     for f, frame in enumerate(rendered):
         mask = np.asarray(cv2.imread(str(project / "masks" / "multi" / f"multi_{f:03d}.png"), 0))
         assert iou(mask > 0, frame.silhouette) > 0.9
+
+
+def _click_frame(client: Any, picture: Any, point: tuple[float, float], number: int) -> Any:
+    """A click on the robot-picking frame picture at frame point ``point`` (px, corner
+    frame), as the browser sends it: gradio's ``index`` in the sent picture's pixels, which
+    may be larger or smaller than the frame. Returns ``/auto_click``'s outputs."""
+    sent = _image_file(picture)
+    frame_h, frame_w = 240, 320  # multi_recording's frames
+    index = [int(point[0] * sent.shape[1] / frame_w), int(point[1] * sent.shape[0] / frame_h)]
+    fn_index = next(i for i, e in client.endpoints.items() if e.api_name == "/auto_click")
+    call = client.endpoints[fn_index].make_end_to_end_fn(client.new_helper(fn_index))
+    return call(number, "ball", "red", 0.0, event_data={"index": index, "value": None})
+
+
+def _image_file(value: Any) -> np.ndarray:
+    return cv2.imread(str(value["path"] if isinstance(value, dict) else value))
+
+
+def test_auto_crop_click_on_the_frame_and_assign_all(tmp_path: Path) -> None:
+    """Robots picked by a click on the frame picture (on the robot, and beside it: the
+    nearest robot), frame 0 assigned one by one and saved; on frame 1 the quad is assigned,
+    then Assign all gives both balls ball/red with headings by registration, then the blue
+    one is corrected. Labels checked against the rendered scene."""
+    empty, paths, rendered = multi_recording(tmp_path / "multi")
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        client = Client(url, verbose=False, download_files=str(tmp_path / "downloads"))
+        _upload(client, "bg", empty)
+        _upload(client, "multi", paths)
+        run = ("bg", "multi", "ball", "red", 0.0, "", *SETTINGS[:-2], "3", None)
+        out = client.predict(*run, api_name="/auto_segment")
+        status, robot_table, picture = out[4], out[9], out[10]  # (the panel is no output)
+        assert "6 robots in 2 frames" in status, status
+        assert "Smallest robot 150 px (as set)" in status
+        sent = _image_file(picture)
+        assert sent.shape == (480, 640, 3)  # the 320x240 frame enlarged x2 for picking
+        number_of = {
+            (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5]))): int(r[0])
+            for r in _rows(robot_table)
+        }  # (frame, robot in MULTI_ROBOTS) -> its number
+
+        # Frame 0: a click on each robot's centre picks it; type its labels, Assign.
+        current = 1
+        for j, (kind, who, _, heading, centre) in enumerate(MULTI_ROBOTS[0]):
+            number, t, i, h, line, picture = _click_frame(client, picture, centre, current)
+            assert number == number_of[(0, j)], line
+            assert line.startswith(f"Robot #{number} (multi_000.png, ok)"), line
+            current = number
+            _, _, line, picture = client.predict(
+                number, kind, who, heading, api_name="/auto_assign"
+            )
+            assert f"{kind}/{who} at {heading:g}°" in line, line
+        # Beside the quad's arm, off its mask: still the quad, with the distance said.
+        cx, cy = MULTI_ROBOTS[0][2][4]
+        number, *_, line, _ = _click_frame(client, picture, (cx + 60.0, cy - 60.0), current)
+        assert number == number_of[(0, 2)]
+        assert "the robot nearest the click" in line, line
+        assert "Saved 3 crops" in client.predict(*run, api_name="/auto_save")
+
+        # Frame 1: the quad by a click (its heading by registration), then Assign all.
+        number, t, i, h, line, picture = _click_frame(
+            client, picture, MULTI_ROBOTS[1][2][4], number_of[(1, 0)]
+        )
+        assert number == number_of[(1, 2)]
+        assert "multi_001.png" in line  # the frame of the robot passed: frame 1
+        assert "suggested by registration" not in line  # "ball" crops: the form's type
+        t, i, h, line, _ = client.predict(number, "quad", "A", 0.0, api_name="/auto_pick")
+        assert "suggested by registration" in line, line
+        client.predict(number, t, i, h, api_name="/auto_assign")
+        crops, _, line, picture = client.predict(
+            number, "ball", "red", "the picked robot's frame", 0.0, api_name="/auto_assign_all"
+        )
+        assert len(_gallery(crops)) == 3 + 3  # frame 0's (still assigned) and frame 1's
+        assert line.startswith("Assigned 2 robots of multi_001.png as ball/red"), line
+        assert "(headings by registration)" in line, line
+        assert "6 of 6 robots assigned" in line, line  # frame 0 stays assigned
+        again = client.predict(
+            number, "ball", "red", "the picked robot's frame", 0.0, api_name="/auto_assign_all"
+        )[2]
+        assert again.startswith("No robot of multi_001.png left to assign"), again
+        blue = number_of[(1, 1)]
+        t, i, h, line, _ = client.predict(blue, "ball", "red", 0.0, api_name="/auto_pick")
+        assert (t, i) == ("ball", "red")
+        assert "assigned" in line
+        client.predict(blue, "ball", "blue", h, api_name="/auto_assign")
+        saved = client.predict(*run, api_name="/auto_save")
+        assert "Saved 3 crops; 3 not saved again" in saved, saved
+        # Assign all over every frame: nothing left; with no robot picked it still works.
+        line = client.predict(None, "ball", "red", "every frame", 0.0, api_name="/auto_assign_all")[
+            2
+        ]
+        assert line.startswith("No robot of every frame left to assign"), line
+
+    library = CropLibrary.open(project / "library")
+    assert len(library.records) == 6
+    found = multi_labels_match(library, rendered, exact={0})
+    assert found == {(f, j) for f in range(2) for j in range(3)}
 
 
 # -- library and alignment at scale ------------------------------------------------------------
@@ -842,3 +967,44 @@ def test_report_view_library_and_dataset(served: tuple[Any, Path, dict]) -> None
     status, *_ = client.predict("datasets/none", api_name="/report_build")
     assert status.startswith("**Problem:**")
     assert "no such library or dataset" in status
+
+
+def test_assign_all_registers_against_robots_assigned_before_any_save(tmp_path: Path) -> None:
+    """An empty library: frame 0's robots get their headings typed, nothing is saved; then
+    frame 1's quad is picked (its heading suggested by registration against frame 0's
+    assigned quad) and Assign all gives frame 1's balls headings by registration against
+    frame 0's assigned balls. Without the robots assigned in the run as references there is
+    nothing to register against and every heading would be the form's 0."""
+    empty, paths, rendered = multi_recording(tmp_path / "multi")
+    project = tmp_path / "project"
+    with served_app(project) as url:
+        client = Client(url, verbose=False, download_files=str(tmp_path / "downloads"))
+        _upload(client, "bg", empty)
+        _upload(client, "multi", paths)
+        run = ("bg", "multi", "ball", "red", 0.0, "", *SETTINGS[:-2], "3", None)
+        robot_table = client.predict(*run, api_name="/auto_segment")[9]
+        number_of = {
+            (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5]))): int(r[0])
+            for r in _rows(robot_table)
+        }
+        for j, (kind, who, _, heading, _) in enumerate(MULTI_ROBOTS[0]):
+            client.predict(number_of[(0, j)], kind, who, heading, api_name="/auto_assign")
+
+        quad = number_of[(1, 2)]
+        t, i, h, line, _ = client.predict(quad, "quad", "A", 0.0, api_name="/auto_pick")
+        assert "against 0 aligned crops of quad and 1 assigned robot" in line, line
+        assert heading_difference(h, MULTI_ROBOTS[1][2][3]) < 3.0, (h, line)
+        client.predict(quad, t, i, h, api_name="/auto_assign")
+        line = client.predict(
+            quad, "ball", "red", "the picked robot's frame", 0.0, api_name="/auto_assign_all"
+        )[2]
+        assert line.startswith("Assigned 2 robots of multi_001.png as ball/red"), line
+        assert "(headings by registration)" in line, line
+        blue = number_of[(1, 1)]
+        t, i, h, _, _ = client.predict(blue, "ball", "red", 0.0, api_name="/auto_pick")
+        client.predict(blue, "ball", "blue", h, api_name="/auto_assign")
+        assert "Saved 6 crops" in client.predict(*run, api_name="/auto_save")
+
+    library = CropLibrary.open(project / "library")
+    found = multi_labels_match(library, rendered, exact={0})
+    assert found == {(f, j) for f in range(2) for j in range(3)}

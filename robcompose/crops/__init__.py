@@ -18,6 +18,7 @@ The public API (what the CLI and the web app call):
 """
 
 from robcompose.crops.align import (
+    ExtraReference,
     HeadingSuggestion,
     align_crop,
     align_from_reference,
@@ -45,6 +46,7 @@ from robcompose.crops.run import (
     CropRun,
     FrameResult,
     HeadingPlan,
+    adapt_min_area,
     already_cropped,
     auto_crop,
     overlapping,
@@ -70,6 +72,7 @@ __all__ = [
     "BackgroundModel",
     "CropLibrary",
     "CropRun",
+    "ExtraReference",
     "Frame",
     "FrameResult",
     "FrameSegmentation",
@@ -81,6 +84,7 @@ __all__ = [
     "NewCrop",
     "RobotLabel",
     "SceneSegmentation",
+    "adapt_min_area",
     "align_crop",
     "align_from_reference",
     "already_cropped",
