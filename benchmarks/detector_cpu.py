@@ -33,7 +33,8 @@ Measured (docs/train.md, "How long each stage takes on a CPU"; 2-core shared mac
 thread): 15 CPU-minutes of stage 1 give held-out mAP@0.5 0.89 (youbot 1.00, sphero 0.70,
 copter 0.98); a 5-CPU-minute stage-2 budget per kind leaves every heading at chance (82-98
 deg); with a 10-minute budget the sphero reads identity 0.95 / heading 18 deg after 5.6
-minutes (two-stage, among the detector's true positives: 0.87 / 21 deg).
+minutes (two-stage, among the detector's true positives: 0.87 / 21 deg), the youbot's heading
+14 deg after 7.5 minutes (its identity stays at chance).
 
     nice -n 5 python -u benchmarks/detector_cpu.py --minutes 15 --threads 1 --eval-every 3 \
         --work /tmp/detbench --two-stage-minutes 5
