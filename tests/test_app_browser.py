@@ -872,6 +872,55 @@ def test_paint_with_zoom_lasso_and_grabcut_in_a_browser(page: Any, tmp_path: Pat
         _no_error_badges(page)
 
 
+def test_refine_then_leave_out_the_cast_shadow_in_a_browser(page: Any, tmp_path: Path) -> None:
+    """A 100-px X-frame whose cast shadow touches its dark rotors (480x360): a box around
+    robot and shadow, Refine (GrabCut keeps the shadow; the status line says so), then Leave
+    out cast shadow. The painted mask is checked against the rendered silhouette; prints
+    the click-to-result times."""
+    shot = Scene(size=(480, 360), seed=3).render(
+        [RobotSpec("medium", 30.0, (240.0, 180.0))], np.random.default_rng(4)
+    )
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    paths = []
+    for k in range(2):
+        paths.append(folder / f"shadow_{k:03d}.png")
+        cv2.imwrite(str(paths[-1]), shot.image)
+    truth, shadow = shot.silhouette, shot.shadow
+    ys, xs = np.nonzero(truth | shadow)
+    with served_app(tmp_path / "project") as url:
+        page.goto(url)
+        page.locator("#frames-add").wait_for()
+        _upload(page, "shadowed", paths)
+        page.get_by_role("tab", name="Manual mask").click()
+        _load_painter(page, "shadowed")
+        page.locator("#manual-painter [data-tool=box]").click()
+        corners = [(xs.min() - 8.0, ys.min() - 8.0), (xs.max() + 9.0, ys.max() + 9.0)]
+        screen = [_screen(page, x, y) for x, y in corners]
+        page.mouse.move(*screen[0])
+        page.mouse.down()
+        page.mouse.move(*screen[1], steps=6)
+        page.mouse.up()
+        _timed(page, "refine edges from a box", "#manual-refine", "#manual-status", "Refined")
+        assert "look like a cast shadow" in page.locator("#manual-status").inner_text()
+        page.wait_for_function("() => window.robcomposePainter.view().painted > 0")
+        refined = _painted(page)
+        assert (refined & shadow).sum() > 0.3 * shadow.sum()  # GrabCut kept the shadow
+        strokes = _strokes(page)
+        _timed(page, "leave out cast shadow", "#manual-shadow", "#manual-status", "Left out")
+        page.wait_for_function("(n) => window.robcomposePainter.view().strokes > n", arg=strokes)
+        cleaned = _painted(page)
+        before = (refined & truth).sum() / (refined | truth).sum()
+        after = (cleaned & truth).sum() / (cleaned | truth).sum()
+        print(f"[browser] IoU with the truth: GrabCut {before:.3f}, shadow left out {after:.3f}")
+        assert after > 0.95
+        assert (cleaned & shadow).sum() <= 0.02 * shadow.sum()
+        _shot(page, tmp_path, "workbench-manual-shadow")
+        page.locator("#manual-painter [data-act=undo]").click()
+        assert np.array_equal(_painted(page), refined)  # Undo brings the shadow back
+        _no_error_badges(page)
+
+
 def test_paint_on_a_full_size_frame_in_a_browser(page: Any, tmp_path: Path) -> None:
     """A 1600x1200 frame with a 25 px robot at (800, 600): wheel-zoom onto it, one brush
     stroke shown within a second, Refine and Apply at full size. Prints the times."""

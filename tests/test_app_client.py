@@ -33,7 +33,7 @@ from app_harness import (  # noqa: E402
     served_app,
 )
 from app_harness import which_multi_robot as _which  # noqa: E402
-from scenes import RobotSpec, marker_heading  # noqa: E402
+from scenes import RobotSpec, Scene, marker_heading  # noqa: E402
 
 from robcompose.crops.library import CropLibrary, NewCrop  # noqa: E402
 from robcompose.geometry import heading_difference, mask_to_box  # noqa: E402
@@ -350,6 +350,34 @@ def test_manual_refine_snaps_a_rough_stroke_and_a_box_to_the_robot(
     # Nothing painted and no box: one line, the painter keeps its mask.
     _kept, status = client.predict("still-refine", _payload(empty), api_name="/manual_refine")
     assert status.startswith("**Problem:** mask canvas: paint over the robot or draw a box")
+
+
+def test_manual_shadow_is_left_out_after_refine(
+    served: tuple[Any, Path, dict], tmp_path: Path
+) -> None:
+    # A 100-px X-frame whose cast shadow (60 % of the light) touches its dark rotors: a fat
+    # stroke, Refine keeps the shadow and says so, Leave out cast shadow takes it away.
+    client, _project, _frames = served
+    shot = Scene(size=(480, 360), seed=3).render(
+        [RobotSpec("medium", 30.0, (240.0, 180.0))], np.random.default_rng(4)
+    )
+    path = tmp_path / "shadowed_000.png"
+    cv2.imwrite(str(path), shot.image)
+    _upload(client, "shadowed", [path])
+    truth, shadow = shot.silhouette, shot.shadow
+    rough = cv2.dilate(truth.astype(np.uint8), np.ones((21, 21), np.uint8)) > 0
+    value, status = client.predict("shadowed", _payload(rough), api_name="/manual_refine")
+    refined = _decode(json.loads(value)["mask"]) > 127
+    assert (refined & shadow).sum() > 0.3 * shadow.sum()  # GrabCut kept the shadow
+    assert "look like a cast shadow" in status, status
+    value, status = client.predict("shadowed", _payload(refined), api_name="/manual_shadow")
+    cleaned = _decode(json.loads(value)["mask"]) > 127
+    assert status.startswith("Left out "), status
+    assert (cleaned & shadow).sum() <= 0.02 * shadow.sum()
+    assert iou(cleaned, truth) > 0.95, (iou(refined, truth), iou(cleaned, truth))
+    # Again on the cleaned mask: nothing left to take.
+    _, status = client.predict("shadowed", _payload(cleaned), api_name="/manual_shadow")
+    assert status.startswith("No cast shadow found"), status
 
 
 def test_manual_mask_edits_the_auto_mask(served: tuple[Any, Path, dict]) -> None:

@@ -17,6 +17,7 @@ from robcompose.workbench.mask_tools import (
     iou,
     mask_from_data_url,
     mask_to_data_url,
+    without_cast_shadow,
 )
 
 
@@ -54,12 +55,8 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize(("kind", "how", "least"), CASES)
-def test_grabcut_snaps_a_rough_mask_or_box_to_the_silhouette(
-    shots: dict[str, object], kind: str, how: str, least: float
-) -> None:
-    shot = shots[kind]
-    truth = shot.silhouette  # type: ignore[attr-defined]
+def _rough(truth: np.ndarray, how: str) -> tuple[np.ndarray | None, list[float] | None]:
+    """What a user gives GrabCut for ``truth``'s robot: a stroke ``how`` or a box."""
     r = max(2, round(0.12 * np.sqrt(truth.sum())))
     rough, box = None, None
     if how == "fat":  # a quick stroke past the rim: a floor ring (the issue's IoU 0.68 case)
@@ -82,12 +79,48 @@ def test_grabcut_snaps_a_rough_mask_or_box_to_the_silhouette(
             float(v)
             for v in (xs.min() - r, ys.min() - r, np.ptp(xs) + 1 + 2 * r, np.ptp(ys) + 1 + 2 * r)
         ]
+    return rough, box
+
+
+@pytest.mark.parametrize(("kind", "how", "least"), CASES)
+def test_grabcut_snaps_a_rough_mask_or_box_to_the_silhouette(
+    shots: dict[str, object], kind: str, how: str, least: float
+) -> None:
+    shot = shots[kind]
+    truth = shot.silhouette  # type: ignore[attr-defined]
+    rough, box = _rough(truth, how)
     before = 0.0 if rough is None else iou(rough, truth)
     out = grabcut_refine(shot.image, rough, box)  # type: ignore[attr-defined]
     after = iou(out, truth)
     print(f"[grabcut] {kind} {how}: IoU {before:.3f} -> {after:.3f}")
     assert after >= least
     assert after > before
+
+
+@pytest.mark.parametrize(("kind", "how", "_"), CASES)
+def test_cast_shadow_is_left_out_of_grabcuts_mask(
+    shots: dict[str, object], kind: str, how: str, _: float
+) -> None:
+    # The scene's cast shadow (60 % of the light, a little bluer, offset 7, 5 px) is known
+    # pixel by pixel: what GrabCut kept of it is left out, the robot stays.
+    shot = shots[kind]
+    truth, shadow = shot.silhouette, shot.shadow  # type: ignore[attr-defined]
+    out = grabcut_refine(shot.image, *_rough(truth, how))  # type: ignore[attr-defined]
+    cleaned, left_out = without_cast_shadow(shot.image, out)  # type: ignore[attr-defined]
+    print(
+        f"[shadow] {kind} {how}: IoU {iou(out, truth):.3f} -> {iou(cleaned, truth):.3f}, "
+        f"shadow px {int((out & shadow).sum())} -> {int((cleaned & shadow).sum())}"
+    )
+    assert left_out == int((out & ~cleaned).sum())
+    assert (cleaned & shadow).sum() <= 0.02 * shadow.sum()
+    assert iou(cleaned, truth) >= max(0.95, iou(out, truth) - 0.005)
+    assert (cleaned & ~out).sum() == 0  # only ever takes pixels away
+
+
+def test_without_cast_shadow_refuses_an_empty_mask(shots: dict[str, object]) -> None:
+    image = shots["small"].image  # type: ignore[attr-defined]
+    with pytest.raises(InputError, match="empty"):
+        without_cast_shadow(image, np.zeros(image.shape[:2], bool))
 
 
 def test_grabcut_keeps_the_floor_coloured_panel_inside_the_robot(

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robcompose.crops.params import default_of
 from robcompose.errors import InputError
 from robcompose.images import Image
 
@@ -136,6 +137,73 @@ def grabcut_refine(
     if not out.any():
         raise InputError("GrabCut found no robot here: paint more of it", where="mask canvas")
     return out
+
+
+SHADOW_MAX_RATIO = 0.92
+"""Brightest brightness ratio (pixel / floor) still taken as cast shadow: a shadow must take
+away at least 8 % of the light."""
+
+
+def without_cast_shadow(
+    frame: Image,
+    mask: Mask,
+    *,
+    min_ratio: float = float(default_of("shadow_min_ratio")),  # type: ignore[arg-type]
+    max_chroma: float = float(default_of("shadow_max_chroma")),  # type: ignore[arg-type]
+) -> tuple[Mask, int]:
+    """``mask`` without the cast shadow at its edge, and the number of pixels left out.
+
+    ``frame``: BGR ``uint8`` ``(H, W, 3)``; ``mask``: bool ``(H, W)``, e.g. GrabCut's result,
+    which keeps a shadow that touches dark robot parts. There is no empty frame here, so the
+    floor under the mask is estimated by inpainting it from the floor around it (OpenCV's
+    Telea inpainting over the mask grown by 2 px). A pixel is shadow, as in ``crop auto``'s
+    test against a background, when it is that floor darkened (brightness ratio
+    ``min_ratio`` .. ``SHADOW_MAX_RATIO``) with little chroma change (below
+    ``max_chroma`` of its brightness, or 6 DN). Only shadow regions at least 3 px thick that
+    reach the mask's edge are left out (a shadow lies beside the robot; a robot part of the
+    floor's hue inside it stays); the rest keeps its largest part, holes filled.
+
+    Hand-written because OpenCV's and scikit-image's shadow detectors model a video's
+    background, and here there is one frame.
+    """
+    if mask.shape != frame.shape[:2]:
+        raise InputError("the mask and the frame differ in size", where="mask canvas")
+    if not mask.any():
+        raise InputError("the painted mask is empty", where="mask canvas")
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    margin = 12  # px of floor around the mask to inpaint from
+    y0, y1 = max(0, ys.min() - margin), min(h, ys.max() + 1 + margin)
+    x0, x1 = max(0, xs.min() - margin), min(w, xs.max() + 1 + margin)
+    window = np.ascontiguousarray(frame[y0:y1, x0:x1, :3])
+    inside = mask[y0:y1, x0:x1]
+    hole = cv2.dilate(inside.astype(np.uint8), _disc(2))
+    floor = cv2.inpaint(window, hole, 5, cv2.INPAINT_TELEA).astype(np.float32)
+    colour = window.astype(np.float32)
+    power = (floor * floor).sum(axis=-1) + 1e-6
+    ratio = (colour * floor).sum(axis=-1) / power
+    chroma = np.linalg.norm(colour - ratio[..., None] * floor, axis=-1)
+    shadow = (
+        inside
+        & (ratio >= min_ratio)
+        & (ratio <= SHADOW_MAX_RATIO)
+        & (chroma <= np.maximum(6.0, max_chroma * ratio * np.sqrt(power)))
+    )
+    shadow = cv2.morphologyEx(shadow.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    edge = inside & ~cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    _, labels = cv2.connectedComponents(shadow, connectivity=8)
+    reaching = np.unique(labels[edge & (shadow > 0)])
+    left_out = np.isin(labels, reaching[reaching > 0])
+    rest = inside & ~left_out
+    if not rest.any():
+        return mask.copy(), 0  # all of it looks like shadow: nothing to tell apart
+    count, parts, stats, _ = cv2.connectedComponentsWithStats(rest.astype(np.uint8), connectivity=8)
+    if count > 2:
+        rest = parts == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = rest
+    out = fill_holes(out)
+    return out, int(mask.sum() - (mask & out).sum())
 
 
 def mask_from_data_url(data_url: str | None, shape: tuple[int, int]) -> Mask:

@@ -6,7 +6,9 @@ brush and eraser, lasso fill and lasso remove, a box, undo/redo. Strokes are dra
 mask held in the page and shown at once; the server sees the mask only on Apply or Refine
 (a PNG data URL of the frame's size, :func:`robcompose.workbench.mask_tools.mask_from_data_url`).
 **Refine edges** runs GrabCut (:func:`robcompose.workbench.mask_tools.grabcut_refine`) from
-the rough mask, the box, or both and loads the result back for more editing. Apply writes the
+the rough mask, the box, or both and loads the result back for more editing; **Leave out
+cast shadow** takes the shadow at the mask's edge out of it
+(:func:`robcompose.workbench.mask_tools.without_cast_shadow`). Apply writes the
 mask to ``masks/<set>/manual_mask.png`` and runs :func:`robcompose.crops.manual_crop` over
 the set, flagging frames where the robot moved; Save writes the crops like ``crop manual``.
 """
@@ -40,6 +42,7 @@ from robcompose.workbench.mask_tools import (
     image_to_data_url,
     mask_from_data_url,
     mask_to_data_url,
+    without_cast_shadow,
 )
 from robcompose.workbench.project import Project
 from robcompose.workbench.views.common import LibraryHub, heading_field, need, reports, split_tags
@@ -147,7 +150,33 @@ def refine(project: Project, set_name: str | None, payload: str | None) -> tuple
         name for name, used in (("the painted mask", mask.any()), ("the box", box)) if used
     )
     value = json.dumps({"mask": mask_to_data_url(out), "box": None})
-    return value, f"Refined from {source}: {int(out.sum())} px (Undo in the painter goes back)."
+    line = f"Refined from {source}: {int(out.sum())} px (Undo in the painter goes back)."
+    _, shadow_px = without_cast_shadow(frame, out)
+    if shadow_px:
+        line += (
+            f" {shadow_px} px at its edge look like a cast shadow: **Leave out cast shadow**"
+            " removes them."
+        )
+    return value, line
+
+
+def leave_out_shadow(
+    project: Project, set_name: str | None, payload: str | None
+) -> tuple[str, str]:
+    """The painted mask without the cast shadow at its edge
+    (:func:`~robcompose.workbench.mask_tools.without_cast_shadow`): the painter's mask update
+    (JSON) and a status line."""
+    frame = read_image(first_frame(project, set_name))
+    mask, box = painted(payload, frame.shape[:2])
+    out, left_out = without_cast_shadow(frame, mask)
+    if not left_out:
+        return json.dumps({"mask": mask_to_data_url(out), "box": box}), (
+            "No cast shadow found at the mask's edge (darker floor of the floor's colour)."
+        )
+    return json.dumps({"mask": mask_to_data_url(out), "box": box}), (
+        f"Left out {left_out} px of cast shadow; {int(out.sum())} px remain "
+        "(Undo in the painter goes back)."
+    )
 
 
 def apply(project: Project, set_name: str | None, payload: str | None) -> Path:
@@ -216,7 +245,8 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         load_button = gr.Button("Load first frame", elem_id="manual-load")
     gr.Markdown(
         "Wheel: zoom at the cursor; right or middle drag (or Shift + drag): pan. "
-        "**Refine edges** snaps a rough stroke, lasso or box to the robot's outline (GrabCut)."
+        "**Refine edges** snaps a rough stroke, lasso or box to the robot's outline (GrabCut); "
+        "**Leave out cast shadow** takes a shadow at its edge out of the mask."
     )
     gr.HTML(
         "",
@@ -237,6 +267,7 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
         tags = gr.Textbox(label="Tags", placeholder="lighting=dim", elem_id="manual-tags")
     with gr.Row():
         refine_button = gr.Button("Refine edges (GrabCut)", elem_id="manual-refine")
+        shadow_button = gr.Button("Leave out cast shadow", elem_id="manual-shadow")
         apply_button = gr.Button("Apply to all frames", variant="primary", elem_id="manual-apply")
         save_button = gr.Button("Save crops", elem_id="manual-save")
     frames_out = gr.Gallery(
@@ -270,6 +301,10 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     def on_refine(s: str, payload: str) -> tuple[str, str]:
         return refine(project, s, payload)
 
+    @reports(project.root, 2)
+    def on_shadow(s: str, payload: str) -> tuple[str, str]:
+        return leave_out_shadow(project, s, payload)
+
     @reports(project.root, 3)
     def on_apply(s: str, payload: str, t: str, i: str, h: float, g: str) -> tuple[Any, Any, str]:
         out = apply(project, s, payload)
@@ -290,6 +325,9 @@ def build(project: Project, panel: FramesPanel, hub: LibraryHub) -> None:
     )
     refine_button.click(
         on_refine, [frame_set, wire], [wire, status], js=from_painter, api_name="manual_refine"
+    ).then(None, [wire], None, js=to_painter)
+    shadow_button.click(
+        on_shadow, [frame_set, wire], [wire, status], js=from_painter, api_name="manual_shadow"
     ).then(None, [wire], None, js=to_painter)
     apply_button.click(
         on_apply,
