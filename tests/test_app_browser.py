@@ -271,6 +271,13 @@ def test_calibrate_click_lands_on_the_background_pixel(page: Any, tmp_path: Path
         page.goto(url)
         page.get_by_role("tab", name="Calibrate camera").click()
         _wait_text(page, "#calibrate-info", "2000x1500 px (sent at 80%")
+        # The page load's events end by showing the picture; one still running could write
+        # the background line after the upload's problem (a user does not upload that fast).
+        page.wait_for_function(
+            "document.querySelector('#calibrate-image img')?.complete"
+            " && document.querySelector('#calibrate-image img').naturalWidth === 1600"
+        )
+        page.wait_for_timeout(500)
         # A rejected upload: one line under the background choice, no pop-up, no internal
         # path; the picture stays. Load saved points (the next action) clears it.
         page.locator("#calibrate-upload input[type=file]").set_input_files([str(fake)])
