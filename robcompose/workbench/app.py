@@ -84,12 +84,14 @@ def build_app(project: Project):  # type: ignore[no-untyped-def]  # gr.Blocks, g
 
 
 def prepare_environment(project: Project) -> None:
-    """Point gradio's temporary folder into the project and switch off its telemetry.
+    """Point gradio's temporary folder into the project and switch off its telemetry and
+    huggingface_hub's (a lab tool on the loopback interface sends nothing out).
 
     Must run before gradio is first imported: gradio reads these variables at import time.
     """
     os.environ["GRADIO_TEMP_DIR"] = str(project.cache)
     os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"
+    os.environ["HF_HUB_DISABLE_TELEMETRY"] = "1"
 
 
 def launch(project: Project, *, host: str = "127.0.0.1", port: int | None = None) -> None:
