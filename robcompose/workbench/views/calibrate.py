@@ -59,6 +59,9 @@ from robcompose.workbench.views.common import PROBLEM, clear_problems, need, pro
 from robcompose.workbench.views.frames import FramesPanel
 
 CALIBRATION_DIR = "calibration"  # PROJECT/calibration/<background stem>.yaml
+QUEUE = "calibrate"
+"""The view's events share one queue and run one at a time in the order they came: a table
+edit still on its way must not overwrite the Fit that followed it (the lines they share)."""
 UPLOAD_SET = "calibration"  # uploads/calibration/: backgrounds uploaded in this view
 DISPLAY_MAX_PX = 1600  # longer side of the picture sent to the browser
 HEADERS = ["#", *FIELDS]
@@ -671,7 +674,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
         if all(info is not o for o in own):
             event.then(restore_info, [*where, info], [info], show_progress="hidden")
 
-    then_clear(set_choice.change(on_set, where, [frame_choice, info]), [info])
+    then_clear(set_choice.change(on_set, where, [frame_choice, info], concurrency_id=QUEUE), [info])
     frame_panel.after_import(on_set, where, [frame_choice, info])  # the set may gain frames
     # The folder may have changed since the page was built: refresh the frame list and
     # the picture on every page load (the set choices follow the frames panel's refresh).
@@ -680,7 +683,11 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
     )
     then_clear(
         frame_choice.change(
-            on_frame, [*where, table, focus], [image, zoom, info], api_name="calibrate_show"
+            on_frame,
+            [*where, table, focus],
+            [image, zoom, info],
+            api_name="calibrate_show",
+            concurrency_id=QUEUE,
         ),
         [info],
     )
@@ -690,11 +697,18 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             [upload],
             [*panel_dropdowns, set_choice, frame_choice, upload, info],
             api_name="calibrate_upload",
+            concurrency_id=QUEUE,
         ),
         [info],
     )
     then_clear(
-        image.select(on_click, [*where, table], [*marks_out, *lines], api_name="calibrate_click"),
+        image.select(
+            on_click,
+            [*where, table],
+            [*marks_out, *lines],
+            api_name="calibrate_click",
+            concurrency_id=QUEUE,
+        ),
         lines,
     )
     then_clear(
@@ -703,18 +717,27 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             [*where, table, focus],
             [*marks_out, *lines],
             api_name="calibrate_zoom_click",
+            concurrency_id=QUEUE,
         ),
         lines,
     )
     then_clear(
         focus.input(
-            on_focus, [*where, table, focus], [zoom, points_line], api_name="calibrate_zoom"
+            on_focus,
+            [*where, table, focus],
+            [zoom, points_line],
+            api_name="calibrate_zoom",
+            concurrency_id=QUEUE,
         ),
         [points_line],
     )
     then_clear(
         table.input(
-            on_edit, [*where, table, focus], [image, zoom, *lines], api_name="calibrate_edit"
+            on_edit,
+            [*where, table, focus],
+            [image, zoom, *lines],
+            api_name="calibrate_edit",
+            concurrency_id=QUEUE,
         ),
         lines,
     )
@@ -723,13 +746,15 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
         (clear, on_clear, where, "calibrate_clear"),
         (load, on_load, where, "calibrate_load"),
     ):
-        then_clear(button.click(fn, inputs, [*marks_out, *lines], api_name=name), lines)
+        event = button.click(fn, inputs, [*marks_out, *lines], api_name=name, concurrency_id=QUEUE)
+        then_clear(event, lines)
     then_clear(
         fit_button.click(
             on_fit,
             [*where, table, height, grid],
             [report, check, block, points_line, status],
             api_name="calibrate_fit",
+            concurrency_id=QUEUE,
         ),
         lines,
     )
@@ -739,6 +764,7 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             [*where, table, height, overwrite],
             [status, block, points_line],
             api_name="calibrate_save",
+            concurrency_id=QUEUE,
         ),
         [status, points_line],
     )
