@@ -665,106 +665,42 @@ def build(project: Project, frame_panel: FramesPanel, demo: gr.Blocks) -> None:
             return gr.skip()
         return describe(project, set_name, frame)
 
-    def then_clear(event: Any, own: list[Any]) -> None:
-        """After ``event``, the problem shown in a line it did not write is cleared (the
-        background line shows its description again)."""
-        others = [line for line in lines if all(line is not o for o in own)]
+    def wire(
+        listener: Any, fn: Any, inputs: list[Any], outputs: list[Any], api_name: str | None
+    ) -> None:
+        """``listener(fn, inputs, outputs)`` in the view's queue (:data:`QUEUE`); after it,
+        a problem shown in a status line it did not write is cleared (the background line
+        shows its description again)."""
+        event = listener(fn, inputs, outputs, api_name=api_name, concurrency_id=QUEUE)
+
+        def wrote(line: Any) -> bool:
+            return any(line is o for o in outputs)
+
+        others = [line for line in lines if not wrote(line)]
         if others:
             event.then(clear_problems, others, others, show_progress="hidden")
-        if all(info is not o for o in own):
+        if not wrote(info):
             event.then(restore_info, [*where, info], [info], show_progress="hidden")
 
-    then_clear(set_choice.change(on_set, where, [frame_choice, info], concurrency_id=QUEUE), [info])
+    wire(set_choice.change, on_set, where, [frame_choice, info], None)
     frame_panel.after_import(on_set, where, [frame_choice, info])  # the set may gain frames
     # The folder may have changed since the page was built: refresh the frame list and
     # the picture on every page load (the set choices follow the frames panel's refresh).
     demo.load(on_set, where, [frame_choice, info]).then(
         on_frame, [*where, table, focus], [image, zoom, info]
     )
-    then_clear(
-        frame_choice.change(
-            on_frame,
-            [*where, table, focus],
-            [image, zoom, info],
-            api_name="calibrate_show",
-            concurrency_id=QUEUE,
-        ),
-        [info],
-    )
-    then_clear(
-        upload.upload(
-            on_upload,
-            [upload],
-            [*panel_dropdowns, set_choice, frame_choice, upload, info],
-            api_name="calibrate_upload",
-            concurrency_id=QUEUE,
-        ),
-        [info],
-    )
-    then_clear(
-        image.select(
-            on_click,
-            [*where, table],
-            [*marks_out, *lines],
-            api_name="calibrate_click",
-            concurrency_id=QUEUE,
-        ),
-        lines,
-    )
-    then_clear(
-        zoom.select(
-            on_zoom_click,
-            [*where, table, focus],
-            [*marks_out, *lines],
-            api_name="calibrate_zoom_click",
-            concurrency_id=QUEUE,
-        ),
-        lines,
-    )
-    then_clear(
-        focus.input(
-            on_focus,
-            [*where, table, focus],
-            [zoom, points_line],
-            api_name="calibrate_zoom",
-            concurrency_id=QUEUE,
-        ),
-        [points_line],
-    )
-    then_clear(
-        table.input(
-            on_edit,
-            [*where, table, focus],
-            [image, zoom, *lines],
-            api_name="calibrate_edit",
-            concurrency_id=QUEUE,
-        ),
-        lines,
-    )
-    for button, fn, inputs, name in (
-        (undo, on_undo, [*where, table, focus], "calibrate_undo"),
-        (clear, on_clear, where, "calibrate_clear"),
-        (load, on_load, where, "calibrate_load"),
-    ):
-        event = button.click(fn, inputs, [*marks_out, *lines], api_name=name, concurrency_id=QUEUE)
-        then_clear(event, lines)
-    then_clear(
-        fit_button.click(
-            on_fit,
-            [*where, table, height, grid],
-            [report, check, block, points_line, status],
-            api_name="calibrate_fit",
-            concurrency_id=QUEUE,
-        ),
-        lines,
-    )
-    then_clear(
-        save_button.click(
-            on_save,
-            [*where, table, height, overwrite],
-            [status, block, points_line],
-            api_name="calibrate_save",
-            concurrency_id=QUEUE,
-        ),
-        [status, points_line],
-    )
+    shown_at = [*where, table, focus]
+    wire(frame_choice.change, on_frame, shown_at, [image, zoom, info], "calibrate_show")
+    uploaded = [*panel_dropdowns, set_choice, frame_choice, upload, info]
+    wire(upload.upload, on_upload, [upload], uploaded, "calibrate_upload")
+    wire(image.select, on_click, [*where, table], [*marks_out, *lines], "calibrate_click")
+    wire(zoom.select, on_zoom_click, shown_at, [*marks_out, *lines], "calibrate_zoom_click")
+    wire(focus.input, on_focus, shown_at, [zoom, points_line], "calibrate_zoom")
+    wire(table.input, on_edit, shown_at, [image, zoom, *lines], "calibrate_edit")
+    wire(undo.click, on_undo, shown_at, [*marks_out, *lines], "calibrate_undo")
+    wire(clear.click, on_clear, where, [*marks_out, *lines], "calibrate_clear")
+    wire(load.click, on_load, where, [*marks_out, *lines], "calibrate_load")
+    fitted = [report, check, block, points_line, status]
+    wire(fit_button.click, on_fit, [*where, table, height, grid], fitted, "calibrate_fit")
+    saved = [status, block, points_line]
+    wire(save_button.click, on_save, [*where, table, height, overwrite], saved, "calibrate_save")
