@@ -272,6 +272,16 @@ def _decode(data_url: str) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
 
 
+def _numbers(robot_table: Any) -> dict[tuple[int, int], int]:
+    """The robot table's numbers by (frame index, robot index in ``MULTI_ROBOTS[frame]``),
+    each row's robot found by its box around the robot's true centre."""
+    out = {}
+    for r in _rows(robot_table):
+        f = int(r[1][-5])  # multi_00F.png
+        out[(f, _which([int(v) for v in r[2].split(", ")], f))] = int(r[0])
+    return out
+
+
 def _payload(mask: np.ndarray, box: list[float] | None = None) -> str:
     """What painter.js's payload() sends: the mask as an RGBA PNG data URL (canvas
     toDataURL: white opaque on robot pixels, black opaque elsewhere) and the box."""
@@ -631,10 +641,7 @@ def test_auto_crop_several_robots_assigned_one_by_one(
     rows = _rows(robot_table)
     assert [r[0] for r in rows] == ["1", "2", "3", "4", "5", "6"]
     assert all(r[3] == "ok" and r[4:] == ["", "", ""] for r in rows)
-    truth_of = {
-        int(r[0]): (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5])))
-        for r in rows
-    }  # number -> (frame index, robot index in MULTI_ROBOTS[frame])
+    truth_of = {n: fj for fj, n in _numbers(robot_table).items()}
     assert sorted(truth_of.values()) == [(f, j) for f in range(2) for j in range(3)]
 
     refused = client.predict(*run, api_name="/auto_save")
@@ -752,10 +759,7 @@ def test_auto_crop_click_on_the_frame_and_assign_all(tmp_path: Path) -> None:
         assert "Smallest robot 150 px (as set)" in status
         sent = _image_file(picture)
         assert sent.shape == (480, 640, 3)  # the 320x240 frame enlarged x2 for picking
-        number_of = {
-            (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5]))): int(r[0])
-            for r in _rows(robot_table)
-        }  # (frame, robot in MULTI_ROBOTS) -> its number
+        number_of = _numbers(robot_table)
 
         # Frame 0: a click on each robot's centre picks it; type its labels, Assign.
         current = 1
@@ -1011,10 +1015,7 @@ def test_assign_all_registers_against_robots_assigned_before_any_save(tmp_path: 
         _upload(client, "multi", paths)
         run = ("bg", "multi", "ball", "red", 0.0, "", *SETTINGS[:-2], "3", None)
         robot_table = client.predict(*run, api_name="/auto_segment")[9]
-        number_of = {
-            (int(r[1][-5]), _which([int(v) for v in r[2].split(", ")], int(r[1][-5]))): int(r[0])
-            for r in _rows(robot_table)
-        }
+        number_of = _numbers(robot_table)
         for j, (kind, who, _, heading, _) in enumerate(MULTI_ROBOTS[0]):
             client.predict(number_of[(0, j)], kind, who, heading, api_name="/auto_assign")
 

@@ -165,14 +165,14 @@ def test_extra_references_not_in_the_library_are_registered_against(tmp_path: Pa
             )
         ]
     )
-    mine = ExtraReference("#1", "A", align_crop(_crop(scene, model, "medium", 40.0, seed=1), 40.0))
+    mine = ExtraReference("#1", "A", _crop(scene, model, "medium", 40.0, seed=1), 40.0)
     crop = _crop(scene, model, "medium", 250.0, seed=2)
     s = suggest_from_reference(library, crop, "copter", "A", extra=[mine])
     assert s.references == ("#1",)
     assert s.heading_deg is not None
     assert angle_error(s.heading_deg, 250.0) < 2.0
     # Without an extra crop of its identity, the library's type crop is all there is.
-    other = ExtraReference("#2", "C", mine.rgba)
+    other = ExtraReference("#2", "C", mine.crop, mine.heading_deg)
     assert set(suggest_from_reference(library, crop, "copter", "A", extra=[other]).references) == {
         library.records[0].id,
         "#2",

@@ -398,13 +398,19 @@ def reference_crops(
 
 
 class ExtraReference(NamedTuple):
-    """An aligned crop (BGRA, heading 0) that is not in the library yet, e.g. a robot the
-    workbench user has just given a heading: ``name`` (shown as its reference id) and
-    ``identity``."""
+    """A crop that is not in the library yet, e.g. a robot the workbench user has just given
+    a heading: ``name`` (shown as its reference id), ``identity``, the unaligned BGRA
+    ``crop`` and its ``heading_deg`` in the frame. Aligned (:meth:`aligned`) only when it is
+    registered against, so a caller may offer many."""
 
     name: str
     identity: str
-    rgba: Image
+    crop: Image
+    heading_deg: float
+
+    def aligned(self) -> Image:
+        """The crop aligned to heading 0 (:func:`align_crop`)."""
+        return align_crop(self.crop, self.heading_deg)
 
 
 def suggest_from_reference(
@@ -441,7 +447,7 @@ def suggest_from_reference(
             f"no aligned crop of type {robot_type!r} yet: the principal axis gives two "
             "candidates; pick the front",
         )
-    images = [library.load_rgba(r) for r in refs] + [e.rgba for e in more]
+    images = [library.load_rgba(r) for r in refs] + [e.aligned() for e in more]
     return heading_by_registration(crop, images, [r.id for r in refs] + [e.name for e in more])
 
 

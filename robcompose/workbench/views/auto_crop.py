@@ -217,6 +217,16 @@ def numbered_size(frame_shape: tuple[int, ...]) -> tuple[int, int]:
     return sw * up, sh * up
 
 
+def _tinted(run: CropRun, ks: list[int]) -> tuple[Image, Image]:
+    """The frame of results ``ks`` (one frame's, BGR) and it with their masks tinted,
+    shrunk to the view's width (:func:`fit_width`)."""
+    frame = read_image(run.results[ks[0]].source)
+    mask = np.zeros(frame.shape[:2], bool)
+    for k in ks:
+        mask |= run.results[k].mask
+    return frame, fit_width(tint_mask(frame, mask))
+
+
 def numbered_frame(
     run: CropRun,
     name: str,
@@ -228,11 +238,7 @@ def numbered_frame(
     robot ``picked``'s box outlined."""
     numbers = {k: n for n, k in enumerate(numbered(run), 1)}
     ks = [k for k, r in enumerate(run.results) if r.name == name]
-    frame = read_image(run.results[ks[0]].source)
-    mask = np.zeros(frame.shape[:2], bool)
-    for k in ks:
-        mask |= run.results[k].mask
-    shown = fit_width(tint_mask(frame, mask))
+    frame, shown = _tinted(run, ks)
     size = numbered_size(frame.shape)
     if size != (shown.shape[1], shown.shape[0]):
         shown = np.asarray(cv2.resize(shown, size, interpolation=cv2.INTER_NEAREST))
@@ -272,11 +278,7 @@ def gallery(
             listed = ", ".join(f"#{numbers[k]}" for k in mine)
             caption = f"{name}: {len(mine)} robot{'s' if len(mine) != 1 else ''} ({listed})"
         else:
-            frame = read_image(first.source)
-            mask = np.zeros(frame.shape[:2], bool)
-            for k in ks:
-                mask |= run.results[k].mask
-            shown = fit_width(tint_mask(frame, mask))
+            _, shown = _tinted(run, ks)
             caption = f"{name}: {first.status.replace('_', ' ')}"
         items.append((to_rgb(shown), caption))
     return items, rows
@@ -492,7 +494,7 @@ def suggested_heading(
     for n, a in sorted((assigned or {}).items()):
         crop = run.results[order[n - 1]].segmentation.crop_bgra()
         if a.robot_type == kind and order[n - 1] != k and crop is not None:
-            extra.append(ExtraReference(f"#{n}", a.identity, align_crop(crop, a.heading_deg)))
+            extra.append(ExtraReference(f"#{n}", a.identity, crop, a.heading_deg))
     s = suggest_from_reference(project.library(), unaligned, kind, who, extra=extra)
     if s.heading_deg is not None:
         session = sum(r.startswith("#") for r in s.references)
