@@ -206,6 +206,12 @@ def normalize_boxes(boxes_xyxy: ArrayLike, width: int, height: int) -> FloatArra
     return np.clip(b, 0.0, 1.0)
 
 
+def mask_as_uint8(mask: NDArray[np.generic]) -> NDArray[np.uint8]:
+    """A mask (bool, or any dtype: nonzero is set) as 0/1 ``uint8`` for OpenCV: a view of a
+    bool mask's bytes (no copy), else the comparison's."""
+    return (mask if mask.dtype == np.bool_ else mask != 0).view(np.uint8)
+
+
 def mask_to_box(mask: ArrayLike) -> tuple[float, float, float, float] | None:
     """Tight ``[x, y, w, h]`` box around the nonzero pixels of a 2-D mask, or None if empty.
 
@@ -217,7 +223,7 @@ def mask_to_box(mask: ArrayLike) -> tuple[float, float, float, float] | None:
         raise ValueError(f"mask must be 2-D, got shape {m.shape}")
     if m.size == 0:
         return None
-    ones = m.view(np.uint8) if m.dtype == np.bool_ else (m != 0).view(np.uint8)
+    ones = mask_as_uint8(m)
     # OpenCV's bounding rectangle of the nonzero pixels of a one-channel 8-bit image: one
     # pass, ten times faster than two numpy reductions (it is the same box: first and
     # last nonzero column and row).

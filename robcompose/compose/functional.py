@@ -23,6 +23,7 @@ from pycocotools import mask as mask_utils
 from robcompose.geometry import (
     homography_jacobian,
     homography_points,
+    mask_as_uint8,
     rotated_bounds,
     rotation_matrix,
     to_opencv_affine,
@@ -247,8 +248,9 @@ def roi_mask_to_rle(x0: int, y0: int, mask: BoolMask, frame_w: int, frame_h: int
         # and after each column, so one flat comparison finds every run boundary (OpenCV's
         # transpose and border, and a bool comparison: several times faster than np.diff).
         inside = mask[lr, lc]
-        part: Image = (inside if inside.dtype == np.bool_ else inside != 0).view(np.uint8)
-        columns = cv2.copyMakeBorder(cv2.transpose(part), 0, 0, 1, 1, cv2.BORDER_CONSTANT, value=0)
+        columns = cv2.copyMakeBorder(
+            cv2.transpose(mask_as_uint8(inside)), 0, 0, 1, 1, cv2.BORDER_CONSTANT, value=0
+        )
         padded = columns.ravel()
         edges = np.flatnonzero(padded[1:] != padded[:-1])
         if edges.size:
