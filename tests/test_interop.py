@@ -79,6 +79,21 @@ def consume(tool: str, work: Path, *args: str | Path) -> dict[str, Any]:
 
 
 @pytest.fixture(scope="module")
+def generated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``robcompose generate``'s own output of the base recipe with JPEG frames (two
+    splits), read by each tool's generated-dataset test."""
+    folder = tmp_path_factory.mktemp("generated")
+    root = folder / "gen"
+    generate(
+        recipe_from(folder, base_recipe(folder, image_format="jpg")),
+        root,
+        workers=1,
+        progress=False,
+    )
+    return root
+
+
+@pytest.fixture(scope="module")
 def built(tmp_path_factory: pytest.TempPathFactory) -> Built:
     """The five standard frames with the COCO files, TFRecords, yolo and yolo_obb exports."""
     b = build_dataset(tmp_path_factory.mktemp("interop") / "ds", STANDARD_FRAMES)
@@ -134,16 +149,10 @@ def test_datumaro_coco_loads_every_image_with_boxes_masks_and_attributes(
                     assert ann["mask"] == mask
 
 
-def test_datumaro_coco_opens_a_generated_dataset(tmp_path: Path) -> None:
+def test_datumaro_coco_opens_a_generated_dataset(generated: Path, tmp_path: Path) -> None:
     """``robcompose generate``'s own output (JPEG frames, two splits) as Datumaro reads it:
     every frame found and decoded, every label with its box, mask and attributes."""
-    root = tmp_path / "gen"
-    generate(
-        recipe_from(tmp_path, base_recipe(tmp_path, image_format="jpg")),
-        root,
-        workers=1,
-        progress=False,
-    )
+    root = generated
     samples = {stem(s): s for s in iter_samples(root)}
     report = consume("datumaro-coco", tmp_path / "work", root)
     assert sorted(it["id"] for it in report["items"]) == sorted(samples)
@@ -277,16 +286,10 @@ def test_fiftyone_dataset_stores_labels_masks_and_attributes(built: Built, tmp_p
     check_fiftyone_images(images, built.root, drawn(built))
 
 
-def test_fiftyone_dataset_opens_a_generated_dataset(tmp_path: Path) -> None:
+def test_fiftyone_dataset_opens_a_generated_dataset(generated: Path, tmp_path: Path) -> None:
     """``robcompose generate``'s own output (JPEG frames, two splits) as a ``fo.Dataset``:
     every frame, box, mask (against pycocotools' decoding of our RLE) and attribute."""
-    root = tmp_path / "gen"
-    generate(
-        recipe_from(tmp_path, base_recipe(tmp_path, image_format="jpg")),
-        root,
-        workers=1,
-        progress=False,
-    )
+    root = generated
     samples = list(iter_samples(root))
     truth = {
         stem(s): (
