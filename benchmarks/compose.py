@@ -79,19 +79,10 @@ def _backgrounds(folder: Path, n: int) -> list[Path]:
     return out
 
 
-def _ceiling(frame: np.ndarray, n: int) -> float:
-    """Encode-only: images per CPU-second of encoding one 1600x1200 frame per image (the
-    same background frame ``n`` times)."""
-    t0 = time.process_time()
-    for _ in range(n):
-        encode_image(frame, ".jpg", jpeg_quality=QUALITY)
-    return n / (time.process_time() - t0)
-
-
-def _ceiling_of(frames: list[np.ndarray]) -> float:
-    """Encode-only: images per CPU-second of encoding each of ``frames`` once (the very
-    composites a worker writes, rendered beforehand: their content, each cold in the CPU
-    caches as the worker's is)."""
+def _ceiling(frames: list[np.ndarray]) -> float:
+    """Encode-only: images per CPU-second of encoding each of ``frames`` once: one
+    background frame ``n`` times (``[frame] * n``), or the very composites a worker writes,
+    rendered beforehand (their content, each cold in the CPU caches as the worker's is)."""
     t0 = time.process_time()
     for frame in frames:
         encode_image(frame, ".jpg", jpeg_quality=QUALITY)
@@ -290,7 +281,7 @@ def _sections_main(args: argparse.Namespace) -> None:
         writer.run(args.backgrounds)  # warm-up: caches filled
         spent.clear()
         rate = writer.run(args.images)
-        ceiling = _ceiling(read_image(paths[0]), 60)
+        ceiling = _ceiling([read_image(paths[0])] * 60)
     n = args.images
     total = 1000 / rate
     print(
@@ -348,12 +339,12 @@ def main() -> None:
             floors.append(_floor(paths, args.images))
             cached.append(with_cache.run(args.images))
             uncached.append(without.run(args.images))
-            ceilings.append(_ceiling(frame, args.images))
+            ceilings.append(_ceiling([frame] * args.images))
             composites = [
                 render(with_cache.planner.plan(i), with_cache.assets)[0].copy()
                 for i in range(writer.next, writer.next + args.images)
             ]
-            own.append(_ceiling_of(composites))
+            own.append(_ceiling(composites))
             del composites
             shards.append(writer.run(args.images))
     f, c, u = (float(np.median(v)) for v in (floors, cached, uncached))
